@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.classic_pulses import best_gaussian_derivative, best_hermite_set  # noqa: E402
 from common.masks import fcc_indoor  # noqa: E402
-from common.pulse_cli import progress_printer, pulse_report  # noqa: E402
+from common.pulse_cli import progress_printer, pulse_report, timed_design  # noqa: E402
 from common.pulse_design import BasisSpec, design_pulses, single_pulse_lp_bound  # noqa: E402
 from common.spectrum import bin_grid  # noqa: E402
 
@@ -81,13 +81,13 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"seed": args.seed}
 
     print("designing L=4 (SLSQP, cutting-plane mask)", file=sys.stderr)
-    ps = design_pulses(4, basis, mask, rng=rng, progress=progress_printer())
+    ps = timed_design(4, basis, mask, rng=rng, progress=progress_printer())
     rep = pulse_report(ps)
     out.update(rep)
     out["single_pulse_lp_bound"] = single_pulse_lp_bound(basis, mask)
 
     print("paper baseline: genetic algorithm", file=sys.stderr)
-    ga = design_pulses(4, basis, mask, rng=rng, method="ga", progress=progress_printer())
+    ga = timed_design(4, basis, mask, rng=rng, method="ga", progress=progress_printer())
     out["baselines"] = {"genetic_algorithm": summary(pulse_report(ga))}
 
     t0 = time.perf_counter()
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     print("eight pulses", file=sys.stderr)
     eight = {}
     for label, b in (("ns30_1.28ns", basis), ("ns40_1.68ns", BasisSpec(4, 40, basis.knot_s))):
-        p8 = design_pulses(8, b, mask, rng=rng, n_starts=2, progress=progress_printer())
+        p8 = timed_design(8, b, mask, rng=rng, n_starts=2, progress=progress_printer())
         eight[label] = summary(pulse_report(p8))
     out["eight_pulses"] = eight
 
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                            (4, 30, 0.8), (4, 30, 1.0), (4, 30, 2.0), (4, 45, 2.0)]:
             b = BasisSpec.for_duration(m, ns, dur * 1e-9)
             print(f"sweep m={m} N_s={ns} {dur} ns", file=sys.stderr)
-            p = design_pulses(4, b, mask, rng=rng, n_starts=2)
+            p = timed_design(4, b, mask, rng=rng, n_starts=2)
             rows.append({"order": m, "n_basis": ns, "duration_ns": dur, "knot_ps": b.knot_s * 1e12,
                          "nesp": p.nesp.tolist(), "nesp_min": float(p.nesp.min()),
                          "lp_bound": single_pulse_lp_bound(b, mask),

@@ -81,6 +81,14 @@ def pulse_report(ps: PulseSet, prf_hz: float = DEFAULT_PRF_HZ,
     }
 
 
+def timed_design(*args, **kwargs) -> PulseSet:
+    """:func:`design_pulses` with its wall-clock time recorded in ``info["design_time_s"]``."""
+    t0 = time.perf_counter()
+    ps = design_pulses(*args, **kwargs)
+    ps.info["design_time_s"] = time.perf_counter() - t0
+    return ps
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uwb-design-pulses", description=__doc__.splitlines()[0])
     p.add_argument("-L", "--pulses", type=int, default=4, help="number of orthogonal pulses (default 4)")
@@ -114,9 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         basis = basis_from_args(args)
         mask = get_mask(args.mask)
-        ps = design_pulses(args.pulses, basis, mask, rng=np.random.default_rng(args.seed),
-                           f_max_hz=args.fmax_ghz * 1e9, method=args.method, n_starts=args.starts,
-                           progress=None if args.quiet else progress_printer())
+        ps = timed_design(args.pulses, basis, mask, rng=np.random.default_rng(args.seed),
+                          f_max_hz=args.fmax_ghz * 1e9, method=args.method, n_starts=args.starts,
+                          progress=None if args.quiet else progress_printer())
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -29,7 +29,6 @@ Everything here is pure: numpy in, numpy out, randomness from an explicit
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -358,7 +357,6 @@ def design_pulses(n_pulses: int, basis: BasisSpec, mask: Mask, *, rng: np.random
                          f"got {basis.n_basis}")
     if method not in ("slsqp", "ga"):
         raise ValueError(f"unknown design method {method!r}; choose 'slsqp' or 'ga'")
-    t0 = time.perf_counter()
     grid = bin_grid(mask, f_max_hz)
     model = _SpectralModel(basis, grid)
     work = _working_bins(grid, mask, coarse_step, edge_halfwidth_hz)
@@ -403,7 +401,7 @@ def design_pulses(n_pulses: int, basis: BasisSpec, mask: Mask, *, rng: np.random
                 tick("refine")
     coeffs = np.array(pulses)
     coeffs /= np.sqrt(np.einsum("lk,kj,lj->l", coeffs, gram, coeffs))[:, None]
-    info = {"design_time_s": time.perf_counter() - t0, "working_bins": int(work.size),
+    info = {"working_bins": int(work.size),
             "n_starts": n_starts, "cutting_plane_solves": refinements}
     return PulseSet(basis, coeffs, mask, f_max_hz, model.nesp(coeffs), method, info)
 

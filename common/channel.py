@@ -1,0 +1,460 @@
+"""Propagation channel and UWB receiver front end (the paper, sec. IV.C, Fig. 6).
+
+A link from an anchor to the robot is a set of propagation paths:
+
+* the **direct path**, with its exact delay ``d / c`` (never rounded to the sample
+  grid) and free-space or log-distance path loss;
+* **specular reflections** from the floor, ceiling and walls of a box room by the
+  image method (first order, or second order on request), each with a
+  reflection coefficient per surface;
+* **diffuse multipath** from the IEEE 802.15.4a stochastic model (Molisch et al.
+  2006; CM1, CM2, CM3 parameters in :data:`IEEE_802_15_4A`), whose tail is longer
+  than a symbol so that inter-symbol interference happens.
+
+Deterministic paths may carry a frequency response (a material crossed; see the
+detection issue), given as a callable ``H(f_hz) -> complex``.
+
+The receiver samples the sum of all links at ``fs_hz`` after a zero-phase
+front-end band-pass, adds white Gaussian noise shaped by the same band-pass, and
+optionally quantizes.  Its clock has an offset and a drift: a symbol sent at
+true time ``t`` is seen at receiver time ``t + offset + drift * (t - t_ref)``.
+
+SNR convention (used throughout the project): **Es/N0 per symbol**, where ``Es``
+is the energy of one received symbol waveform of the link (all paths, after the
+front-end filter) and ``N0`` the one-sided noise PSD; the sampled noise has
+variance ``N0 / 2 * fs`` before the front-end filter.
+
+Diffuse rays are placed on the sample grid (their delays are random anyway, and
+the mean ray spacing, >0.5 ns, is twenty samples at 40 GSa/s); the direct and
+specular paths keep their exact fractional delays.
+
+Pure: numpy in, numpy out; randomness only from an explicit ``rng``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.fft as sfft
+
+__all__ = [
+    "C_M_S",
+    "Room",
+    "Path",
+    "CM",
+    "IEEE_802_15_4A",
+    "direct_path",
+    "image_paths",
+    "diffuse_paths",
+    "FrontEnd",
+    "Clock",
+    "Link",
+    "link_symbol_spectrum",
+    "synthesize_frame",
+    "training_symbols",
+]
+
+#: Speed of light in vacuum (m/s).
+C_M_S = 299_792_458.0
+
+
+@dataclass(frozen=True)
+class Room:
+    """An axis-aligned box room (metres) with a reflection coefficient per surface.
+
+    ``reflection`` maps ``"x0", "x1", "y0", "y1", "z0"`` (floor), ``"z1"`` (ceiling)
+    to a real amplitude coefficient (negative for a phase inversion).
+    """
+
+    size_m: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    reflection: dict = field(default_factory=lambda: {
+        "x0": -0.4, "x1": -0.4, "y0": -0.4, "y1": -0.4, "z0": -0.5, "z1": -0.4})
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.asarray(self.origin_m, float)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return self.lo + np.asarray(self.size_m, float)
+
+    def contains(self, p: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+        """True where points ``p`` (shape (..., 3)) are inside the box grown by ``margin_m``."""
+        p = np.asarray(p, float)
+        return np.all((p >= self.lo - margin_m) & (p <= self.hi + margin_m), axis=-1)
+
+
+@dataclass(frozen=True)
+class Path:
+    """One propagation path: delay (s), real amplitude gain, optional response ``H(f)``."""
+
+    delay_s: float
+    gain: float
+    response: Callable[[np.ndarray], np.ndarray] | None = None
+    kind: str = "direct"
+
+
+@dataclass(frozen=True)
+class CM:
+    """IEEE 802.15.4a channel-model parameters (reference.md sec. 4).
+
+    Rates in 1/s, decays in s, path loss ``pl0_db`` at 1 m with exponent ``n``.
+    """
+
+    name: str
+    cluster_rate: float
+    mean_clusters: float
+    ray_rate_1: float
+    ray_rate_2: float
+    ray_mix: float
+    cluster_decay_s: float
+    ray_decay_s: float
+    k_gamma: float
+    cluster_shadow_db: float
+    nakagami_m0: float
+    nakagami_m_sigma: float
+    pl0_db: float
+    pl_exponent: float
+
+
+IEEE_802_15_4A = {
+    "CM1": CM("CM1", 0.047e9, 3.0, 1.54e9, 0.15e9, 0.095, 22.61e-9, 12.53e-9, 0.0,
+              2.75, 0.67, 0.28, 43.9, 1.79),
+    # CM2: the standard leaves the cluster count, shadowing and Nakagami figures as in CM1
+    "CM2": CM("CM2", 0.12e9, 3.0, 1.77e9, 0.15e9, 0.045, 26.27e-9, 17.5e-9, 0.0,
+              2.75, 0.67, 0.28, 48.7, 4.58),
+    "CM3": CM("CM3", 0.016e9, 5.4, 0.19e9, 2.97e9, 0.0184, 14.6e-9, 6.4e-9, 0.0,
+              3.0, 0.42, 0.31, 36.6, 1.63),
+}
+
+
+def direct_path(tx_m: np.ndarray, rx_m: np.ndarray, path_loss_exponent: float = 2.0,
+                response=None) -> Path:
+    """The line-of-sight path: delay ``d / c`` and amplitude ``(1 m / d) ** (n / 2)``.
+
+    Amplitudes are relative to a path of 1 m (free space for ``n = 2``).
+    """
+    d = float(np.linalg.norm(np.asarray(rx_m, float) - np.asarray(tx_m, float)))
+    if d <= 0:
+        raise ValueError("transmitter and receiver coincide")
+    return Path(d / C_M_S, d ** (-path_loss_exponent / 2), response, "direct")
+
+
+def _mirror(p: np.ndarray, axis: int, plane: float) -> np.ndarray:
+    q = p.copy()
+    q[axis] = 2 * plane - q[axis]
+    return q
+
+
+def image_paths(tx_m: np.ndarray, rx_m: np.ndarray, room: Room, order: int = 1,
+                path_loss_exponent: float = 2.0) -> list[Path]:
+    """Specular reflections of a box room by the image method.
+
+    Parameters
+    ----------
+    tx_m, rx_m : ndarray, shape (3,)
+    room : Room
+    order : int
+        1 for single bounces, 2 adds the double bounces from two different surfaces.
+
+    Returns
+    -------
+    list of Path, one per image, sorted by delay.  Gains include the product of the
+    reflection coefficients and ``(1 m / unfolded length) ** (n / 2)``.
+    """
+    if order not in (0, 1, 2):
+        raise ValueError("image order must be 0, 1 or 2")
+    tx = np.asarray(tx_m, float)
+    rx = np.asarray(rx_m, float)
+    surfaces = [(ax, side, (room.lo if side == 0 else room.hi)[ax]) for ax in range(3) for side in (0, 1)]
+    names = {(0, 0): "x0", (0, 1): "x1", (1, 0): "y0", (1, 1): "y1", (2, 0): "z0", (2, 1): "z1"}
+    out = []
+    if order >= 1:
+        for ax, side, plane in surfaces:
+            img = _mirror(tx, ax, plane)
+            d = np.linalg.norm(rx - img)
+            out.append(Path(d / C_M_S, room.reflection[names[ax, side]] * d ** (-path_loss_exponent / 2),
+                            None, f"reflection:{names[ax, side]}"))
+    if order >= 2:
+        for i, (ax1, s1, p1) in enumerate(surfaces):
+            for ax2, s2, p2 in surfaces[i + 1:]:
+                if ax1 == ax2:
+                    continue     # parallel pairs need alternate bounces; kept to first order
+                img = _mirror(_mirror(tx, ax1, p1), ax2, p2)
+                d = np.linalg.norm(rx - img)
+                g = room.reflection[names[ax1, s1]] * room.reflection[names[ax2, s2]]
+                out.append(Path(d / C_M_S, g * d ** (-path_loss_exponent / 2), None,
+                                f"reflection:{names[ax1, s1]}+{names[ax2, s2]}"))
+    return sorted(out, key=lambda p: p.delay_s)
+
+
+def diffuse_paths(rng: np.random.Generator, cm: CM, start_s: float, direct_energy: float,
+                  diffuse_to_direct_db: float = -3.0, max_excess_s: float = 150e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Diffuse multipath from the IEEE 802.15.4a cluster model.
+
+    Clusters arrive as a Poisson process (rate ``Lambda``) after the direct path,
+    their number drawn from a Poisson law of mean ``L``; rays inside a cluster
+    follow the mixed Poisson process (``lambda1``, ``lambda2``, ``beta``).  Mean
+    power decays as ``exp(-T_l / Gamma) exp(-tau / gamma_l)`` with lognormal
+    cluster shadowing; amplitudes are Nakagami-m (``m`` lognormal around ``m0``)
+    with random polarity.  The total diffuse energy is set to
+    ``diffuse_to_direct_db`` relative to ``direct_energy``.
+
+    Returns
+    -------
+    delays_s : ndarray, shape (n_rays,)
+    gains : ndarray, shape (n_rays,)
+    """
+    n_clusters = max(1, rng.poisson(cm.mean_clusters))
+    t_cl = np.r_[0.0, np.cumsum(rng.exponential(1 / cm.cluster_rate, n_clusters - 1))]
+    delays, powers = [], []
+    for tl in t_cl:
+        if tl > max_excess_s:
+            break
+        gamma = cm.ray_decay_s + cm.k_gamma * tl
+        # mixed Poisson ray arrivals: draw from both processes and merge
+        horizon = min(max_excess_s - tl, 8 * gamma)
+        rays = []
+        for rate, share in ((cm.ray_rate_1, cm.ray_mix), (cm.ray_rate_2, 1 - cm.ray_mix)):
+            n = rng.poisson(rate * horizon * share) if rate > 0 else 0
+            rays.append(rng.uniform(0, horizon, n))
+        tau = np.sort(np.concatenate(rays))
+        tau = tau[tau > 0]                       # the direct path is the cluster-0 ray at 0
+        shadow = 10 ** (rng.normal(0, cm.cluster_shadow_db) / 10)
+        p = shadow * np.exp(-tl / cm.cluster_decay_s) * np.exp(-tau / gamma)
+        delays.append(tl + tau)
+        powers.append(p)
+    if not delays:
+        return np.empty(0), np.empty(0)
+    delays = np.concatenate(delays)
+    powers = np.concatenate(powers)
+    m = np.maximum(0.5, cm.nakagami_m0 * np.exp(rng.normal(0, cm.nakagami_m_sigma, powers.size)))
+    energy = rng.gamma(m, powers / m)
+    energy *= direct_energy * 10 ** (diffuse_to_direct_db / 10) / max(energy.sum(), 1e-300)
+    gains = np.sqrt(energy) * rng.choice([-1.0, 1.0], energy.size)
+    return start_s + delays, gains
+
+
+@dataclass(frozen=True)
+class FrontEnd:
+    """Receiver front end: sampling rate, band-pass, optional ADC.
+
+    The band-pass is zero phase, with Butterworth-like skirts of order ``order``
+    around ``[f_lo_hz, f_hi_hz]``.
+    """
+
+    fs_hz: float = 40e9
+    f_lo_hz: float = 3.1e9
+    f_hi_hz: float = 10.6e9
+    order: int = 8
+    adc_bits: int | None = None
+    adc_full_scale_sigma: float = 4.0
+
+    def response(self, f_hz: np.ndarray) -> np.ndarray:
+        f = np.abs(np.asarray(f_hz, float))
+        with np.errstate(divide="ignore"):
+            hp = 1 / np.sqrt(1 + (self.f_lo_hz / np.maximum(f, 1e-3)) ** (2 * self.order))
+        lp = 1 / np.sqrt(1 + (f / self.f_hi_hz) ** (2 * self.order))
+        return hp * lp
+
+
+@dataclass(frozen=True)
+class Clock:
+    """Receiver clock: ``t_rx = t + offset_s + drift * (t - t_ref)`` (drift dimensionless)."""
+
+    offset_s: float = 0.0
+    drift: float = 0.0
+
+
+@dataclass(frozen=True)
+class Link:
+    """One anchor's contribution to a frame.
+
+    Attributes
+    ----------
+    pulse_spectrum : callable
+        ``f_hz -> Psi(f)`` of the anchor's pulse (V s), e.g. ``PulseSet.spectrum`` row.
+    paths : sequence of Path
+        Deterministic paths (direct, reflections), delays from the transmit epoch.
+    diffuse_delays_s, diffuse_gains : ndarray
+        Diffuse rays (delays from the transmit epoch).
+    symbols : ndarray, shape (n_symbols,)
+        +-1 symbols of the anchor's frame.
+    tx_offset_s : float
+        Transmit epoch of the first symbol, relative to the receiver's frame
+        start, in true time.
+    """
+
+    pulse_spectrum: Callable[[np.ndarray], np.ndarray]
+    paths: Sequence[Path]
+    symbols: np.ndarray
+    tx_offset_s: float = 0.0
+    diffuse_delays_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    diffuse_gains: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+
+def training_symbols(n_symbols: int, kind: str = "da", rng: np.random.Generator | None = None) -> np.ndarray:
+    """Symbol sequence of a frame.
+
+    ``"da"``: the dirty-template training pattern -1 +1 +1 -1 repeated (reference.md
+    sec. 3); ``"random"``: i.i.d. +-1 from ``rng``.
+    """
+    if kind == "da":
+        return np.resize(np.array([-1.0, 1.0, 1.0, -1.0]), n_symbols)
+    if kind == "random":
+        if rng is None:
+            raise ValueError("random symbols need an rng")
+        return rng.choice([-1.0, 1.0], n_symbols)
+    raise ValueError(f"unknown symbol kind {kind!r}")
+
+
+@lru_cache(maxsize=64)
+def _rx_pulse_spectrum(pulse_spectrum, fe: "FrontEnd", n_fft: int) -> np.ndarray:
+    """``Psi(f) H_fe(f) fs`` on the rfft grid; cached per (pulse, front end, length).
+
+    The pulse spectrum callable must be a persistent object (not a new lambda per
+    call) for the cache to help; results are read-only.
+    """
+    f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
+    out = pulse_spectrum(f) * fe.response(f) * fe.fs_hz
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=16)
+def _fe_response(fe: "FrontEnd", n: int) -> np.ndarray:
+    out = fe.response(np.fft.rfftfreq(n, 1 / fe.fs_hz))
+    out.setflags(write=False)
+    return out
+
+
+def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:
+    """Spectrum of one received symbol waveform on the rfft grid of ``n_fft`` samples.
+
+    The waveform is expressed relative to ``base_delay_s`` (so that it starts near
+    sample 0); shape (n_fft // 2 + 1,).
+    """
+    f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
+    spec = np.zeros(f.size, complex)
+    for p in link.paths:
+        h = p.gain * np.exp(-2j * np.pi * f * (p.delay_s - base_delay_s))
+        if p.response is not None:
+            h = h * p.response(f)
+        spec += h
+    if link.diffuse_delays_s.size:
+        idx = np.round((link.diffuse_delays_s - base_delay_s) * fe.fs_hz).astype(int)
+        keep = (idx >= 0) & (idx < n_fft)
+        h = np.zeros(n_fft)
+        np.add.at(h, idx[keep], link.diffuse_gains[keep])
+        spec += np.fft.rfft(h)
+    return spec * _rx_pulse_spectrum(link.pulse_spectrum, fe, n_fft)   # samples: x[n] = p(n / fs)
+
+
+def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol_period_s: float,
+                     *, clock: Clock = Clock(), n0_w_per_hz: float = 0.0,
+                     rng: np.random.Generator | None = None, channel_span_s: float = 200e-9,
+                     phases: int = 32) -> np.ndarray:
+    """Received samples of one frame (volts), shape (n_samples,).
+
+    Each link's symbol ``k`` is sent at true time ``tx_offset_s + k * Ts`` after the
+    receiver's frame start and arrives, through the link's paths, at receiver time
+    ``(t + clock.offset_s) + clock.drift * t``.  Drift is applied per symbol with
+    fractional-delay resolution ``1 / (phases * fs)``.
+
+    Parameters
+    ----------
+    links : sequence of Link
+    fe : FrontEnd
+    n_samples : int
+    symbol_period_s : float
+    clock : Clock
+    n0_w_per_hz : float
+        One-sided noise PSD (V^2/Hz into 1 ohm); 0 for a noise-free frame.
+    rng : numpy.random.Generator
+        Required when ``n0_w_per_hz > 0``.
+    channel_span_s : float
+        Length of one received symbol waveform kept (must cover the multipath).
+    """
+    fs = fe.fs_hz
+    n_span = int(np.ceil(channel_span_s * fs))
+    n_fft = 1 << int(np.ceil(np.log2(n_span + 64)))
+    out = np.zeros(n_samples + n_fft)
+    lead = 32                                               # samples kept before the first path
+    for link in links:
+        first = min([p.delay_s for p in link.paths] or [0.0])
+        base = first - lead / fs
+        spec = link_symbol_spectrum(link, fe, n_fft, base)
+        f = np.fft.rfftfreq(n_fft, 1 / fs)
+        k = np.arange(link.symbols.size)
+        t_sym = link.tx_offset_s + k * symbol_period_s     # true send times after frame start
+        t_rx = t_sym + base + clock.offset_s + clock.drift * t_sym
+        pos = t_rx * fs
+        ipos = np.floor(pos).astype(int)
+        frac = np.round((pos - ipos) * phases).astype(int)
+        ipos += frac // phases
+        frac %= phases
+        waves = {}
+        for ph in np.unique(frac):
+            waves[ph] = np.fft.irfft(spec * np.exp(-2j * np.pi * f * ph / (phases * fs)), n_fft)
+        for s, i0, ph in zip(link.symbols, ipos, frac):
+            if i0 >= n_samples or i0 + n_fft <= 0:
+                continue
+            w = waves[ph]
+            a, b = max(i0, 0), min(i0 + n_fft, out.size)
+            out[a:b] += s * w[a - i0:b - i0]
+    frame = out[:n_samples]
+    if n0_w_per_hz > 0:
+        if rng is None:
+            raise ValueError("a noisy frame needs an rng")
+        frame = frame + filtered_noise(rng, n_samples, fe, n0_w_per_hz)
+    if fe.adc_bits:
+        frame = quantize(frame, fe.adc_bits, fe.adc_full_scale_sigma)
+    return frame
+
+
+def filtered_noise(rng: np.random.Generator, n: int, fe: FrontEnd, n0_w_per_hz: float) -> np.ndarray:
+    """White Gaussian noise of one-sided PSD ``N0`` shaped by the front-end filter."""
+    m = n // 2 + 1
+    sigma = np.sqrt(n0_w_per_hz / 2 * fe.fs_hz)
+    # rfft of white noise of variance s^2: bins of variance n s^2 (real and imag halves)
+    g = rng.standard_normal((2, m))
+    spec = (g[0] + 1j * g[1]) * (np.sqrt(n / 2) * sigma)
+    spec[0] = spec[0].real * np.sqrt(2)
+    if n % 2 == 0:
+        spec[-1] = spec[-1].real * np.sqrt(2)
+    spec *= _fe_response(fe, n)
+    return sfft.irfft(spec, n, workers=1)
+
+
+def quantize(x: np.ndarray, bits: int, full_scale_sigma: float) -> np.ndarray:
+    """Mid-rise uniform ADC with full scale ``full_scale_sigma`` times the RMS of ``x`` (AGC)."""
+    fs = full_scale_sigma * max(float(np.sqrt(np.mean(x ** 2))), 1e-300)
+    step = 2 * fs / 2 ** bits
+    q = (np.floor(x / step) + 0.5) * step
+    return np.clip(q, -fs + step / 2, fs - step / 2)
+
+
+def symbol_energy(link: Link, fe: FrontEnd, channel_span_s: float = 200e-9) -> float:
+    """Energy of one received symbol waveform of ``link`` (V^2 s into 1 ohm)."""
+    n_fft = 1 << int(np.ceil(np.log2(channel_span_s * fe.fs_hz + 64)))
+    first = min([p.delay_s for p in link.paths] or [0.0])
+    w = np.fft.irfft(link_symbol_spectrum(link, fe, n_fft, first - 32 / fe.fs_hz), n_fft)
+    return float(np.sum(w ** 2) / fe.fs_hz)
+
+
+def pulse_template(pulse_spectrum: Callable[[np.ndarray], np.ndarray], fe: FrontEnd,
+                   duration_s: float, lead: int = 16) -> np.ndarray:
+    """The pulse as the front end passes it, sampled at ``fs``, origin at sample ``lead``.
+
+    Length covers ``duration_s`` plus ``lead`` samples either side (the zero-phase
+    filter spreads the pulse slightly both ways).
+    """
+    n = int(np.ceil(duration_s * fe.fs_hz)) + 2 * lead
+    n_fft = 1 << int(np.ceil(np.log2(4 * n)))
+    f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
+    spec = pulse_spectrum(f) * fe.response(f) * fe.fs_hz * np.exp(-2j * np.pi * f * lead / fe.fs_hz)
+    return np.fft.irfft(spec, n_fft)[:n]

@@ -1,0 +1,295 @@
+"""Position and clock bias from pseudo-ranges (the paper, sec. IV.B).
+
+Measurement model: ``rho_i = ||p - a_i|| + b`` with ``b = c * dt`` the receiver
+clock bias expressed in metres.
+
+* :func:`bancroft` -- Bancroft's closed form (IEEE TAES 21, 1985) for 4 or more
+  anchors, with root selection by physical validity (inside the site bounds).
+* :func:`solve_known_height` -- the robot on the floor: ``z`` known, solve
+  ``x, y, b`` in closed form from 3 or more anchors.
+* :func:`gauss_newton` -- weighted Gauss-Newton refinement (3D or known height),
+  returning a covariance.
+* :func:`gdop`, and the position error bound in :mod:`common.bounds`.
+
+Degenerate geometry or too few anchors raise :class:`GeometryError`, never NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["GeometryError", "Fix", "bancroft", "bancroft_roots", "solve_known_height",
+           "gauss_newton", "gdop", "locate"]
+
+
+class GeometryError(ValueError):
+    """Anchors too few, degenerate geometry, or no physically valid solution."""
+
+
+@dataclass(frozen=True)
+class Fix:
+    """A position solution.
+
+    Attributes
+    ----------
+    position_m : ndarray, shape (3,)
+    bias_m : float
+        Clock bias ``c * dt`` (m).
+    cov_m2 : ndarray, shape (3, 3)
+        Position covariance (m^2); zero row/column for a known coordinate.
+    residuals_m : ndarray, shape (n_anchors,)
+    method : str
+    """
+
+    position_m: np.ndarray
+    bias_m: float
+    cov_m2: np.ndarray
+    residuals_m: np.ndarray
+    method: str
+
+
+def _lorentz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Lorentz inner product <a, b> = a1 b1 + a2 b2 + a3 b3 - a4 b4 (last axis)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2] - a[..., 3] * b[..., 3]
+
+
+def _check(anchors: np.ndarray, rho: np.ndarray, n_min: int) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(anchors, float)
+    r = np.asarray(rho, float)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise GeometryError(f"anchors must have shape (n, 3), got {a.shape}")
+    if r.shape != (a.shape[0],):
+        raise GeometryError(f"need one pseudo-range per anchor, got {r.shape} for {a.shape[0]} anchors")
+    if a.shape[0] < n_min:
+        raise GeometryError(f"need at least {n_min} anchors, got {a.shape[0]}")
+    if not (np.isfinite(a).all() and np.isfinite(r).all()):
+        raise GeometryError("anchor positions and pseudo-ranges must be finite")
+    return a, r
+
+
+def bancroft_roots(anchors: np.ndarray, rho: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """Both candidate solutions ``(position, bias)`` of Bancroft's equation.
+
+    Steps (reference.md sec. 6): rows ``B = [x_i, y_i, z_i, rho_i]``; ``B+`` its
+    (pseudo-)inverse; with ``alpha_i = <b_i, b_i> / 2``:
+    ``a = <B+ e, B+ e>``, ``b = <B+ e, B+ alpha> - 1``, ``c = <B+ alpha, B+ alpha>``;
+    roots of ``a L^2 + 2 b L + c = 0`` give ``y = L B+ e + B+ alpha = (p, -bias)``.
+    """
+    a, r = _check(anchors, rho, 4)
+    B = np.column_stack([a, r])
+    scale = max(float(np.abs(B).max()), 1.0)             # condition the Lorentz algebra
+    Bs = B / scale
+    if np.linalg.matrix_rank(Bs, tol=1e-9) < 4:
+        raise GeometryError("degenerate anchor geometry (rows of B are rank deficient)")
+    Bp = np.linalg.pinv(Bs) if B.shape[0] > 4 else np.linalg.inv(Bs)
+    e = np.ones(B.shape[0])
+    alpha = 0.5 * _lorentz(Bs, Bs)
+    u, v = Bp @ e, Bp @ alpha
+    qa, qb, qc = _lorentz(u, u), _lorentz(u, v) - 1.0, _lorentz(v, v)
+    if abs(qa) < 1e-14:
+        lams = [-qc / (2 * qb)] if abs(qb) > 1e-14 else []
+    else:
+        disc = qb * qb - qa * qc
+        if disc < 0:
+            if disc < -1e-9 * max(qb * qb, 1e-30):
+                return []
+            disc = 0.0
+        sq = np.sqrt(disc)
+        lams = [(-qb + sq) / qa, (-qb - sq) / qa]
+    out = []
+    for lam in lams:
+        y = (lam * u + v) * scale
+        out.append((y[:3].copy(), float(-y[3])))
+    return out
+
+
+def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
+             margin_m: float = 0.5) -> tuple[np.ndarray, float]:
+    """Bancroft's closed-form position and bias, choosing the physically valid root.
+
+    Parameters
+    ----------
+    anchors : ndarray, shape (n >= 4, 3)
+    rho : ndarray, shape (n,)
+        Pseudo-ranges (m).
+    bounds : (lo, hi), optional
+        Site bounds (m); a root outside them (grown by ``margin_m``) is rejected.
+        Among valid roots the one with the smaller residual wins.
+
+    Raises
+    ------
+    GeometryError
+        Too few anchors, degenerate geometry, or no valid root.
+    """
+    a, r = _check(anchors, rho, 4)
+    roots = bancroft_roots(a, r)
+    cands = []
+    for p, b in roots:
+        if not np.all(np.isfinite(p)):
+            continue
+        if bounds is not None:
+            lo, hi = (np.asarray(x, float) for x in bounds)
+            if np.any(p < lo - margin_m) or np.any(p > hi + margin_m):
+                continue
+        res = r - np.linalg.norm(a - p, axis=1) - b
+        cands.append((float(np.sum(res ** 2)), p, b))
+    if not cands:
+        raise GeometryError("Bancroft: no physically valid root (check anchors, pseudo-ranges and bounds)")
+    cands.sort(key=lambda c: c[0])
+    return cands[0][1], cands[0][2]
+
+
+def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
+                       bounds: tuple[np.ndarray, np.ndarray] | None = None,
+                       margin_m: float = 0.5) -> tuple[np.ndarray, float]:
+    """Closed-form ``x, y, b`` with the height known (the robot on the floor), >= 3 anchors.
+
+    Squaring ``rho_i - b = ||p - a_i||`` gives equations linear in
+    ``u = (x, y, b, w)`` with ``w = x^2 + y^2 - b^2``:
+    ``2 x_i x + 2 y_i y - 2 rho_i b - w = x_i^2 + y_i^2 + (z - z_i)^2 - rho_i^2``.
+    ``u`` is solved by least squares in the three best-determined directions of
+    the system (all there is with 3 anchors); along the fourth the constraint on
+    ``w`` is a quadratic, whose valid root completes the solution.
+    """
+    a, r = _check(anchors, rho, 3)
+    dz2 = (z_m - a[:, 2]) ** 2
+    A = np.column_stack([2 * a[:, 0], 2 * a[:, 1], -2 * r, -np.ones(a.shape[0])])
+    rhs = a[:, 0] ** 2 + a[:, 1] ** 2 + dz2 - r ** 2
+    scale = max(float(np.abs(A).max()), 1.0)
+    U, s, Vt = np.linalg.svd(A / scale)
+    if s.size < 3 or s[2] < 1e-9 * s[0]:
+        raise GeometryError("degenerate anchor geometry for a known-height fix")
+    # least squares in the three strongest directions; the weakest one (the null
+    # direction for 3 anchors, and often ill conditioned for more, e.g. coplanar
+    # anchors on a square) is fixed by the constraint instead
+    u0 = Vt[:3].T @ ((U[:, :3].T @ rhs) / (s[:3] * scale))
+    n = Vt[3]
+    # u = u0 + t n ; impose w = x^2 + y^2 - b^2 -> quadratic in t.  With noisy
+    # ranges the roots can turn complex: take the closest real point then.
+    qa = n[0] * n[0] + n[1] * n[1] - n[2] * n[2]
+    qb = 2 * (u0[0] * n[0] + u0[1] * n[1] - u0[2] * n[2]) - n[3]
+    qc = u0[0] * u0[0] + u0[1] * u0[1] - u0[2] * u0[2] - u0[3]
+    if abs(qa) < 1e-14:
+        ts = [-qc / qb] if abs(qb) > 1e-14 else [0.0]
+    else:
+        sq = np.sqrt(max(qb * qb - 4 * qa * qc, 0.0))
+        ts = [(-qb + sq) / (2 * qa), (-qb - sq) / (2 * qa)]
+    cands = [u0 + t * n for t in ts]
+    best = None
+    lo_hi = None if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
+    for u in cands:
+        x, y, b = float(u[0]), float(u[1]), float(u[2])
+        if lo_hi is not None:
+            lo, hi = lo_hi
+            if not (lo[0] - margin_m <= x <= hi[0] + margin_m and lo[1] - margin_m <= y <= hi[1] + margin_m):
+                continue
+        if float((r - b).min()) < -1e-6:      # a range would be negative
+            continue
+        p = np.array([x, y, z_m])
+        dd = a - p
+        res = r - np.sqrt((dd * dd).sum(axis=1)) - b
+        cost = float(res @ res)
+        if best is None or cost < best[0]:
+            best = (cost, p, b)
+    if best is None:
+        raise GeometryError("known-height fix: no physically valid solution")
+    return best[1], best[2]
+
+
+def _jacobian(a: np.ndarray, p: np.ndarray, known_height: bool) -> tuple[np.ndarray, np.ndarray]:
+    diff = p - a
+    d = np.sqrt((diff * diff).sum(axis=1))
+    if d.min() < 1e-9:
+        raise GeometryError("position coincides with an anchor")
+    u = diff / d[:, None]
+    cols = u[:, :2] if known_height else u
+    return np.column_stack([cols, np.ones(a.shape[0])]), d
+
+
+def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float,
+                 sigma_m: np.ndarray | float = 1.0, known_height: bool = False,
+                 iterations: int = 10, tol_m: float = 1e-9) -> Fix:
+    """Weighted Gauss-Newton on ``rho_i = ||p - a_i|| + b``, with a covariance.
+
+    Parameters
+    ----------
+    sigma_m : float or ndarray, shape (n,)
+        Range standard deviation per anchor (m); weights are ``1 / sigma^2``.
+    known_height : bool
+        Keep ``p0[2]`` fixed (solve x, y, b).
+
+    Returns
+    -------
+    Fix
+        ``cov_m2`` is ``(J^T W J)^-1`` restricted to the position.
+    """
+    a, r = _check(anchors, rho, 3 if known_height else 4)
+    w = 1.0 / np.broadcast_to(np.asarray(sigma_m, float), r.shape) ** 2
+    p = np.asarray(p0, float).copy()
+    b = float(b0)
+    n_state = 3 if known_height else 4
+    for _ in range(iterations):
+        J, d = _jacobian(a, p, known_height)
+        res = r - d - b
+        JW = J.T * w
+        try:
+            step = np.linalg.solve(JW @ J, JW @ res)
+        except np.linalg.LinAlgError:
+            raise GeometryError("degenerate geometry (normal matrix is singular)") from None
+        if known_height:
+            p[:2] += step[:2]
+        else:
+            p += step[:3]
+        b += step[-1]
+        if np.dot(step, step) < tol_m * tol_m:
+            break
+    J, d = _jacobian(a, p, known_height)
+    res = r - d - b
+    H = (J.T * w) @ J
+    ev = np.linalg.eigvalsh(H)
+    if ev[0] <= 1e-12 * ev[-1]:
+        raise GeometryError("degenerate geometry (normal matrix is singular)")
+    cov_s = np.linalg.inv(H)
+    cov = np.zeros((3, 3))
+    k = n_state - 1
+    cov[:k, :k] = cov_s[:k, :k]
+    return Fix(p, b, cov, res, "gauss_newton_known_height" if known_height else "gauss_newton")
+
+
+def gdop(anchors: np.ndarray, p: np.ndarray, known_height: bool = False) -> float:
+    """Geometric dilution of precision ``sqrt(trace((H^T H)^-1))`` over position and bias."""
+    a = np.asarray(anchors, float)
+    J, _ = _jacobian(a, np.asarray(p, float), known_height)
+    H = J.T @ J
+    if np.linalg.cond(H) > 1e12:
+        raise GeometryError("degenerate geometry: GDOP is unbounded")
+    return float(np.sqrt(np.trace(np.linalg.inv(H))))
+
+
+def locate(anchors: np.ndarray, rho: np.ndarray, *, known_height_m: float | None = None,
+           sigma_m: np.ndarray | float = 1.0, bounds: tuple[np.ndarray, np.ndarray] | None = None,
+           refine: bool = True) -> Fix:
+    """Closed form (Bancroft, or the known-height solution) then Gauss-Newton.
+
+    The solver of choice for a node: with ``known_height_m`` it needs 3 anchors,
+    otherwise 4.
+    """
+    if known_height_m is None:
+        p, b = bancroft(anchors, rho, bounds)
+        method = "bancroft"
+    else:
+        p, b = solve_known_height(anchors, rho, known_height_m, bounds)
+        method = "known_height"
+    a, r = _check(anchors, rho, 3 if known_height_m is not None else 4)
+    if not refine:
+        J, d = _jacobian(a, p, known_height_m is not None)
+        w = 1.0 / np.broadcast_to(np.asarray(sigma_m, float), r.shape) ** 2
+        cov_s = np.linalg.pinv((J.T * w) @ J)
+        cov = np.zeros((3, 3))
+        k = J.shape[1] - 1
+        cov[:k, :k] = cov_s[:k, :k]
+        return Fix(p, b, cov, r - d - b, method)
+    fix = gauss_newton(a, r, p, b, sigma_m, known_height=known_height_m is not None)
+    return Fix(fix.position_m, fix.bias_m, fix.cov_m2, fix.residuals_m, method + "+gauss_newton")

@@ -1,0 +1,187 @@
+"""The robot's radio: from geometry to received frames to pseudo-ranges.
+
+Glue between :mod:`common.channel` (synthesis) and :mod:`common.toa`
+(estimation) that the benchmarks and the robot node share.  Still pure: numpy
+in, numpy out, randomness from an explicit ``rng``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
+                      direct_path, image_paths, pulse_template, symbol_energy, synthesize_frame,
+                      training_symbols)
+from .pulse_design import PulseSet
+from .toa import ToaContext, matched_filter
+
+__all__ = ["RadioConfig", "AnchorPulse", "anchor_symbols", "build_link", "toa_context",
+           "prefilter", "n0_for_snr", "frame", "range_m"]
+
+
+@dataclass(frozen=True)
+class RadioConfig:
+    """Physical-layer parameters of the site (one validated set, shared by all nodes).
+
+    Attributes
+    ----------
+    fs_hz : float
+        Receiver sampling rate.
+    symbol_period_s : float
+        ``Ts``; must be a whole number of samples.
+    n_symbols : int
+        Symbols per frame.
+    channel_model : str
+        ``"CM1"``, ``"CM2"``, ``"CM3"`` or ``"none"`` (no diffuse multipath).
+    diffuse_to_direct_db : float
+        Total diffuse energy relative to the direct path.
+    image_order : int
+        Specular reflections (0, 1 or 2).
+    path_loss_exponent : float
+        Amplitude ``d ** (-n / 2)`` on deterministic paths.
+    channel_span_s : float
+        Length of one received symbol waveform (covers the multipath tail).
+    """
+
+    fs_hz: float = 40e9
+    symbol_period_s: float = 60e-9
+    n_symbols: int = 64
+    channel_model: str = "CM1"
+    diffuse_to_direct_db: float = -3.0
+    image_order: int = 1
+    path_loss_exponent: float = 2.0
+    channel_span_s: float = 200e-9
+    front_end: FrontEnd = field(default_factory=FrontEnd)
+
+    def __post_init__(self) -> None:
+        ns = self.symbol_period_s * self.fs_hz
+        if abs(ns - round(ns)) > 1e-6:
+            raise ValueError("symbol_period_s must be a whole number of samples")
+        if self.n_symbols < 4:
+            raise ValueError("a frame needs at least 4 symbols")
+        if self.channel_model != "none" and self.channel_model not in IEEE_802_15_4A:
+            raise ValueError(f"unknown channel model {self.channel_model!r}")
+        if abs(self.front_end.fs_hz - self.fs_hz) > 1e-3:
+            object.__setattr__(self, "front_end", FrontEnd(fs_hz=self.fs_hz,
+                                                          f_lo_hz=self.front_end.f_lo_hz,
+                                                          f_hi_hz=self.front_end.f_hi_hz,
+                                                          order=self.front_end.order,
+                                                          adc_bits=self.front_end.adc_bits))
+
+    @property
+    def samples_per_symbol(self) -> int:
+        return int(round(self.symbol_period_s * self.fs_hz))
+
+    @property
+    def frame_samples(self) -> int:
+        """Samples captured per frame: the symbols plus one symbol of tail."""
+        return (self.n_symbols + 1) * self.samples_per_symbol
+
+
+class AnchorPulse:
+    """Hashable callable ``f_hz -> Psi_l(f)`` for pulse ``index`` of a set.
+
+    Persistent objects let the channel cache the received pulse spectrum.
+    """
+
+    def __init__(self, pulse_set: PulseSet, index: int):
+        if not 0 <= index < pulse_set.n_pulses:
+            raise ValueError(f"pulse index {index} outside the set of {pulse_set.n_pulses}")
+        self.pulse_set = pulse_set
+        self.index = index
+        self.coefficients = pulse_set.coefficients[index]
+
+    def __call__(self, f_hz: np.ndarray) -> np.ndarray:
+        from .bspline import pulse_spectrum
+        b = self.pulse_set.basis
+        return pulse_spectrum(f_hz, self.coefficients, b.order, b.knot_s)
+
+    def __hash__(self) -> int:
+        return hash((self.index, self.coefficients.tobytes(), self.pulse_set.basis))
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, AnchorPulse) and hash(self) == hash(other)
+
+
+def anchor_symbols(n_symbols: int, code_seed: int | None) -> np.ndarray:
+    """Training symbols of an anchor: pairs of equal symbols (the DA pattern).
+
+    ``code_seed=None`` gives the canonical -1 +1 +1 -1 pattern; an integer gives
+    a pair-wise +-1 cover code, different per anchor, so that simultaneous
+    anchors decorrelate in the symbol average.
+    """
+    base = training_symbols(n_symbols, "da")
+    if code_seed is None:
+        return base
+    rng = np.random.default_rng(code_seed)
+    cover = np.repeat(rng.choice([-1.0, 1.0], (n_symbols + 2) // 2), 2)
+    # pairs are (1,2), (3,4), ...: shift the cover by one so each pair shares a sign
+    cover = np.r_[cover[0], cover][:n_symbols]
+    return base * cover
+
+
+def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pulse: Callable,
+               symbols: np.ndarray, cfg: RadioConfig, room: Room | None, tx_offset_s: float = 0.0,
+               extra_paths: Sequence[Path] = (), direct_response=None, gain_scale: float = 1.0,
+               diffuse_rng: np.random.Generator | None = None) -> Link:
+    """One anchor-to-robot link: direct path, reflections, diffuse multipath.
+
+    ``direct_response`` is the frequency response of what the direct path crosses
+    (materials, a body); ``gain_scale`` multiplies every path (transmit amplitude).
+    The diffuse realization comes from ``diffuse_rng`` (default ``rng``).
+    """
+    d = direct_path(tx_m, rx_m, cfg.path_loss_exponent, direct_response)
+    paths = [d]
+    if room is not None and cfg.image_order > 0:
+        paths += image_paths(tx_m, rx_m, room, cfg.image_order, cfg.path_loss_exponent)
+    paths += list(extra_paths)
+    if gain_scale != 1.0:
+        paths = [Path(p.delay_s, p.gain * gain_scale, p.response, p.kind) for p in paths]
+    if cfg.channel_model == "none":
+        dd, dg = np.empty(0), np.empty(0)
+    else:
+        dd, dg = diffuse_paths(diffuse_rng or rng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
+                               (d.gain * gain_scale) ** 2, cfg.diffuse_to_direct_db,
+                               cfg.channel_span_s * 0.75)
+    return Link(pulse, paths, symbols, tx_offset_s, dd, dg)
+
+
+def toa_context(pulse: Callable, symbols: np.ndarray, cfg: RadioConfig, duration_s: float,
+                prefiltered: bool = False, lead: int = 16, co_channel: Sequence[np.ndarray] = ()) -> ToaContext:
+    """What the robot's receiver knows of an anchor's frames.
+
+    ``co_channel``: symbols of the other anchors in the same frame (simultaneous mode).
+    """
+    tmpl = pulse_template(pulse, cfg.front_end, duration_s, lead)
+    return ToaContext(cfg.fs_hz, cfg.samples_per_symbol, symbols, tmpl, lead, prefiltered,
+                      tuple(co_channel))
+
+
+def prefilter(frame: np.ndarray, ctx: ToaContext) -> np.ndarray:
+    """Matched-filter a whole frame with the anchor's pulse (simultaneous mode).
+
+    The output keeps the frame's length; a pulse whose origin is at ``tau`` peaks
+    at sample ``tau * fs - lead``, which estimators undo when the context says
+    ``prefiltered``.
+    """
+    z = matched_filter(np.r_[frame, np.zeros(ctx.template.size)], ctx.template)
+    return z[: frame.size]
+
+
+def n0_for_snr(link: Link, cfg: RadioConfig, snr_db: float) -> float:
+    """One-sided N0 giving ``Es/N0 = snr_db`` per symbol on ``link``."""
+    return symbol_energy(link, cfg.front_end, cfg.channel_span_s) / 10 ** (snr_db / 10)
+
+
+def frame(links: Sequence[Link], cfg: RadioConfig, clock: Clock, n0: float,
+          rng: np.random.Generator) -> np.ndarray:
+    """Received frame of the given links (see :func:`common.channel.synthesize_frame`)."""
+    return synthesize_frame(links, cfg.front_end, cfg.frame_samples, cfg.symbol_period_s, clock=clock,
+                            n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s)
+
+
+def range_m(toa_s: float) -> float:
+    return toa_s * C_M_S

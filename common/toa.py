@@ -1,0 +1,395 @@
+"""Time-of-arrival estimation (the paper, sec. IV.A).
+
+Frame model: symbol ``k`` of the anchor's pulse train occupies
+``[tau0 + k Ts, tau0 + (k+1) Ts)`` of the received frame; the frame is captured so
+that ``0 <= tau0 < Ts`` (coarse synchronization; ``Ts`` is a whole number ``Ns`` of
+samples).  ``toa_s`` is the arrival of the direct path's pulse origin
+(``psi(t - toa)``), relative to the first sample of the frame.
+
+Estimators (one interface, :class:`ToaEstimator`, and a registry by name):
+
+``dirty_template``
+    Yang & Giannakis (2005), non-data-aided: ``tau = argmax_tau mean_k x(k; tau)^2``
+    with ``x(k; tau) = integral_0^Ts r(t + 2k Ts + tau) r(t + (2k-1) Ts + tau) dt``.
+``dirty_template_da``
+    The data-aided form, ``argmax mean_k x(k; tau)`` with the training pattern of
+    paired equal symbols.
+``dt_leading_edge``
+    Our chain: data-aided dirty template for coarse timing, then a least-squares
+    estimate of the received symbol waveform that removes the inter-symbol
+    interference of multipath longer than a symbol (:func:`symbol_response`),
+    a matched filter with the known pulse, the
+    first envelope peak above a threshold near the coarse timing, and a
+    band-limited interpolation of the matched-filter peak.
+``matched_filter``
+    Baseline: the strongest peak of the matched filter on the same symbol response.
+
+All candidate offsets of the dirty template are evaluated at once in O(N): with
+``q(n) = r(n) r(n - Ns)`` and its cumulative sum ``Q``, each ``x(k; n)`` is
+``Q[2k Ns + n + Ns] - Q[2k Ns + n]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "ToaContext",
+    "ToaEstimate",
+    "ToaEstimator",
+    "dt_objective",
+    "dt_objective_loop",
+    "symbol_average",
+    "symbol_response",
+    "matched_filter",
+    "ESTIMATORS",
+    "get_estimator",
+    "register",
+]
+
+
+@dataclass(frozen=True)
+class ToaContext:
+    """What the receiver knows about a frame.
+
+    Attributes
+    ----------
+    fs_hz : float
+    samples_per_symbol : int
+        ``Ns = Ts * fs``.
+    symbols : ndarray, shape (n_symbols,)
+        The anchor's training symbols (+-1).
+    template : ndarray, shape (n_t,)
+        The anchor's pulse as the front end passes it, sampled at ``fs``; the
+        pulse origin is at sample ``template_lead``.
+    template_lead : int
+    prefiltered : bool
+        The frame was already matched-filtered with ``template`` (simultaneous
+        mode, where the filter separates the orthogonal pulses).
+    co_channel : tuple of ndarray
+        Symbol sequences of the other anchors sharing the frame (simultaneous
+        mode); the symbol-response estimate separates them jointly.
+    """
+
+    fs_hz: float
+    samples_per_symbol: int
+    symbols: np.ndarray
+    template: np.ndarray
+    template_lead: int
+    prefiltered: bool = False
+    co_channel: tuple = ()
+    params: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ToaEstimate:
+    """A ToA (s, from the frame's first sample) and diagnostics."""
+
+    toa_s: float
+    coarse_s: float
+    peak: float = 0.0
+    snr_db: float = float("nan")
+
+
+def dt_objective(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool,
+                 symbols: np.ndarray | None = None) -> np.ndarray:
+    """Dirty-template objective for offsets ``n = 0 .. n_offsets - 1`` (O(N)).
+
+    Parameters
+    ----------
+    r : ndarray, shape (n,)
+        Received samples.
+    ns : int
+        Samples per symbol.
+    n_offsets : int
+        Number of candidate offsets (``ns`` for NDA, up to ``2 ns`` for DA).
+    data_aided : bool
+        ``mean_k x`` (DA) instead of ``mean_k x^2`` (NDA).
+    symbols : ndarray, optional
+        With DA, the products ``s(2k) s(2k-1)`` weight each ``x(k)`` so that pair
+        codes other than the canonical pattern work too.
+
+    Returns
+    -------
+    ndarray, shape (n_offsets,)
+    """
+    r = np.asarray(r, float)
+    q = np.empty(r.size)
+    q[:ns] = 0.0
+    q[ns:] = r[ns:] * r[:-ns]
+    c = np.concatenate([[0.0], np.cumsum(q)])             # c[i] = sum q[:i]
+    n = np.arange(n_offsets)
+    k_max = (r.size - n_offsets - ns) // (2 * ns)
+    if k_max < 1:
+        raise ValueError("frame too short for the dirty template (needs >= 3 symbols)")
+    k = np.arange(1, k_max + 1)
+    start = 2 * k[:, None] * ns + n[None, :]
+    x = c[start + ns] - c[start]                           # (K, n_offsets)
+    if data_aided:
+        if symbols is not None and symbols.size >= 2 * k_max + 1:
+            w = symbols[2 * k] * symbols[2 * k - 1]
+            return (w[:, None] * x).mean(axis=0)
+        return x.mean(axis=0)
+    return (x ** 2).mean(axis=0)
+
+
+def dt_objective_loop(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool) -> np.ndarray:
+    """Reference implementation of :func:`dt_objective` with explicit loops (slow)."""
+    r = np.asarray(r, float)
+    k_max = (r.size - n_offsets - ns) // (2 * ns)
+    out = np.zeros(n_offsets)
+    for n in range(n_offsets):
+        xs = []
+        for k in range(1, k_max + 1):
+            a = r[2 * k * ns + n: 2 * k * ns + n + ns]
+            b = r[(2 * k - 1) * ns + n: (2 * k - 1) * ns + n + ns]
+            xs.append(float(np.dot(a, b)))
+        xs = np.array(xs)
+        out[n] = xs.mean() if data_aided else (xs ** 2).mean()
+    return out
+
+
+def symbol_average(r: np.ndarray, ns: int, symbols: np.ndarray, extra: int) -> np.ndarray:
+    """Data-aided average ``y[n] = mean_k s_k r[k Ns + n]`` for ``n < Ns + extra``.
+
+    Symbols whose window runs past the frame are left out.
+    """
+    n_sym = min(symbols.size, (r.size - ns - extra) // ns + 1)
+    if n_sym < 1:
+        raise ValueError("frame shorter than one symbol")
+    idx = np.arange(n_sym)[:, None] * ns + np.arange(ns + extra)[None, :]
+    return (symbols[:n_sym, None] * r[idx]).mean(axis=0)
+
+
+def _symbol_matrix(symbols: np.ndarray, n_rows: int, n_blocks: int) -> np.ndarray:
+    k = np.arange(n_rows)[:, None] - np.arange(n_blocks)[None, :]
+    sym = np.asarray(symbols, float)
+    return np.where((k >= 0) & (k < sym.size), sym[np.clip(k, 0, sym.size - 1)], 0.0)
+
+
+def symbol_response(r: np.ndarray, ns: int, symbols: np.ndarray, extra: int,
+                    n_blocks: int = 4, with_noise: bool = False,
+                    co_channel: tuple[np.ndarray, ...] = ()):
+    """Least-squares estimate of the received symbol waveform, free of ISI.
+
+    With a channel longer than a symbol, block ``k`` of the frame (samples
+    ``[k Ns, (k+1) Ns)``) is ``R_k = sum_j s_{k-j} P_j``, where ``P_j`` is block ``j``
+    of the received symbol waveform.  The same ``(n_frames x n_blocks)`` symbol
+    matrix serves every sample offset, so the LS solution is one small
+    pseudo-inverse applied to the frame reshaped as blocks: O(N).  The symbols
+    must make that matrix well conditioned (pair-coded training does; the
+    periodic -1 +1 +1 -1 pattern does not, since it repeats negated every two).
+
+    ``co_channel`` lists the symbol sequences of other anchors transmitting in
+    the same frame (simultaneous mode).  Their symbol responses join the
+    unknowns, so the joint LS separates the anchors by their codes and removes
+    their interference along with the ISI.
+
+    Returns
+    -------
+    y : ndarray, shape (ns + extra,)
+        The first ``ns + extra`` samples of the waveform (block 0 and the start
+        of block 1), relative to the frame start.
+    noise : ndarray, shape (ns + extra,), only if ``with_noise``
+        A noise-only realization with the statistics of the noise in ``y``: a
+        combination of frame rows orthogonal to the symbol matrix, scaled to
+        the norm of the LS row.
+    """
+    r = np.asarray(r, float)
+    n_rows = (r.size - extra) // ns
+    S = np.hstack([_symbol_matrix(s, n_rows, n_blocks) for s in (symbols, *co_channel)])
+    if n_rows <= S.shape[1] or np.linalg.matrix_rank(S) < S.shape[1]:
+        raise ValueError("training symbols cannot separate the inter-symbol interference "
+                         "(use pair-coded symbols, fewer ISI blocks, or a longer frame)")
+    # row k: samples [k Ns, k Ns + Ns + extra); the same model holds past Ns
+    idx = np.arange(n_rows)[:, None] * ns + np.arange(ns + extra)[None, :]
+    R = r[idx]
+    Sp = np.linalg.pinv(S)
+    y = Sp[0] @ R
+    if not with_noise:
+        return y
+    # a combination of frame rows orthogonal to every symbol column cancels the
+    # signal exactly and leaves noise with the statistics of the noise in y
+    u = 1.0 - 2.0 * (np.array([bin(i).count("1") for i in range(n_rows)]) % 2)   # Thue-Morse +-1
+    w = u - S @ (Sp @ u)
+    if np.linalg.norm(w) < 1e-9:
+        raise ValueError("frame has no degrees of freedom left to measure the noise")
+    noise = (w @ R) * (np.linalg.norm(Sp[0]) / np.linalg.norm(w))
+    return y, noise
+
+
+def matched_filter(y: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """``z[n] = sum_m y[n + m] template[m]`` for every ``n`` with full overlap."""
+    n = y.size + template.size
+    nfft = 1 << int(np.ceil(np.log2(n)))
+    z = np.fft.irfft(np.fft.rfft(y, nfft) * np.conj(np.fft.rfft(template, nfft)), nfft)
+    return z[: y.size - template.size + 1]
+
+
+def _envelope(z: np.ndarray) -> np.ndarray:
+    n = z.size
+    spec = np.fft.fft(z)
+    h = np.zeros(n)
+    h[0] = 1
+    if n % 2 == 0:
+        h[n // 2] = 1
+        h[1:n // 2] = 2
+    else:
+        h[1:(n + 1) // 2] = 2
+    return np.abs(np.fft.ifft(spec * h))
+
+
+def _interp_peak(z: np.ndarray, i: int, half: int = 16, up: int = 32) -> float:
+    """Fractional index of the local maximum of band-limited ``z`` near ``i``."""
+    a, b = max(i - half, 0), min(i + half, z.size)
+    seg = z[a:b] * np.hanning(b - a + 2)[1:-1] ** 0.25   # soft taper against edge ringing
+    n = seg.size
+    spec = np.fft.rfft(seg)
+    fine = np.fft.irfft(spec, n * up) * up
+    j0 = (i - a) * up
+    lo, hi = max(j0 - up, 1), min(j0 + up, fine.size - 2)
+    j = lo + int(np.argmax(fine[lo:hi + 1]))
+    y0, y1, y2 = fine[j - 1], fine[j], fine[j + 1]
+    den = y0 - 2 * y1 + y2
+    frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return a + (j + frac) / up
+
+
+class ToaEstimator:
+    """Interface: ``estimate(frame, ctx) -> ToaEstimate``."""
+
+    name = "base"
+
+    def estimate(self, frame: np.ndarray, ctx: ToaContext) -> ToaEstimate:  # pragma: no cover
+        raise NotImplementedError
+
+
+class DirtyTemplate(ToaEstimator):
+    """Plain dirty-template timing (NDA or DA): the argmax is the ToA."""
+
+    def __init__(self, data_aided: bool = False):
+        self.data_aided = data_aided
+        self.name = "dirty_template_da" if data_aided else "dirty_template"
+
+    def coarse(self, frame: np.ndarray, ctx: ToaContext) -> int:
+        ns = ctx.samples_per_symbol
+        j = dt_objective(frame, ns, ns, self.data_aided, ctx.symbols if self.data_aided else None)
+        return int(np.argmax(j))
+
+    def estimate(self, frame, ctx):
+        n = self.coarse(frame, ctx)
+        lag = ctx.template_lead if ctx.prefiltered else 0
+        t = (n + lag) / ctx.fs_hz
+        return ToaEstimate(t, t)
+
+
+class _AveragedMF(ToaEstimator):
+    """Shared steps: symbol average, matched filter, envelope."""
+
+    def _mf(self, frame, ctx, extra, with_noise=False):
+        """Matched filter of the symbol response; with ``with_noise`` also its noise std."""
+        ns = ctx.samples_per_symbol
+        y, noise = symbol_response(frame, ns, ctx.symbols, extra, ctx.params.get("isi_blocks", 4),
+                                   with_noise=True, co_channel=ctx.co_channel)
+        if not ctx.prefiltered:
+            y = matched_filter(y, ctx.template)
+            noise = matched_filter(noise, ctx.template) if with_noise else None
+        if with_noise:
+            return y, ctx.template_lead, float(np.std(noise))
+        return y, ctx.template_lead
+
+
+class MatchedFilterPeak(_AveragedMF):
+    """Strongest matched-filter peak of the data-aided symbol average."""
+
+    name = "matched_filter"
+
+    def estimate(self, frame, ctx):
+        z, lead = self._mf(frame, ctx, ctx.template.size)
+        i = int(np.argmax(z))
+        t = (_interp_peak(z, i) + lead) / ctx.fs_hz
+        return ToaEstimate(t, t, float(z[i]))
+
+
+class DtLeadingEdge(_AveragedMF):
+    """Dirty-template coarse timing, then leading-edge detection on the matched filter.
+
+    Parameters
+    ----------
+    threshold : float
+        The first envelope peak above ``threshold * max envelope`` in the search
+        window is the direct path.
+    early_s, late_s : float
+        Search window around the coarse timing (s).
+    noise_factor : float
+        The peak must also exceed ``noise_factor`` times the noise standard
+        deviation of the matched-filter output, measured on the LS residual
+        (about 1e-3 false alarms per window for 5.5).
+    """
+
+    name = "dt_leading_edge"
+
+    def __init__(self, threshold: float = 0.35, early_s: float = 15e-9, late_s: float = 30e-9,
+                 noise_factor: float = 5.5, data_aided: bool = True):
+        self.threshold = threshold
+        self.early_s = early_s
+        self.late_s = late_s
+        self.noise_factor = noise_factor
+        self.dt = DirtyTemplate(data_aided)
+
+    def estimate(self, frame, ctx):
+        ns = ctx.samples_per_symbol
+        fs = ctx.fs_hz
+        n_c = self.dt.coarse(frame, ctx)
+        if ctx.prefiltered:
+            n_c += ctx.template_lead
+        z, lead, sigma = self._mf(frame, ctx, ctx.template.size, with_noise=True)
+        env = _envelope(z)
+        # search window: around the coarse estimate, and before the strongest
+        # matched-filter peak (the direct path is never after it)
+        c_idx = n_c - lead
+        g_idx = int(np.argmax(env))
+        early = int(self.early_s * fs)
+        a = max(min(c_idx, g_idx) - early, 0)
+        b = min(max(c_idx + int(self.late_s * fs), g_idx + 1), z.size)
+        w = env[a:b]
+        floor = sigma
+        thr = max(self.threshold * w.max(), self.noise_factor * floor)
+        above = np.flatnonzero(w >= thr)
+        first = a + int(above[0]) if above.size else a + int(np.argmax(w))
+        # climb to the envelope's local maximum, then take the nearest MF maximum
+        j = first
+        while j + 1 < z.size and env[j + 1] >= env[j]:
+            j += 1
+        half = max(2, int(round(0.08e-9 * fs)))
+        lo, hi = max(j - half, 0), min(j + half + 1, z.size)
+        i = lo + int(np.argmax(z[lo:hi]))
+        t = (_interp_peak(z, i) + lead) / fs
+        snr = 20 * np.log10(max(env[j], 1e-300) / max(floor, 1e-300))
+        return ToaEstimate(t, (n_c) / fs, float(z[i]), float(snr))
+
+
+ESTIMATORS: dict[str, type | callable] = {
+    "dirty_template": lambda **kw: DirtyTemplate(False, **kw),
+    "dirty_template_da": lambda **kw: DirtyTemplate(True, **kw),
+    "dt_leading_edge": lambda **kw: DtLeadingEdge(**kw),
+    "matched_filter": lambda **kw: MatchedFilterPeak(**kw),
+}
+
+
+def register(name: str, factory) -> None:
+    """Add an estimator factory (``**params -> ToaEstimator``) to the registry."""
+    if name in ESTIMATORS:
+        raise ValueError(f"estimator {name!r} already registered")
+    ESTIMATORS[name] = factory
+
+
+def get_estimator(name: str, **params) -> ToaEstimator:
+    """Build a registered estimator by name (configuration strings)."""
+    try:
+        factory = ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(f"unknown ToA estimator {name!r}; choose one of {sorted(ESTIMATORS)}") from None
+    return factory(**params)

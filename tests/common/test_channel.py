@@ -1,0 +1,125 @@
+"""Channel synthesis: exact delays, image method, 802.15.4a rays, noise level, clock."""
+
+import numpy as np
+import pytest
+
+from common.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Room, diffuse_paths,
+                            direct_path, filtered_noise, image_paths, pulse_template, quantize,
+                            symbol_energy, synthesize_frame)
+from common.pulse_library import load_pulse_set
+from common.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link
+from common.toa import matched_filter
+
+ATOL_S = 1e-15          # one femtosecond
+FE = FrontEnd()
+PS = load_pulse_set(4)
+PULSE = AnchorPulse(PS, 0)
+
+
+def mf_peak_s(frame, lead=16):
+    """Fractional position of the matched-filter peak (s), by parabolic interpolation."""
+    tmpl = pulse_template(PULSE, FE, PS.basis.duration_s, lead)
+    z = matched_filter(frame, tmpl)
+    i = int(np.argmax(z))
+    y0, y1, y2 = z[i - 1], z[i], z[i + 1]
+    return (i + 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2) + lead) / FE.fs_hz
+
+
+def test_direct_path_delay_is_d_over_c():
+    tx, rx = np.array([0.1, 0.2, 2.9]), np.array([3.3, 4.4, 0.1])
+    p = direct_path(tx, rx)
+    assert p.delay_s == pytest.approx(np.linalg.norm(rx - tx) / C_M_S, abs=ATOL_S)
+    assert p.gain == pytest.approx(1 / np.linalg.norm(rx - tx))
+    with pytest.raises(ValueError):
+        direct_path(tx, tx)
+
+
+@pytest.mark.parametrize("frac", [0.0, 0.25, 0.5, 0.137])
+def test_frame_places_pulse_at_exact_fractional_delay(frac):
+    delay = (400 + frac) / FE.fs_hz
+    link = Link(PULSE, [direct_path(np.zeros(3), np.array([delay * C_M_S, 0, 0]))], np.ones(1))
+    fr = synthesize_frame([link], FE, 4000, 60e-9)
+    # band-limited parabolic interpolation is good to a few hundredths of a sample here
+    assert mf_peak_s(fr) == pytest.approx(delay, abs=0.05 / FE.fs_hz)
+
+
+def test_image_method_delays_and_gains():
+    room = Room()
+    tx, rx = np.array([1.0, 2.0, 2.5]), np.array([4.0, 3.0, 0.2])
+    paths = {p.kind: p for p in image_paths(tx, rx, room)}
+    assert len(paths) == 6
+    floor_img = np.array([1.0, 2.0, -2.5])
+    d = np.linalg.norm(rx - floor_img)
+    assert paths["reflection:z0"].delay_s == pytest.approx(d / C_M_S, abs=ATOL_S)
+    assert paths["reflection:z0"].gain == pytest.approx(room.reflection["z0"] / d)
+    ceil_img = np.array([1.0, 2.0, 3.5])
+    assert paths["reflection:z1"].delay_s == pytest.approx(np.linalg.norm(rx - ceil_img) / C_M_S)
+    # every reflection is longer than the direct path
+    dd = direct_path(tx, rx).delay_s
+    assert all(p.delay_s > dd for p in paths.values())
+    assert len(image_paths(tx, rx, room, order=2)) == 6 + 12
+
+
+def test_diffuse_rays_are_seeded_normalized_and_late():
+    cm = IEEE_802_15_4A["CM1"]
+    a = diffuse_paths(np.random.default_rng(11), cm, 10e-9, 2.0, -3.0)
+    b = diffuse_paths(np.random.default_rng(11), cm, 10e-9, 2.0, -3.0)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert np.all(a[0] > 10e-9)
+    assert np.sum(a[1] ** 2) == pytest.approx(2.0 * 10 ** -0.3, rel=1e-9)
+    # multipath longer than a 60 ns symbol (inter-symbol interference, as in the paper)
+    spans = [np.ptp(diffuse_paths(np.random.default_rng(s), cm, 0.0, 1.0)[0]) for s in range(20)]
+    assert np.median(spans) > 60e-9
+
+
+def test_noise_level_matches_n0_and_filter():
+    n0 = 1e-20
+    rng = np.random.default_rng(3)
+    n = 1 << 18
+    x = filtered_noise(rng, n, FE, n0)
+    f = np.fft.rfftfreq(n, 1 / FE.fs_hz)
+    expected = n0 / 2 * FE.fs_hz * np.mean(FE.response(f) ** 2)
+    # the variance estimate over n correlated samples: 2 % is ~10 sigma here
+    assert np.var(x) == pytest.approx(expected, rel=0.02)
+
+
+def test_es_over_n0_definition():
+    cfg = RadioConfig(channel_model="none")
+    link = build_link(np.random.default_rng(0), np.array([0.1, 0.1, 2.9]), np.array([3.0, 3.0, 0.1]),
+                      PULSE, anchor_symbols(8, 1), cfg, None)
+    es = symbol_energy(link, FE)
+    # energy of the direct path alone: gain^2 times the filtered pulse energy
+    tmpl = pulse_template(PULSE, FE, PS.basis.duration_s, 64)
+    assert es == pytest.approx(link.paths[0].gain ** 2 * np.sum(tmpl ** 2) / FE.fs_hz, rel=1e-3)
+
+
+def test_clock_offset_and_drift_shift_symbols():
+    ts = 60e-9
+    link = Link(PULSE, [direct_path(np.zeros(3), np.array([3.0, 0, 0]))], np.ones(40))
+    drift, offset = 5e-5, 1.3e-9          # exaggerated drift so the shift is many samples
+    fr = synthesize_frame([link], FE, 41 * 2400, ts, clock=Clock(offset, drift))
+    t0 = mf_peak_s(fr[:2400])
+    t39 = mf_peak_s(fr[39 * 2400:40 * 2400 + 200]) + 39 * 2400 / FE.fs_hz
+    d = 3.0 / C_M_S
+    assert t0 == pytest.approx(d + offset, abs=0.05 / FE.fs_hz)
+    assert t39 - 39 * ts == pytest.approx(d + offset + drift * 39 * ts, abs=0.1 / FE.fs_hz)
+
+
+def test_quantize_levels():
+    x = np.random.default_rng(1).standard_normal(10000)
+    q = quantize(x, 4, 4.0)
+    assert len(np.unique(q)) <= 16
+    assert np.max(np.abs(q - np.clip(x, -4, 4))) <= 8 / 16
+
+
+def test_frames_are_deterministic_for_a_seed():
+    cfg = RadioConfig(n_symbols=8)
+    def make(seed):
+        rng = np.random.default_rng(seed)
+        link = build_link(rng, np.array([0.1, 0.1, 2.9]), np.array([2.0, 3.0, 0.1]), PULSE,
+                          anchor_symbols(8, 3), cfg, Room())
+        return synthesize_frame([link], FE, cfg.frame_samples, cfg.symbol_period_s,
+                                n0_w_per_hz=1e-22, rng=rng)
+    np.testing.assert_array_equal(make(5), make(5))
+    assert not np.array_equal(make(5), make(6))

@@ -1,0 +1,130 @@
+"""Positioning: Bancroft known answers, the known-height solution, GN, GDOP and PEB."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from common.bounds import peb_m
+from common.position import (GeometryError, bancroft, bancroft_roots, gauss_newton, gdop, locate,
+                             solve_known_height)
+
+ATOL_M = 1e-6          # one micrometre
+ROOM = (np.zeros(3), np.array([6.0, 6.0, 3.0]))
+CORNERS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
+
+# Borre's bancroft.m test vector (reference.md sec. 6): rows [x, y, z, pseudo-range] (m)
+BORRE = np.array([
+    [-11716227.778, -10118754.628, 21741083.973, 22163882.029],
+    [-12082643.974, -20428242.179, 11741374.154, 21492579.823],
+    [14373286.650, -10448439.349, 19596404.858, 21492492.771],
+    [10278432.244, -21116508.618, -12689101.970, 25284588.982]])
+BORRE_SOLUTION = np.array([595025.053, -4856501.221, 4078329.981])
+
+
+def pseudo_ranges(anchors, p, b):
+    return np.linalg.norm(anchors - p, axis=1) + b
+
+
+def test_borre_public_vector():
+    roots = bancroft_roots(BORRE[:, :3], BORRE[:, 3])
+    # the root on the Earth's surface; the published figure includes Earth rotation,
+    # which moves it by well under a metre here
+    near = min(roots, key=lambda r: abs(np.linalg.norm(r[0]) - 6.37e6))
+    assert np.linalg.norm(near[0] - BORRE_SOLUTION) < 0.01
+
+
+def test_bancroft_recovers_random_geometries_and_is_order_invariant():
+    rng = np.random.default_rng(123)
+    for _ in range(50):
+        n = rng.integers(4, 9)
+        anchors = rng.uniform(-20, 20, (n, 3))
+        p = rng.uniform(-5, 5, 3)
+        b = rng.uniform(-30, 30)
+        rho = pseudo_ranges(anchors, p, b)
+        est_p, est_b = min(bancroft_roots(anchors, rho), key=lambda r: np.linalg.norm(r[0] - p))
+        np.testing.assert_allclose(est_p, p, atol=ATOL_M)
+        assert est_b == pytest.approx(b, abs=ATOL_M)
+        perm = rng.permutation(n)
+        q_p, q_b = min(bancroft_roots(anchors[perm], rho[perm]), key=lambda r: np.linalg.norm(r[0] - p))
+        np.testing.assert_allclose(q_p, est_p, atol=ATOL_M)
+
+
+def test_bancroft_root_selection_by_bounds():
+    anchors = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.5], [0.1, 5.9, 2.7], [5.9, 5.9, 2.9]])
+    p, b = np.array([2.0, 4.0, 0.3]), 5.0
+    est, eb = bancroft(anchors, pseudo_ranges(anchors, p, b), ROOM)
+    np.testing.assert_allclose(est, p, atol=ATOL_M)
+    with pytest.raises(GeometryError, match="no physically valid root"):
+        bancroft(anchors, pseudo_ranges(anchors, np.array([50.0, 50, 50]), b), ROOM, margin_m=0.1)
+
+
+def test_known_height_with_three_and_four_coplanar_anchors():
+    rng = np.random.default_rng(5)
+    for n in (3, 4):
+        for _ in range(20):
+            p = np.r_[rng.uniform(0.3, 5.7, 2), 0.1]
+            b = rng.uniform(-3, 3)
+            a = CORNERS[:n]
+            est, eb = solve_known_height(a, pseudo_ranges(a, p, b), 0.1, ROOM)
+            np.testing.assert_allclose(est, p, atol=ATOL_M)
+            assert eb == pytest.approx(b, abs=ATOL_M)
+
+
+def test_locate_all_anchor_orders_agree():
+    p, b = np.array([1.7, 4.2, 0.1]), 0.77
+    rho = pseudo_ranges(CORNERS, p, b) + np.array([1e-3, -2e-3, 0.5e-3, 1e-3])
+    ref = locate(CORNERS, rho, known_height_m=0.1, bounds=ROOM).position_m
+    for perm in itertools.permutations(range(4)):
+        perm = list(perm)
+        est = locate(CORNERS[perm], rho[perm], known_height_m=0.1, bounds=ROOM).position_m
+        np.testing.assert_allclose(est, ref, atol=1e-9)
+
+
+def test_gauss_newton_covariance_matches_monte_carlo():
+    anchors = np.vstack([CORNERS, [[3.0, 0.1, 2.9], [3.0, 5.9, 2.9]]])
+    p, b, sigma = np.array([2.0, 3.5, 0.1]), 1.0, 0.01
+    rng = np.random.default_rng(77)
+    ests, covs = [], []
+    for _ in range(400):
+        rho = pseudo_ranges(anchors, p, b) + rng.normal(0, sigma, anchors.shape[0])
+        fix = locate(anchors, rho, known_height_m=0.1, sigma_m=sigma, bounds=ROOM)
+        ests.append(fix.position_m[:2])
+        covs.append(fix.cov_m2[:2, :2])
+    emp = np.cov(np.array(ests).T)
+    pred = np.mean(covs, axis=0)
+    # variance estimates from 400 draws: relative standard error ~7 %
+    np.testing.assert_allclose(np.diag(emp), np.diag(pred), rtol=0.25)
+
+
+def test_degenerate_inputs_raise_clear_errors():
+    p, b = np.array([1.0, 2.0, 0.1]), 0.0
+    with pytest.raises(GeometryError, match="at least 4"):
+        bancroft(CORNERS[:3], pseudo_ranges(CORNERS[:3], p, b))
+    with pytest.raises(GeometryError, match="at least 3"):
+        solve_known_height(CORNERS[:2], pseudo_ranges(CORNERS[:2], p, b), 0.1)
+    collinear = np.array([[0.0, 0, 3], [1.0, 0, 3], [2.0, 0, 3], [3.0, 0, 3]])
+    with pytest.raises(GeometryError):
+        bancroft(collinear, pseudo_ranges(collinear, p, b))
+    with pytest.raises(GeometryError):
+        gauss_newton(collinear, pseudo_ranges(collinear, p, b), p + 0.1, b)
+    with pytest.raises(GeometryError, match="finite"):
+        bancroft(CORNERS, np.array([1.0, np.nan, 2.0, 3.0]))
+    with pytest.raises(GeometryError, match="one pseudo-range per anchor"):
+        bancroft(CORNERS, np.ones(3))
+
+
+def test_gdop_and_peb():
+    p = np.array([3.0, 3.0, 0.1])
+    g_floor = gdop(CORNERS, p, known_height=True)
+    # symmetric geometry: independent closed form of sqrt(trace((H^T H)^-1))
+    u = (p - CORNERS) / np.linalg.norm(p - CORNERS, axis=1)[:, None]
+    H = np.column_stack([u[:, :2], np.ones(4)])
+    assert g_floor == pytest.approx(np.sqrt(np.trace(np.linalg.inv(H.T @ H))))
+    # coplanar anchors with unknown height and bias: far worse than with the floor constraint
+    assert gdop(CORNERS, p + [0.4, 0.3, 0]) > 10 * gdop(CORNERS, p + [0.4, 0.3, 0], known_height=True)
+    # PEB scales as 1/sqrt(SNR)
+    a = peb_m(CORNERS, p + [0.5, 0.2, 0], 5e9, 1000.0, known_height=True)
+    assert peb_m(CORNERS, p + [0.5, 0.2, 0], 5e9, 4000.0, known_height=True) == pytest.approx(a / 2)
+    with pytest.raises(GeometryError):
+        peb_m(np.array([[0.0, 0, 3], [1.0, 0, 3], [2.0, 0, 3]]), np.array([5.0, 0, 3]), 5e9, 100.0)
