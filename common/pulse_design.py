@@ -429,8 +429,12 @@ def single_pulse_lp_bound(basis: BasisSpec, mask: Mask, f_max_hz: float = 12e9,
     f_pos = np.linspace(0, 0.5 / basis.knot_s, n_positivity)
     a_ub = np.vstack([a_bins, -rows(f_pos)])
     b_ub = np.r_[m, np.zeros(n_positivity)]
-    res = linprog(-a_bins.sum(axis=0), A_ub=a_ub, b_ub=b_ub, A_eq=w[None, :], b_eq=[0.0],
-                  bounds=[(None, None)] * basis.n_basis, method="highs")
-    if not res.success:
+    cost = -a_bins.sum(axis=0) / m.sum()
+    for method in ("highs", "highs-ipm", "highs-ds"):      # fall back on numerical trouble
+        res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=w[None, :], b_eq=[0.0],
+                      bounds=[(None, None)] * basis.n_basis, method=method)
+        if res.success:
+            break
+    else:
         raise RuntimeError(f"LP bound failed: {res.message}")
-    return float(-res.fun / m.sum())
+    return float(-res.fun)

@@ -157,7 +157,7 @@ def toa_context(pulse: Callable, symbols: np.ndarray, cfg: RadioConfig, duration
     """
     tmpl = pulse_template(pulse, cfg.front_end, duration_s, lead)
     return ToaContext(cfg.fs_hz, cfg.samples_per_symbol, symbols, tmpl, lead, prefiltered,
-                      tuple(co_channel))
+                      tuple(co_channel), {"pulse": pulse})
 
 
 def prefilter(frame: np.ndarray, ctx: ToaContext) -> np.ndarray:

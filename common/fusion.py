@@ -1,0 +1,138 @@
+"""Victim localization from link detections: shadow tomography on a floor grid.
+
+Each detection is a link (anchor position, robot position estimate with its
+covariance, time, and the detector's probability ``p`` that a body is on it).
+Following radio tomographic imaging (Wilson & Patwari 2010), every link casts
+evidence on the floor cells whose body column (a vertical segment from the
+floor to ``body_height_m``) comes within ``radius_m`` of the link:
+
+* a blocked link (``p > 0.5``) adds ``logit(p)`` to those cells: a victim is
+  somewhere on it;
+* a clear link adds ``logit(p)`` too, which is negative: nobody is there.
+
+The grid holds a log-odds image; victims are the connected regions above
+``threshold`` that enough blocked links support.  Each victim gets the
+evidence-weighted centroid, a sigma from the spread of its region, the number
+of blocked links through it, and the first and last times it was seen.  Clear
+links are what separates two victims close together and what trims the long
+shadow a single viewing direction leaves.  See docs/detection.md for the
+choice against least-squares intersection.
+
+Pure: numpy in, numpy out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = ["LinkObservation", "Victim", "FusionParams", "ShadowGrid"]
+
+
+@dataclass(frozen=True)
+class LinkObservation:
+    """One link's verdict.  Positions (m) are site ENU; ``robot_cov_m2`` is (3, 3)."""
+
+    anchor_m: np.ndarray
+    robot_m: np.ndarray
+    robot_cov_m2: np.ndarray
+    t: float
+    p_human: float
+
+
+@dataclass(frozen=True)
+class Victim:
+    id: int
+    enu_m: np.ndarray
+    sigma_m: float
+    detections: int
+    first_seen: float
+    last_seen: float
+    score: float
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    cell_m: float = 0.05
+    radius_m: float = 0.25
+    body_height_m: float = 1.0
+    threshold: float = 4.0
+    min_detections: int = 3
+    p_clip: float = 0.995
+    samples: int = 64
+
+
+@dataclass
+class ShadowGrid:
+    """The log-odds floor image and the links that built it.
+
+    Parameters
+    ----------
+    lo_m, hi_m : array-like, shape (2,)
+        Floor bounds (m).
+    """
+
+    lo_m: np.ndarray
+    hi_m: np.ndarray
+    params: FusionParams = field(default_factory=FusionParams)
+
+    def __post_init__(self) -> None:
+        self.lo_m = np.asarray(self.lo_m, float)[:2]
+        self.hi_m = np.asarray(self.hi_m, float)[:2]
+        if np.any(self.hi_m <= self.lo_m):
+            raise ValueError("fusion grid bounds must have hi > lo")
+        c = self.params.cell_m
+        self.xs = np.arange(self.lo_m[0] + c / 2, self.hi_m[0], c)
+        self.ys = np.arange(self.lo_m[1] + c / 2, self.hi_m[1], c)
+        self.logodds = np.zeros((self.xs.size, self.ys.size))
+        self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
+        self._blocked: list[tuple[np.ndarray, float]] = []       # (cell mask, t)
+
+    def _footprint(self, obs: LinkObservation) -> np.ndarray:
+        """Weights in [0, 1] of the cells whose body column the link passes near."""
+        p = self.params
+        a, r = np.asarray(obs.anchor_m, float), np.asarray(obs.robot_m, float)
+        s = np.linspace(0, 1, p.samples)
+        pts = r[None, :] + s[:, None] * (a - r)[None, :]          # robot -> anchor
+        low = pts[:, 2] <= p.body_height_m + p.radius_m
+        if not low.any():
+            return np.zeros(self.logodds.shape)
+        pts = pts[low]
+        excess_z = np.maximum(pts[:, 2] - p.body_height_m, 0.0)
+        pos_sigma = float(np.sqrt(max(np.trace(np.asarray(obs.robot_cov_m2)[:2, :2]), 0.0)))
+        rad = p.radius_m + pos_sigma
+        d2 = ((self._cells[:, :, None, :] - pts[None, None, :, :2]) ** 2).sum(-1) + excess_z ** 2
+        dmin = np.sqrt(d2.min(axis=2))
+        return np.clip(1.0 - dmin / rad, 0.0, 1.0)
+
+    def add(self, obs: LinkObservation) -> None:
+        """Fold one link's evidence into the image."""
+        pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
+        w = self._footprint(obs)
+        self.logodds += w * np.log(pc / (1 - pc))
+        if pc > 0.5:
+            self._blocked.append((w > 0.3, float(obs.t)))
+
+    def victims(self) -> list[Victim]:
+        """Current victim estimates, strongest first."""
+        p = self.params
+        mask = self.logodds > p.threshold
+        labels, n = ndimage.label(mask)
+        out = []
+        for k in range(1, n + 1):
+            region = labels == k
+            w = np.where(region, self.logodds, 0.0)
+            wsum = w.sum()
+            support = [t for m, t in self._blocked if (m & region).any()]
+            if len(support) < p.min_detections:
+                continue
+            cx = float((w * self._cells[..., 0]).sum() / wsum)
+            cy = float((w * self._cells[..., 1]).sum() / wsum)
+            var = float((w * ((self._cells[..., 0] - cx) ** 2 + (self._cells[..., 1] - cy) ** 2)).sum() / wsum)
+            out.append(Victim(0, np.array([cx, cy, 0.0]), float(np.sqrt(var / 2 + (p.cell_m ** 2) / 12)),
+                              len(support), min(support), max(support), float(self.logodds[region].max())))
+        out.sort(key=lambda v: -v.score)
+        return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
+                for i, v in enumerate(out)]

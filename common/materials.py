@@ -1,0 +1,150 @@
+"""Building materials and human tissue as lossy dielectrics, and slab transmission.
+
+* ITU-R P.2040-1 building materials: ``eps_r' = a f^b`` and ``sigma = c f^d``
+  (f in GHz, sigma in S/m); coefficients in :data:`ITU_P2040` (reference.md sec. 5).
+* Human tissue, Gabriel et al. (1996) four-pole Cole-Cole model:
+  ``eps(w) = eps_inf + sum_n d_eps_n / (1 + (j w tau_n)^(1 - alpha_n)) + sigma_i / (j w eps0)``.
+* Slab transmission at normal incidence (or along a slanted path) with the
+  interface reflections and the multiple internal reflections of a
+  Fabry-Perot layer, for one layer or a stack of layers (transfer matrices).
+
+Transfer functions are **relative to free space** over the same thickness: a
+layer of air gives exactly 1.  The time convention is ``exp(+j w t)``, so a
+delay ``tau`` is ``exp(-j w tau)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["EPS0", "ITU_P2040", "TISSUES", "Material", "permittivity", "cole_cole", "Layer",
+           "stack_transmission", "slab_transmission"]
+
+EPS0 = 8.8541878128e-12
+C = 299_792_458.0
+
+#: ITU-R P.2040 coefficients (a, b, c, d) per material.
+ITU_P2040 = {
+    "concrete": (5.24, 0.0, 0.0462, 0.7822),
+    "brick": (3.91, 0.0, 0.0238, 0.16),
+    "wood": (1.99, 0.0, 0.0047, 1.0718),
+    "plasterboard": (2.73, 0.0, 0.0085, 0.9395),
+    "glass": (6.31, 0.0, 0.0036, 1.3394),
+}
+
+#: Gabriel (1996) Cole-Cole parameters: eps_inf, sigma_ionic (S/m), poles (d_eps, tau_s, alpha).
+TISSUES = {
+    "muscle": (4.0, 0.20, ((50.0, 7.23e-12, 0.1), (7000.0, 353.68e-9, 0.1),
+                           (1.2e6, 318.31e-6, 0.1), (2.5e7, 2.274e-3, 0.0))),
+    "skin_dry": (4.0, 0.0002, ((32.0, 7.23e-12, 0.0), (1100.0, 32.48e-9, 0.2))),
+}
+
+
+def itu_permittivity(material: str, f_hz: np.ndarray) -> np.ndarray:
+    """Complex relative permittivity ``eps' - j sigma / (w eps0)`` of an ITU-R P.2040 material."""
+    try:
+        a, b, c, d = ITU_P2040[material]
+    except KeyError:
+        raise ValueError(f"unknown material {material!r}; choose one of {sorted(ITU_P2040)}") from None
+    f = np.asarray(f_hz, float)
+    fg = np.maximum(f, 1e3) / 1e9
+    sigma = c * fg ** d
+    return a * fg ** b - 1j * sigma / (2 * np.pi * np.maximum(f, 1e3) * EPS0)
+
+
+def cole_cole(tissue: str, f_hz: np.ndarray) -> np.ndarray:
+    """Complex relative permittivity of a tissue (Gabriel 1996 Cole-Cole)."""
+    try:
+        eps_inf, sigma_i, poles = TISSUES[tissue]
+    except KeyError:
+        raise ValueError(f"unknown tissue {tissue!r}; choose one of {sorted(TISSUES)}") from None
+    w = 2 * np.pi * np.maximum(np.asarray(f_hz, float), 1e3)
+    eps = np.full(w.shape, eps_inf, complex)
+    for d_eps, tau, alpha in poles:
+        eps += d_eps / (1 + (1j * w * tau) ** (1 - alpha))
+    return eps + sigma_i / (1j * w * EPS0)
+
+
+def permittivity(material: str, f_hz: np.ndarray) -> np.ndarray:
+    """Permittivity of a building material (ITU-R P.2040) or a tissue (Cole-Cole), by name."""
+    if material in TISSUES:
+        return cole_cole(material, f_hz)
+    return itu_permittivity(material, f_hz)
+
+
+@dataclass(frozen=True)
+class Material:
+    """A named material (see :func:`permittivity`)."""
+
+    name: str
+
+    def eps(self, f_hz: np.ndarray) -> np.ndarray:
+        return permittivity(self.name, f_hz)
+
+
+@dataclass(frozen=True)
+class Layer:
+    """One layer of a stack: material name and thickness (m)."""
+
+    material: str
+    thickness_m: float
+
+
+def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...],
+                       multiple_reflections: bool = True, path_factor: float = 1.0) -> np.ndarray:
+    """Transmission through a stack of layers in air, relative to free space.
+
+    Parameters
+    ----------
+    f_hz : ndarray, shape (n_f,)
+    layers : sequence of Layer
+    multiple_reflections : bool
+        ``True``: exact normal-incidence transfer-matrix solution (interfaces and
+        internal reflections).  ``False``: single pass, no interface loss (each
+        layer contributes only ``exp(-j (k - k0) t)``).
+    path_factor : float
+        Thicknesses are multiplied by this (a path crossing the stack slantwise,
+        ``1 / cos(theta)``).
+
+    Returns
+    -------
+    ndarray, complex, shape (n_f,)
+    """
+    f = np.asarray(f_hz, float)
+    k0 = 2 * np.pi * f / C
+    total_t = 0.0
+    if not multiple_reflections:
+        h = np.ones(f.shape, complex)
+        for lay in layers:
+            n = np.sqrt(permittivity(lay.material, f))
+            t = lay.thickness_m * path_factor
+            h = h * np.exp(-1j * (n - 1) * k0 * t)
+        return h
+    # characteristic (ABCD) matrices, normalized impedances (eta0 = 1)
+    m11 = np.ones(f.shape, complex)
+    m12 = np.zeros(f.shape, complex)
+    m21 = np.zeros(f.shape, complex)
+    m22 = np.ones(f.shape, complex)
+    for lay in layers:
+        if lay.thickness_m < 0:
+            raise ValueError("layer thickness must be >= 0")
+        n = np.sqrt(permittivity(lay.material, f))
+        n = np.where(n.imag > 0, np.conj(n), n)            # decaying wave for exp(+jwt)
+        t = lay.thickness_m * path_factor
+        total_t += t
+        d = n * k0 * t
+        c, s = np.cos(d), np.sin(d)
+        z = 1 / n
+        a11, a12, a21, a22 = c, 1j * z * s, 1j * s / z, c
+        m11, m12, m21, m22 = (m11 * a11 + m12 * a21, m11 * a12 + m12 * a22,
+                              m21 * a11 + m22 * a21, m21 * a12 + m22 * a22)
+    t_stack = 2 / (m11 + m12 + m21 + m22)
+    return t_stack * np.exp(1j * k0 * total_t)
+
+
+def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
+                      multiple_reflections: bool = True, path_factor: float = 1.0) -> np.ndarray:
+    """Transmission of one slab in air relative to free space (see :func:`stack_transmission`)."""
+    return stack_transmission(f_hz, [Layer(material, thickness_m)], multiple_reflections, path_factor)

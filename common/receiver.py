@@ -1,0 +1,157 @@
+"""One positioning-and-detection epoch of the robot's receiver.
+
+Frames in, fix and per-link detections out: the ToA of every anchor, a first
+fix, each link's transfer function and features against the range that fix
+implies, then a second fix without the links classified as body-obstructed
+(or attenuated as through a wall, if enough clear links remain).  A victim on
+a link therefore does not pull the robot's position.
+
+Also :func:`simulate_epoch`, the front end of the emulation: the frames a
+robot at a true pose receives through the scene.  Pure: numpy in, numpy out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .channel import C_M_S, Clock, Room
+from .detection import DetectorParams, LinkFeatures, link_features, transfer_function
+from .position import Fix, GeometryError, locate
+from .radio import RadioConfig, build_link, frame, n0_for_snr
+from .scene import Scene, link_response
+from .toa import ToaContext, ToaEstimator, symbol_response
+
+__all__ = ["EpochResult", "process_epoch", "simulate_epoch"]
+
+
+@dataclass(frozen=True)
+class EpochResult:
+    fix: Fix | None
+    toa_s: np.ndarray
+    features: list[LinkFeatures | None]
+    used: np.ndarray            # bool per anchor: used in the final fix
+    error: str | None = None
+
+
+def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], anchors_m: np.ndarray,
+                  tx_times_s: np.ndarray, estimator: ToaEstimator, cfg: RadioConfig,
+                  known_height_m: float | None, bounds, tx_gains: np.ndarray | None = None,
+                  detector: DetectorParams = DetectorParams(), nlos_att_db: float = 6.0,
+                  range_sigma_m: float = 0.003) -> EpochResult:
+    """Estimate ToAs, fix, detect bodies per link, and re-fix without blocked links.
+
+    Parameters
+    ----------
+    frames : one received frame per anchor (or the same summed frame, simultaneous mode)
+    contexts : ToaContext per anchor
+    anchors_m : ndarray, shape (n, 3)
+    tx_times_s : ndarray, shape (n,)
+        Transmit epoch of each anchor's frame relative to the frame start of the
+        receiver's clock model (pseudo-range = c (toa - tx)).
+    tx_gains : ndarray, shape (n,), optional
+        Transmit amplitude of each anchor (path gain at 1 m); 1 by default.
+    """
+    n = len(frames)
+    anchors = np.asarray(anchors_m, float)
+    gains = np.ones(n) if tx_gains is None else np.asarray(tx_gains, float)
+    toas = np.array([estimator.estimate(fr, ctx).toa_s for fr, ctx in zip(frames, contexts)])
+    rho = (toas - np.asarray(tx_times_s)) * C_M_S
+    need = 3 if known_height_m is not None else 4
+    try:
+        fix0 = locate(anchors, rho, known_height_m=known_height_m, bounds=bounds, sigma_m=range_sigma_m)
+    except GeometryError as exc:
+        return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
+    feats: list[LinkFeatures | None] = []
+    for i in range(n):
+        ctx = contexts[i]
+        try:
+            y = symbol_response(frames[i], ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
+                                co_channel=ctx.co_channel)
+            spec = _rx_pulse_spectrum_fn(ctx, cfg)
+            f, h = transfer_function(y, ctx.fs_hz, float(toas[i]), spec, detector)
+            d_hat = float(np.linalg.norm(anchors[i] - fix0.position_m))
+            expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
+            feats.append(link_features(f, h, expected, detector))
+        except ValueError:
+            feats.append(None)
+    human = np.array([ft is not None and ft.human for ft in feats])
+    nlos = np.array([ft is not None and ft.excess_att_db > nlos_att_db for ft in feats])
+    used = ~human
+    if (used & ~nlos).sum() >= need:
+        used = used & ~nlos
+    if used.sum() < need:
+        used = np.ones(n, bool)          # not enough clear links: keep them all
+    fix = fix0
+    if not used.all():
+        try:
+            fix = locate(anchors[used], rho[used], known_height_m=known_height_m, bounds=bounds,
+                         sigma_m=range_sigma_m)
+        except GeometryError:
+            used = np.ones(n, bool)
+    return EpochResult(fix, toas, feats, used)
+
+
+class _RxSpectrum:
+    """Received pulse spectrum ``Psi(f) H_fe(f)`` evaluated at any frequencies."""
+
+    def __init__(self, pulse, fe):
+        self.pulse, self.fe = pulse, fe
+
+    def __call__(self, f):
+        return self.pulse(f) * self.fe.response(f)
+
+
+def _rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
+    pulse = ctx.params.get("pulse")
+    if pulse is None:
+        raise ValueError("the ToA context carries no pulse (params['pulse'])")
+    return _RxSpectrum(pulse, cfg.front_end)
+
+
+def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.ndarray, pulses: Sequence,
+                   symbols: Sequence[np.ndarray], cfg: RadioConfig, room: Room | None, scene: Scene | None,
+                   clock: Clock, snr_db: float | None = None, n0: float | None = None,
+                   simultaneous: bool = False, diffuse_seed: int | None = None) -> tuple[list, np.ndarray]:
+    """Frames a robot at ``robot_m`` receives from every anchor through the scene.
+
+    Noise: ``n0`` directly, or ``snr_db`` (Es/N0 per symbol of the weakest link
+    without obstruction).  Returns (frames, true direct-path delays in s).
+    """
+    links = []
+    for i, a in enumerate(np.asarray(anchors_m, float)):
+        resp = None
+        if scene is not None and (scene.slabs or scene.bodies):
+            resp = _SceneResponse(a, robot_m, scene)
+            if not resp.active:
+                resp = None
+        drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
+        links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
+                                direct_response=resp, diffuse_rng=drng))
+    if n0 is None:
+        if snr_db is None:
+            raise ValueError("give snr_db or n0")
+        clear = [build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, None)
+                 for i, a in enumerate(np.asarray(anchors_m, float))]
+        n0 = min(n0_for_snr(lk, cfg, snr_db) for lk in clear)
+    if simultaneous:
+        fr = frame(links, cfg, clock, n0, rng)
+        frames = [fr] * len(links)
+    else:
+        frames = [frame([lk], cfg, clock, n0, rng) for lk in links]
+    return frames, np.array([lk.paths[0].delay_s for lk in links])
+
+
+class _SceneResponse:
+    """Callable response of the scene on one link (what the direct path crosses)."""
+
+    def __init__(self, a, b, scene):
+        self.a, self.b, self.scene = np.asarray(a, float), np.asarray(b, float), scene
+        probe = link_response(np.array([6e9]), self.a, self.b, scene)
+        self.active = probe is not None
+
+    def __call__(self, f):
+        h = link_response(f, self.a, self.b, self.scene)
+        return np.ones(np.shape(f), complex) if h is None else h
