@@ -88,7 +88,7 @@ def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectr
     band = (f >= params.f_lo_hz) & (f <= params.f_hi_hz)
     f = f[band]
     spec = np.fft.rfft(seg * taper, n_fft)[band] / fs_hz
-    spec = spec * np.exp(-2j * np.pi * f * (toa_s - n0 / fs_hz))    # remove the ToA delay
+    spec = spec * np.exp(2j * np.pi * f * (toa_s - n0 / fs_hz))     # remove the ToA delay
     return f, spec / rx_pulse_spectrum(f)
 
 

@@ -11,7 +11,9 @@ floor to ``body_height_m``) comes within ``radius_m`` of the link:
 * a clear link adds ``logit(p)`` too, which is negative: nobody is there.
 
 The grid holds a log-odds image; victims are the connected regions above
-``threshold`` that enough blocked links support.  Each victim gets the
+``threshold`` that enough blocked links support, and whose peak reaches
+``relative`` times the strongest one (the crossings of two victims' shadows
+leave weaker ghosts).  Each victim gets the
 evidence-weighted centroid, a sigma from the spread of its region, the number
 of blocked links through it, and the first and last times it was seen.  Clear
 links are what separates two victims close together and what trims the long
@@ -58,7 +60,8 @@ class FusionParams:
     cell_m: float = 0.05
     radius_m: float = 0.25
     body_height_m: float = 1.0
-    threshold: float = 4.0
+    threshold: float = 10.0
+    relative: float = 0.25
     min_detections: int = 3
     p_clip: float = 0.995
     samples: int = 64
@@ -134,5 +137,8 @@ class ShadowGrid:
             out.append(Victim(0, np.array([cx, cy, 0.0]), float(np.sqrt(var / 2 + (p.cell_m ** 2) / 12)),
                               len(support), min(support), max(support), float(self.logodds[region].max())))
         out.sort(key=lambda v: -v.score)
+        # shadows of two victims cross in weaker ghost regions (as in any tomography)
+        if out:
+            out = [v for v in out if v.score >= p.relative * out[0].score]
         return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
                 for i, v in enumerate(out)]

@@ -130,13 +130,17 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     """One anchor-to-robot link: direct path, reflections, diffuse multipath.
 
     ``direct_response`` is the frequency response of what the direct path crosses
-    (materials, a body); ``gain_scale`` multiplies every path (transmit amplitude).
+    (materials, a body); the specular reflections share it, the diffuse rays do
+    not.  ``gain_scale`` multiplies every path (transmit amplitude).
     The diffuse realization comes from ``diffuse_rng`` (default ``rng``).
     """
     d = direct_path(tx_m, rx_m, cfg.path_loss_exponent, direct_response)
     paths = [d]
     if room is not None and cfg.image_order > 0:
-        paths += image_paths(tx_m, rx_m, room, cfg.image_order, cfg.path_loss_exponent)
+        # specular paths follow nearly the direct route near the robot, where walls,
+        # doors and bodies stand: they share its obstruction (an approximation)
+        paths += [Path(p.delay_s, p.gain, direct_response, p.kind)
+                  for p in image_paths(tx_m, rx_m, room, cfg.image_order, cfg.path_loss_exponent)]
     paths += list(extra_paths)
     if gain_scale != 1.0:
         paths = [Path(p.delay_s, p.gain * gain_scale, p.response, p.kind) for p in paths]

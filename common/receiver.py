@@ -64,33 +64,61 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix0 = locate(anchors, rho, known_height_m=known_height_m, bounds=bounds, sigma_m=range_sigma_m)
     except GeometryError as exc:
         return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
-    feats: list[LinkFeatures | None] = []
+    ys = []
     for i in range(n):
         ctx = contexts[i]
         try:
-            y = symbol_response(frames[i], ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
-                                co_channel=ctx.co_channel)
-            spec = _rx_pulse_spectrum_fn(ctx, cfg)
-            f, h = transfer_function(y, ctx.fs_hz, float(toas[i]), spec, detector)
-            d_hat = float(np.linalg.norm(anchors[i] - fix0.position_m))
-            expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
-            feats.append(link_features(f, h, expected, detector))
+            ys.append(symbol_response(frames[i], ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
+                                      co_channel=ctx.co_channel))
         except ValueError:
-            feats.append(None)
-    human = np.array([ft is not None and ft.human for ft in feats])
-    nlos = np.array([ft is not None and ft.excess_att_db > nlos_att_db for ft in feats])
-    used = ~human
-    if (used & ~nlos).sum() >= need:
-        used = used & ~nlos
-    if used.sum() < need:
-        used = np.ones(n, bool)          # not enough clear links: keep them all
-    fix = fix0
-    if not used.all():
+            ys.append(None)
+
+    def solve(mask):
+        return locate(anchors[mask], rho[mask], known_height_m=known_height_m, bounds=bounds,
+                      sigma_m=range_sigma_m)
+
+    def features(used):
+        """Each link judged against the fix of the other used links (leave one out)."""
+        full = solve(used)
+        out = []
+        for i in range(n):
+            ref = full
+            others = used.copy()
+            others[i] = False
+            if used[i] and others.sum() >= need:
+                try:
+                    ref = solve(others)
+                except GeometryError:
+                    ref = full
+            d_hat = float(np.linalg.norm(anchors[i] - ref.position_m))
+            # where the direct path should be: a body can hide it so that the ToA
+            # locks on a later path, so the window is placed from the geometry
+            toa_exp = (d_hat + ref.bias_m) / C_M_S + float(tx_times_s[i])
+            try:
+                if ys[i] is None:
+                    raise ValueError("no symbol response")
+                f, h = transfer_function(ys[i], contexts[i].fs_hz, toa_exp,
+                                         _rx_pulse_spectrum_fn(contexts[i], cfg), detector)
+                expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
+                out.append(link_features(f, h, expected, detector))
+            except ValueError:
+                out.append(None)
+        return full, out
+
+    # drop the most obstructed link while obstructed links remain and enough are left
+    used = np.ones(n, bool)
+    fix, feats = fix0, []
+    for _ in range(n):
         try:
-            fix = locate(anchors[used], rho[used], known_height_m=known_height_m, bounds=bounds,
-                         sigma_m=range_sigma_m)
-        except GeometryError:
-            used = np.ones(n, bool)
+            fix, feats = features(used)
+        except GeometryError as exc:
+            return EpochResult(fix0, toas, [None] * n, np.ones(n, bool), str(exc))
+        bad = [i for i in range(n) if used[i] and feats[i] is not None
+               and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
+        if not bad or used.sum() <= need:
+            break
+        worst = max(bad, key=lambda i: feats[i].excess_att_db)
+        used[worst] = False
     return EpochResult(fix, toas, feats, used)
 
 

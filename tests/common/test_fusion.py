@@ -1,0 +1,57 @@
+"""Victim localization from synthetic link detections with a known truth."""
+
+import numpy as np
+
+from common.fusion import FusionParams, LinkObservation, ShadowGrid
+
+ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
+
+
+def seg_dist_to_column(a, r, c, height=1.0):
+    s = np.linspace(0, 1, 200)
+    pts = r + s[:, None] * (a - r)
+    low = pts[:, 2] <= height
+    if not low.any():
+        return np.inf
+    return np.min(np.hypot(*(pts[low, :2] - c).T))
+
+
+def run(victims, path, seed=0):
+    rng = np.random.default_rng(seed)
+    grid = ShadowGrid((0, 0), (6, 6), FusionParams())
+    for t, p in enumerate(path):
+        robot = np.array([*p, 0.1])
+        for a in ANCHORS:
+            hit = any(seg_dist_to_column(a, robot, np.asarray(v)) < 0.22 for v in victims)
+            prob = 0.97 if hit else 0.03
+            if rng.random() < 0.02:          # a few detector errors
+                prob = 1 - prob
+            grid.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), prob))
+    return grid.victims()
+
+
+def lawnmower(step=0.25):
+    pts = []
+    for i, y in enumerate(np.arange(0.4, 5.7, 0.6)):
+        xs = np.arange(0.4, 5.7, step)
+        pts += [(x, y) for x in (xs if i % 2 == 0 else xs[::-1])]
+    return pts
+
+
+def test_two_victims_close_together_are_separated():
+    truth = [(2.5, 3.0), (3.6, 3.2)]
+    found = run(truth, lawnmower())
+    assert len(found) == 2
+    for v in truth:
+        assert min(np.hypot(*(f.enu_m[:2] - v)) for f in found) < 0.3
+    assert all(f.detections >= 3 and f.first_seen <= f.last_seen and f.sigma_m > 0 for f in found)
+
+
+def test_victim_seen_from_one_side_only_and_no_false_victims():
+    # the robot only drives along y = 1.6, south of the victim
+    path = [(x, 1.6) for x in np.arange(0.5, 5.5, 0.1)]
+    found = run([(3.0, 2.0)], path, seed=1)
+    assert len(found) >= 1
+    best = found[0]
+    assert np.hypot(*(best.enu_m[:2] - (3.0, 2.0))) < 0.6     # elongated along the view: wider bound
+    assert run([], lawnmower(), seed=2) == []

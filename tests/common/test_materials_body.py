@@ -1,0 +1,71 @@
+"""Slab and body responses: known answers and bounds."""
+
+import numpy as np
+import pytest
+
+from common.body import BodyScreen, body_response, fresnel_aperture
+from common.materials import Layer, cole_cole, itu_permittivity, slab_transmission, stack_transmission
+from common.scene import Body, Scene, Slab, crossed_slabs, link_response
+
+F = np.linspace(3.1e9, 10.6e9, 301)
+C = 299_792_458.0
+
+
+def test_air_layer_is_transparent_and_lossless_slab_single_pass_is_pure_delay():
+    # a lossless dielectric in the single-pass model: |H| = 1, phase = -2 pi f (n - 1) t / c
+    from common import materials
+    materials.ITU_P2040["_lossless_test"] = (4.0, 0.0, 0.0, 0.0)
+    try:
+        h = slab_transmission(F, "_lossless_test", 0.1, multiple_reflections=False)
+        np.testing.assert_allclose(np.abs(h), 1.0, atol=1e-12)
+        np.testing.assert_allclose(np.angle(h * np.exp(2j * np.pi * F * (2 - 1) * 0.1 / C)), 0, atol=1e-9)
+        # with interfaces it conserves energy: |T|^2 <= 1, with Fabry-Perot ripple
+        ht = slab_transmission(F, "_lossless_test", 0.1)
+        assert np.all(np.abs(ht) <= 1 + 1e-12) and np.ptp(np.abs(ht)) > 0.05
+    finally:
+        del materials.ITU_P2040["_lossless_test"]
+
+
+def test_thicker_slabs_attenuate_more_and_reference_losses():
+    for m in ("wood", "brick", "concrete"):
+        a = [np.mean(-20 * np.log10(np.abs(slab_transmission(F, m, t)))) for t in (0.05, 0.1, 0.2)]
+        assert a[0] < a[1] < a[2]
+    # reference.md sec. 5: 10 cm concrete ~10/16/21 dB at 3.5/6.5/10 GHz (single-pass slab loss)
+    for f, ref in ((3.5e9, 10), (6.5e9, 16), (10e9, 21)):
+        att = -20 * np.log10(np.abs(slab_transmission(np.array([f]), "concrete", 0.1)))[0]
+        assert att == pytest.approx(ref, abs=2.5)
+
+
+def test_tissue_permittivity_and_muscle_loss():
+    eps = cole_cole("muscle", np.array([3.1e9, 6.5e9, 10e9]))
+    assert np.all(eps.real > 40) and np.all(eps.real < 60) and np.all(eps.imag < 0)
+    # reference.md: about 5, 14, 26 dB/cm at 3.1, 6.5, 10 GHz
+    per_cm = [-20 * np.log10(np.abs(stack_transmission(np.array([f]), [Layer("muscle", 0.01)],
+                                                       multiple_reflections=False)))[0]
+              for f in (3.1e9, 6.5e9, 10e9)]
+    np.testing.assert_allclose(per_cm, [5, 14, 26], rtol=0.35)
+    with pytest.raises(ValueError):
+        itu_permittivity("cheese", F)
+
+
+def test_fresnel_aperture_limits_and_body_shadow():
+    assert fresnel_aperture(np.array([-np.inf]), np.array([np.inf]))[0] == pytest.approx(1.0)
+    near = body_response(F, BodyScreen(0.35, 0.35, -0.225, 0.225, -np.inf, 0.95, 0.28, 0.14))
+    far = body_response(F, BodyScreen(1.0, 1.0, -0.225, 0.225, -np.inf, 0.95, 0.28, 0.14))
+    miss = body_response(F, BodyScreen(1.0, 1.0, 0.5, 0.95, -np.inf, 0.95, 0.0, 0.14))
+    att = lambda h: np.mean(-20 * np.log10(np.abs(h)))
+    assert att(near) > 40 and att(far) > 15 and att(near) > att(far)
+    assert att(miss) < 1.0
+
+
+def test_scene_crossings():
+    wall = Slab(material="brick", p0=(2.0, 0.0), p1=(2.0, 4.0), thickness=0.2)
+    sc = Scene(slabs=(wall,), bodies=(Body(id="v", position=(4.0, 1.0), posture="standing"),))
+    a, b = np.array([0.5, 1.0, 0.1]), np.array([5.5, 1.0, 0.1])
+    (s, chord), = crossed_slabs(a, b, sc)
+    assert chord == pytest.approx(0.2)
+    h = link_response(F, a, b, sc)
+    assert np.mean(-20 * np.log10(np.abs(h))) > 20           # wall and body on the way
+    assert crossed_slabs(np.array([0.5, 5.0, 0.1]), np.array([1.5, 5.0, 0.1]), sc) == []
+    with pytest.raises(ValueError, match="unknown material"):
+        Slab(material="cheese", p0=(0, 0), p1=(1, 0), thickness=0.1)
