@@ -5,15 +5,20 @@
    before the estimated ToA and holds the direct pulse; divide its spectrum by
    the known received pulse (the anchor's pulse through the front end) over
    the band where the pulse is strong.  The ToA's linear phase is removed.
-2. **Features.**
+2. **Features**, on a window at the first arrival the receiver found, against
+   the range and clock bias implied by the robot's fix from its other links:
    * ``excess_att_db``: mean over the band of ``-20 log10 |H / H_fs|``, where
-     ``H_fs = g / d`` is the free-space gain at the range ``d`` implied by the
-     robot's own position estimate (``g`` the anchor's transmit amplitude).
+     ``H_fs = g / d`` is the free-space gain at that range (``g`` the anchor's
+     transmit amplitude);
    * ``phase_nl_rad``: RMS residual of a magnitude-weighted linear fit to the
-     unwrapped phase of ``H``.
-3. **Decision.**  A logistic score of both features (thresholds in
-   :class:`DetectorParams`); ``confidence`` is the posterior probability of a
-   body on the link under equal priors.  ``human = confidence >= 0.5``.
+     unwrapped phase of ``H``;
+   * ``excess_delay_m``: how much later than expected the receiver's ToA is
+     (``c (toa - toa_expected)``).  A body hides the direct path and the ToA
+     locks on a later one; a wall only delays it by ``(sqrt(eps) - 1) t``.
+3. **Decision.**  A logistic score ``w0 + w . features`` (weights in
+   :class:`DetectorParams`, fitted by ``bench/detection.py``); ``confidence``
+   is the posterior probability of a body on the link under the training
+   priors.  ``human = confidence >= 0.5``.
 
 Pure: numpy in, numpy out.
 """
@@ -24,21 +29,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features", "classify"]
+__all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features", "classify", "score"]
 
 
 @dataclass(frozen=True)
 class DetectorParams:
-    """Decision rule ``score = (att - att0) / att_scale + (phase - ph0) / ph_scale``.
+    """Decision rule ``score = w0 + w_att att_db + w_phase phase_rad + w_delay delay_m``.
 
-    ``att0`` sits between the 2-8 dB of doors and walls and the 20-50 dB of a
-    body; the defaults come from ``bench/detection.py`` (see docs/detection.md).
+    The weights come from the logistic fit of ``bench/detection.py`` (seed 11,
+    see docs/detection.md), so the confidence is calibrated on that data.
     """
 
-    att0_db: float = 14.0
-    att_scale_db: float = 2.5
-    phase0_rad: float = 0.6
-    phase_scale_rad: float = 0.3
+    w0: float = -4.0
+    w_att: float = 0.25
+    w_phase: float = 0.5
+    w_delay: float = 3.0
     f_lo_hz: float = 3.5e9
     f_hi_hz: float = 10.0e9
     window_s: float = 1.6e-9
@@ -51,6 +56,7 @@ class LinkFeatures:
 
     excess_att_db: float
     phase_nl_rad: float
+    excess_delay_m: float
     confidence: float
     human: bool
 
@@ -101,26 +107,33 @@ def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
     return float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
 
 
-def classify(excess_att_db: float, phase_nl_rad: float,
+def score(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float,
+          params: DetectorParams = DetectorParams()) -> float:
+    """Logistic score (log-odds) of a body on the link."""
+    return (params.w0 + params.w_att * excess_att_db + params.w_phase * phase_nl_rad
+            + params.w_delay * excess_delay_m)
+
+
+def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float = 0.0,
              params: DetectorParams = DetectorParams()) -> tuple[float, bool]:
     """Posterior probability of a body on the link, and the decision."""
-    score = (excess_att_db - params.att0_db) / params.att_scale_db + \
-        (phase_nl_rad - params.phase0_rad) / params.phase_scale_rad
-    conf = float(1 / (1 + np.exp(-np.clip(score, -50, 50))))
+    s = score(excess_att_db, phase_nl_rad, excess_delay_m, params)
+    conf = float(1 / (1 + np.exp(-np.clip(s, -50, 50))))
     return conf, conf >= 0.5
 
 
-def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float,
+def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float, excess_delay_m: float = 0.0,
                   params: DetectorParams = DetectorParams()) -> LinkFeatures:
     """Features and decision for one link.
 
     ``expected_gain`` is the free-space amplitude expected at the estimated
-    range (transmit amplitude over distance, same units as ``h``).
+    range (transmit amplitude over distance, same units as ``h``);
+    ``excess_delay_m`` the measured ToA's lateness against that range.
     """
     if expected_gain <= 0:
         raise ValueError("expected_gain must be > 0")
     mag = np.maximum(np.abs(h), 1e-300)
     att = float(np.mean(-20 * np.log10(mag / expected_gain)))
     ph = _phase_residual(f, h)
-    conf, human = classify(att, ph, params)
-    return LinkFeatures(att, ph, conf, human)
+    conf, human = classify(att, ph, excess_delay_m, params)
+    return LinkFeatures(att, ph, excess_delay_m, conf, human)

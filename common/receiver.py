@@ -91,16 +91,17 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 except GeometryError:
                     ref = full
             d_hat = float(np.linalg.norm(anchors[i] - ref.position_m))
-            # where the direct path should be: a body can hide it so that the ToA
-            # locks on a later path, so the window is placed from the geometry
+            # where the direct path should be, from the other links; the window holds
+            # the first arrival the receiver saw, judged against free space there
             toa_exp = (d_hat + ref.bias_m) / C_M_S + float(tx_times_s[i])
             try:
                 if ys[i] is None:
                     raise ValueError("no symbol response")
-                f, h = transfer_function(ys[i], contexts[i].fs_hz, toa_exp,
+                f, h = transfer_function(ys[i], contexts[i].fs_hz, float(toas[i]),
                                          _rx_pulse_spectrum_fn(contexts[i], cfg), detector)
                 expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
-                out.append(link_features(f, h, expected, detector))
+                lateness = float((toas[i] - toa_exp) * C_M_S)
+                out.append(link_features(f, h, expected, lateness, detector))
             except ValueError:
                 out.append(None)
         return full, out
