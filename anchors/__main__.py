@@ -1,0 +1,5 @@
+import sys
+
+from anchors.node import main
+
+sys.exit(main())

@@ -1,0 +1,150 @@
+"""Anchor process: one reference node of the site (``python -m anchors``).
+
+Announces its identity, WGS84 and site-ENU position and pulse (published at
+start and every ``--announce-every`` seconds, and answered to ``get`` on the same
+key so that late joiners get it at once), holds a liveliness token, and
+publishes a transmit event for every frame on the GPS-time epoch grid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.bus import Inbox, add_zenoh_args, make_config
+from common.codec import DecodeError, decode, encode
+from common.geodesy import wgs84_to_enu
+from common.messages import Announce, Control, TxEvent
+from common.node_util import StopFlag, gps_now_ns, setup_logging
+from common.pulse_library import load_pulse_set
+from common.scenario import ScenarioError, default_scenario, load_scenario
+
+CODE_SEED_BASE = 1000
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uwb-anchor", description="A UWB reference node (anchor).")
+    p.add_argument("--scenario", type=Path, help="site scenario (origin, radio, timing); default: embedded")
+    p.add_argument("--site", help="site id (default: the scenario's)")
+    p.add_argument("--id", required=True, help="anchor id")
+    p.add_argument("--lat", type=float, required=True, help="WGS84 latitude (deg)")
+    p.add_argument("--lon", type=float, required=True, help="WGS84 longitude (deg)")
+    p.add_argument("--alt", type=float, required=True, help="ellipsoidal height (m)")
+    p.add_argument("--gps-sigma", type=float, default=0.0, help="GPS error sigma (m) of the announced position")
+    p.add_argument("--pulse", type=int, default=0, help="pulse index in the site's orthogonal set")
+    p.add_argument("--period", type=float, help="transmission period (s; default: 1 / scenario rate)")
+    p.add_argument("--announce-every", type=float, default=2.0)
+    p.add_argument("-v", "--verbose", action="store_true")
+    add_zenoh_args(p)
+    return p
+
+
+def tdma_slot_ns(n_symbols: int, symbol_period_s: float) -> int:
+    """Length of one TDMA slot: the frame plus one symbol of guard, in whole ns."""
+    return int(round((n_symbols + 2) * symbol_period_s * 1e9))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = setup_logging(f"anchor:{args.id}", args.verbose)
+    try:
+        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        site = keys.check_id(args.site or sc.site_id, "site id")
+        keys.check_id(args.id, "anchor id")
+        ps = load_pulse_set(args.pulse + 1)
+    except (ScenarioError, ValueError) as exc:
+        log.error("%s", exc)
+        return 2
+    period = args.period or 1.0 / sc.timing.rate_hz
+    period_ns = int(round(period * 1e9))
+    slot_ns = tdma_slot_ns(sc.radio.n_symbols, sc.radio.symbol_period_s) if sc.timing.mode == "tdma" else 0
+    if slot_ns * (args.pulse + 1) >= period_ns:
+        log.error("TDMA slot %d does not fit in the %.3f s period", args.pulse, period)
+        return 2
+    rng = np.random.default_rng(abs(hash(args.id)) % (2 ** 32))
+    lat, lon, alt = args.lat, args.lon, args.alt
+    origin = sc.origin_()
+    enu_true = wgs84_to_enu(lat, lon, alt, origin)
+    enu_meas = enu_true + rng.normal(0, args.gps_sigma, 3) if args.gps_sigma > 0 else enu_true
+    from common.geodesy import enu_to_wgs84
+    lat_m, lon_m, alt_m = enu_to_wgs84(enu_meas, origin)
+    b = ps.basis
+    e_s = float(ps.energy_v2s()[args.pulse])
+    ann = Announce(site=site, anchor_id=args.id, lat_deg=lat_m, lon_deg=lon_m, alt_m=alt_m,
+                   enu_m=tuple(float(x) for x in enu_meas), gps_sigma_m=args.gps_sigma, pulse_index=args.pulse,
+                   pulse_order=b.order, pulse_knot_s=b.knot_s,
+                   pulse_coefficients=tuple(float(x) for x in ps.coefficients[args.pulse]),
+                   code_seed=CODE_SEED_BASE + args.pulse, period_s=period, tx_gain=1.0, tx_energy_j=e_s)
+    payload = encode(ann)
+    stop = StopFlag()
+    conf = make_config(args)
+    with zenoh.open(conf) as session:
+        alive_key = keys.alive(site, "anchor", args.id)
+        taken = [r for r in session.liveliness().get(alive_key, timeout=1.0) if r.ok is not None]
+        if taken:
+            log.error("anchor id %r is already on site %r; choose another id", args.id, site)
+            return 3
+        token = session.liveliness().declare_token(alive_key)
+        inbox = Inbox(64)
+        ctl = session.declare_subscriber(keys.control(site, args.id), inbox.callback("control"))
+        qbl = session.declare_queryable(keys.announce(site, args.id), handler=zenoh.handlers.FifoChannel(64))
+        pub_ann = session.declare_publisher(keys.announce(site, args.id))
+        pub_tx = session.declare_publisher(keys.tx(site, args.id))
+
+        def serve():
+            while not stop.is_set():
+                try:
+                    q = qbl.try_recv()
+                except Exception:
+                    return
+                if q is None:
+                    time.sleep(0.01)
+                    continue
+                q.reply(keys.announce(site, args.id), payload)
+
+        threading.Thread(target=serve, daemon=True, name="announce-queryable").start()
+        pub_ann.put(payload)
+        log.info("up: site %s, ENU %s m, pulse %d, %s mode, period %.3f s", site, np.round(enu_meas, 3),
+                 args.pulse, sc.timing.mode, period)
+        seq, last_ann = 0, time.monotonic()
+        code = 0
+        while not stop.is_set():
+            now = gps_now_ns()
+            epoch = now // period_ns + 1
+            wait = (epoch * period_ns - now) / 1e9
+            if stop.wait(max(wait, 0.0)):
+                break
+            pub_tx.put(encode(TxEvent(anchor_id=args.id, seq=seq, epoch=int(epoch),
+                                      t_tx_ns=int(epoch * period_ns + slot_ns * args.pulse))))
+            seq += 1
+            if time.monotonic() - last_ann > args.announce_every:
+                pub_ann.put(payload)
+                last_ann = time.monotonic()
+            while (item := inbox.get(0.0)) is not None:
+                _, key, data, _ = item
+                try:
+                    cmd = decode(data, Control)
+                except DecodeError as exc:
+                    log.warning("dropped message on %s: %s", key, exc.reason)
+                    continue
+                if cmd.cmd == "stop":
+                    log.info("stop command received")
+                    stop.set()
+        for ent in (ctl, qbl, pub_ann, pub_tx, token):
+            try:
+                ent.undeclare()
+            except Exception:
+                pass
+    log.info("down after %d transmissions", seq)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

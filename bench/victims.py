@@ -1,0 +1,118 @@
+"""Victim localization on the default scenario, without the network.
+
+    python bench/victims.py --json out/victims.json [--loops N]
+
+The robot emulator traverses the default scenario's path at 10 epochs per
+second of emulated time; every link's detection feeds the shadow-grid fusion
+exactly as the command center does.  Reports the victims found against the
+truth, the false victims, the fix error, and how the localization error falls
+as the number of robot poses grows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common.fusion import LinkObservation, ShadowGrid  # noqa: E402
+from common.pulse_library import load_pulse_set  # noqa: E402
+from common.robot_model import AnchorView, CoefficientPulse, RobotEmulator, path_position  # noqa: E402
+from common.scenario import default_scenario, load_scenario  # noqa: E402
+
+
+def emulator_for(sc, seed):
+    r = sc.robots[0]
+    return RobotEmulator(r.path, r.speed_m_s, r.height_m, r.loop, sc.radio.config(), sc.room_(), sc.scene,
+                         r.clock_offset_s, r.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
+                         np.random.default_rng(seed))
+
+
+def anchor_views(sc):
+    ps = load_pulse_set(max(a.pulse for a in sc.anchors) + 1)
+    out = []
+    for a in sc.anchors:
+        enu = sc.anchor_enu(a)
+        pulse = CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s)
+        out.append(AnchorView(a.id, enu, enu, pulse, 1000 + a.pulse))
+    return out
+
+
+def match(victims, truth):
+    """Greedy nearest matching: per-truth error (m) and the count of false victims."""
+    errs, used = [], set()
+    for t in truth:
+        best = None
+        for i, v in enumerate(victims):
+            if i in used:
+                continue
+            d = float(np.hypot(*(np.asarray(v.enu_m[:2]) - t)))
+            if best is None or d < best[0]:
+                best = (d, i)
+        if best is not None and best[0] < 1.0:
+            used.add(best[1])
+            errs.append(best[0])
+        else:
+            errs.append(float("inf"))
+    return errs, len(victims) - len(used)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, required=True)
+    ap.add_argument("--scenario", type=Path)
+    ap.add_argument("--loops", type=float, default=1.0)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args(argv)
+    sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+    emu = emulator_for(sc, args.seed)
+    views = anchor_views(sc)
+    truth = [np.asarray(b.position) for b in sc.scene.bodies]
+    r = sc.robots[0]
+    pts = np.vstack([r.path, r.path[:1]]) if r.loop else np.asarray(r.path)
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    n_epochs = int(args.loops * length / r.speed_m_s * sc.timing.rate_hz)
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    fix_err, curve, t0 = [], [], time.perf_counter()
+    for e in range(n_epochs):
+        t = e / sc.timing.rate_hz
+        out = emu.epoch(t, views, sc.timing.mode == "simultaneous")
+        res = out.result
+        if res.fix is None:
+            continue
+        fix_err.append(float(np.linalg.norm(res.fix.position_m - out.truth_m)))
+        for i, ft in enumerate(res.features):
+            if ft is not None:
+                grid.add(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t, ft.confidence))
+        if (e + 1) % 20 == 0 or e == n_epochs - 1:
+            errs, false = match(grid.victims(), truth)
+            curve.append({"poses": e + 1, "errors_m": errs, "false_victims": false})
+            sys.stderr.write(f"\r{e + 1}/{n_epochs} poses, errors {np.round(errs, 3).tolist()}, "
+                             f"false {false}   ")
+    sys.stderr.write("\n")
+    victims = grid.victims()
+    errs, false = match(victims, truth)
+    out = {"scenario": sc.site_id, "epochs": n_epochs, "truth_m": [t.tolist() for t in truth],
+           "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
+                        "score": v.score} for v in victims],
+           "errors_m": errs, "false_victims": false,
+           "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_p95_m": float(np.percentile(fix_err, 95)),
+           "error_vs_poses": curve, "wall_time_s": time.perf_counter() - t0,
+           "path_m": [path_position(r.path, e / sc.timing.rate_hz, r.speed_m_s, r.loop).tolist()
+                      for e in range(0, n_epochs, 10)]}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=1))
+    print(f"victim errors {np.round(errs, 3).tolist()} m, false victims {false}, "
+          f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm), "
+          f"{n_epochs} epochs in {out['wall_time_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""Command-center process (``python -m command_center``) and its query client.
+
+    python -m command_center [--db FILE] [zenoh options]
+    python -m command_center query victims|robots|anchors [--json]
+
+Subscribes to every robot's fixes and detections and to the anchors'
+announcements, stores them in SQLite (WAL), fuses detections into victims
+(:mod:`common.fusion`), and answers the queryables ``uwb/<site>/cc/victims``,
+``.../robots`` and ``.../anchors`` with msgpack maps.  On start it rebuilds its
+state from the database, then asks each live robot for what it missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from command_center.store import Store
+from common import keys
+from common.bus import Inbox, add_zenoh_args, make_config
+from common.codec import DecodeError, decode, decode_map, encode_map
+from common.fusion import LinkObservation, ShadowGrid
+from common.geodesy import enu_to_wgs84
+from common.messages import Announce, Detection, Fix
+from common.node_util import StopFlag, setup_logging
+from common.scenario import ScenarioError, default_scenario, load_scenario
+
+
+class State:
+    """Victim fusion, latest robot fixes and anchors, rebuilt from the store on start."""
+
+    def __init__(self, scenario, store: Store):
+        self.sc = scenario
+        self.origin = scenario.origin_()
+        self.store = store
+        self.grid = ShadowGrid((0, 0), scenario.room.size_m[:2])
+        self.robots: dict[str, tuple[Fix, int]] = {}
+        self.anchors: dict[str, Announce] = {}
+        self.alive: set[str] = set()
+        self.lock = threading.Lock()
+        for (p,) in store.fixes():
+            self._fix(decode(p, Fix))
+        for (p,) in store.detections():
+            self._det(decode(p, Detection))
+        for (p,) in store.anchors():
+            a = decode(p, Announce)
+            self.anchors[a.anchor_id] = a
+
+    def _fix(self, f: Fix) -> None:
+        prev = self.robots.get(f.robot_id)
+        n = (prev[1] if prev else 0) + 1
+        if prev is None or f.epoch >= prev[0].epoch:
+            self.robots[f.robot_id] = (f, n)
+        else:
+            self.robots[f.robot_id] = (prev[0], n)
+
+    def _det(self, d: Detection) -> None:
+        self.grid.add(LinkObservation(np.asarray(d.anchor_enu_m), np.asarray(d.robot_enu_m),
+                                      np.asarray(d.robot_cov_m2), d.t, d.confidence))
+
+    def add_fix(self, f: Fix, payload: bytes) -> None:
+        with self.lock:
+            if self.store.add_fix(f.robot_id, f.epoch, f.t, payload):
+                self._fix(f)
+
+    def add_detection(self, d: Detection, payload: bytes) -> None:
+        with self.lock:
+            if self.store.add_detection(d.robot_id, d.epoch, d.anchor_id, d.t, payload):
+                self._det(d)
+
+    def add_anchor(self, a: Announce, payload: bytes) -> None:
+        with self.lock:
+            self.anchors[a.anchor_id] = a
+            self.store.put_anchor(a.anchor_id, payload)
+
+    def victims(self) -> dict:
+        with self.lock:
+            vs = self.grid.victims()
+        out = []
+        for v in vs:
+            lat, lon, alt = enu_to_wgs84(v.enu_m, self.origin)
+            out.append({"id": v.id, "enu_m": [float(x) for x in v.enu_m], "lat_deg": lat, "lon_deg": lon,
+                        "alt_m": alt, "sigma_m": v.sigma_m, "detections": v.detections,
+                        "first_seen": v.first_seen, "last_seen": v.last_seen})
+        return {"victims": out}
+
+    def robots_map(self, alive_robots: set[str]) -> dict:
+        with self.lock:
+            return {"robots": [{"robot_id": rid, "epoch": f.epoch, "t": f.t, "enu_m": list(f.enu_m),
+                                "lat_deg": f.lat_deg, "lon_deg": f.lon_deg, "alt_m": f.alt_m, "fixes": n,
+                                "anchors": list(f.anchors), "alive": rid in alive_robots}
+                               for rid, (f, n) in sorted(self.robots.items())]}
+
+    def anchors_map(self, alive_anchors: set[str]) -> dict:
+        with self.lock:
+            return {"anchors": [{"anchor_id": a.anchor_id, "lat_deg": a.lat_deg, "lon_deg": a.lon_deg,
+                                 "alt_m": a.alt_m, "enu_m": list(a.enu_m), "pulse_index": a.pulse_index,
+                                 "alive": a.anchor_id in alive_anchors}
+                                for a in sorted(self.anchors.values(), key=lambda a: a.anchor_id)]}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uwb-cc", description="The site's command center.")
+    sub = p.add_subparsers(dest="cmd")
+    q = sub.add_parser("query", help="ask a running command center")
+    q.add_argument("what", choices=["victims", "robots", "anchors"])
+    q.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    q.add_argument("--site", default=None)
+    q.add_argument("--scenario", type=Path)
+    q.add_argument("--timeout", type=float, default=3.0)
+    add_zenoh_args(q)
+    p.add_argument("--scenario", type=Path, help="site scenario; default: embedded")
+    p.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="SQLite file (default ./uwb_cc.sqlite)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    add_zenoh_args(p)
+    return p
+
+
+def query(args) -> int:
+    try:
+        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    site = args.site or sc.site_id
+    with zenoh.open(make_config(args)) as session:
+        replies = [r for r in session.get(keys.cc(site, args.what), timeout=args.timeout) if r.ok is not None]
+    if not replies:
+        print(f"error: no command center answered on {keys.cc(site, args.what)}", file=sys.stderr)
+        return 1
+    try:
+        data = decode_map(replies[0].ok.payload.to_bytes())
+    except DecodeError as exc:
+        print(f"error: bad reply: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(data, indent=1))
+        return 0
+    rows = data.get(args.what, [])
+    if args.what == "victims":
+        print(f"{'id':>3} {'east m':>8} {'north m':>8} {'lat':>12} {'lon':>12} {'sigma m':>8} {'links':>6} "
+              f"{'first seen':>12} {'last seen':>12}")
+        for v in rows:
+            print(f"{v['id']:>3} {v['enu_m'][0]:8.2f} {v['enu_m'][1]:8.2f} {v['lat_deg']:12.7f} {v['lon_deg']:12.7f} "
+                  f"{v['sigma_m']:8.3f} {v['detections']:6d} {v['first_seen']:12.1f} {v['last_seen']:12.1f}")
+    elif args.what == "robots":
+        print(f"{'robot':<8} {'alive':<6} {'epoch':>12} {'east m':>8} {'north m':>8} {'fixes':>7} anchors")
+        for r in rows:
+            print(f"{r['robot_id']:<8} {str(r['alive']):<6} {r['epoch']:>12} {r['enu_m'][0]:8.3f} "
+                  f"{r['enu_m'][1]:8.3f} {r['fixes']:7d} {','.join(r['anchors'])}")
+    else:
+        print(f"{'anchor':<8} {'alive':<6} {'lat':>12} {'lon':>12} {'alt m':>8} {'pulse':>5}")
+        for a in rows:
+            print(f"{a['anchor_id']:<8} {str(a['alive']):<6} {a['lat_deg']:12.7f} {a['lon_deg']:12.7f} "
+                  f"{a['alt_m']:8.2f} {a['pulse_index']:5d}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.cmd == "query":
+        return query(args)
+    log = setup_logging("cc", args.verbose)
+    try:
+        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+    except ScenarioError as exc:
+        log.error("%s", exc)
+        return 2
+    site = sc.site_id
+    store = Store(args.db)
+    state = State(sc, store)
+    f0, d0 = store.counts()
+    log.info("database %s: restored %d fixes, %d detections, %d victims", args.db, f0, d0,
+             len(state.victims()["victims"]))
+    stop = StopFlag()
+    inbox = Inbox(50000)
+    alive = {"robot": set(), "anchor": set()}
+    with zenoh.open(make_config(args)) as session:
+        token = session.liveliness().declare_token(keys.alive(site, "cc", "cc"))
+        subs = [session.declare_subscriber(keys.fix(site), inbox.callback("fix")),
+                session.declare_subscriber(keys.detection(site), inbox.callback("detection")),
+                session.declare_subscriber(keys.announce(site), inbox.callback("announce")),
+                session.liveliness().declare_subscriber(f"uwb/{site}/alive/*/*", inbox.callback("alive"),
+                                                        history=True)]
+        qbls = {w: session.declare_queryable(keys.cc(site, w), handler=zenoh.handlers.FifoChannel(64))
+                for w in ("victims", "robots", "anchors")}
+
+        def serve():
+            while not stop.is_set():
+                idle = True
+                for what, q in qbls.items():
+                    try:
+                        query_ = q.try_recv()
+                    except Exception:
+                        return
+                    if query_ is None:
+                        continue
+                    idle = False
+                    if what == "victims":
+                        data = state.victims()
+                    elif what == "robots":
+                        data = state.robots_map(set(alive["robot"]))
+                    else:
+                        data = state.anchors_map(set(alive["anchor"]))
+                    query_.reply(keys.cc(site, what), encode_map(data))
+                if idle:
+                    time.sleep(0.005)
+
+        threading.Thread(target=serve, daemon=True, name="queryables").start()
+        for rep in session.get(keys.announce(site), timeout=1.0):
+            if rep.ok is not None:
+                inbox.callback("announce")(rep.ok)
+        backfilled: set[str] = set()
+        n_msgs = 0
+        while not stop.is_set():
+            item = inbox.get(0.05)
+            while item is not None:
+                tag, key, data, kind = item
+                try:
+                    if tag == "fix":
+                        m = decode(data, Fix)
+                        if m.robot_id != keys.parse_id(key):
+                            raise DecodeError("Fix", "robot_id does not match the key")
+                        state.add_fix(m, data)
+                    elif tag == "detection":
+                        m = decode(data, Detection)
+                        if m.robot_id != keys.parse_id(key):
+                            raise DecodeError("Detection", "robot_id does not match the key")
+                        state.add_detection(m, data)
+                    elif tag == "announce":
+                        m = decode(data, Announce)
+                        if m.anchor_id != keys.parse_id(key):
+                            raise DecodeError("Announce", "anchor_id does not match the key")
+                        state.add_anchor(m, data)
+                    elif tag == "alive":
+                        parts = key.split("/")
+                        role, nid = parts[3], parts[4]
+                        if role in alive:
+                            (alive[role].discard if kind == zenoh.SampleKind.DELETE else alive[role].add)(nid)
+                    n_msgs += 1
+                except (DecodeError, ValueError) as exc:
+                    log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
+                item = inbox.get(0.0)
+            # fetch what each newly seen robot published while we were away
+            for rid in sorted(alive["robot"] - backfilled):
+                backfilled.add(rid)
+                since = store.last_epoch(rid)
+                got = 0
+                for rep in session.get(f"{keys.history(site, rid)}?since={since}", timeout=2.0):
+                    if rep.ok is None:
+                        continue
+                    try:
+                        items = decode_map(rep.ok.payload.to_bytes()).get("items", [])
+                        for kind_, payload in items:
+                            if kind_ == "fix":
+                                state.add_fix(decode(payload, Fix), payload)
+                            elif kind_ == "detection":
+                                state.add_detection(decode(payload, Detection), payload)
+                            got += 1
+                    except (DecodeError, ValueError, TypeError) as exc:
+                        log.warning("bad history reply from %s: %s", rid, exc)
+                if got:
+                    log.info("fetched %d messages robot %s published since epoch %d", got, rid, since)
+        for ent in [*subs, *qbls.values(), token]:
+            try:
+                ent.undeclare()
+            except Exception:
+                pass
+    f1, d1 = store.counts()
+    store.close()
+    log.info("down: %d fixes, %d detections stored", f1, d1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

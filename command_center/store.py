@@ -1,0 +1,64 @@
+"""The command center's embedded SQLite database (WAL mode).
+
+Fixes and detections are stored as their wire payloads (msgpack) with the
+fields needed to query them; ``(robot_id, epoch[, anchor_id])`` is unique, so a
+message received twice (live and again from a robot's history) is stored once.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS fixes (
+    robot_id TEXT NOT NULL, epoch INTEGER NOT NULL, t REAL NOT NULL, payload BLOB NOT NULL,
+    PRIMARY KEY (robot_id, epoch));
+CREATE TABLE IF NOT EXISTS detections (
+    robot_id TEXT NOT NULL, epoch INTEGER NOT NULL, anchor_id TEXT NOT NULL, t REAL NOT NULL,
+    payload BLOB NOT NULL, PRIMARY KEY (robot_id, epoch, anchor_id));
+CREATE TABLE IF NOT EXISTS anchors (
+    anchor_id TEXT PRIMARY KEY, payload BLOB NOT NULL);
+"""
+
+
+class Store:
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")
+        self.db.executescript(SCHEMA)
+
+    def add_fix(self, robot_id: str, epoch: int, t: float, payload: bytes) -> bool:
+        cur = self.db.execute("INSERT OR IGNORE INTO fixes VALUES (?, ?, ?, ?)", (robot_id, epoch, t, payload))
+        return cur.rowcount > 0
+
+    def add_detection(self, robot_id: str, epoch: int, anchor_id: str, t: float, payload: bytes) -> bool:
+        cur = self.db.execute("INSERT OR IGNORE INTO detections VALUES (?, ?, ?, ?, ?)",
+                              (robot_id, epoch, anchor_id, t, payload))
+        return cur.rowcount > 0
+
+    def put_anchor(self, anchor_id: str, payload: bytes) -> None:
+        self.db.execute("INSERT OR REPLACE INTO anchors VALUES (?, ?)", (anchor_id, payload))
+
+    def detections(self):
+        return self.db.execute("SELECT payload FROM detections ORDER BY epoch, anchor_id").fetchall()
+
+    def fixes(self):
+        return self.db.execute("SELECT payload FROM fixes ORDER BY epoch").fetchall()
+
+    def anchors(self):
+        return self.db.execute("SELECT payload FROM anchors ORDER BY anchor_id").fetchall()
+
+    def last_epoch(self, robot_id: str) -> int:
+        row = self.db.execute("SELECT MAX(epoch) FROM fixes WHERE robot_id = ?", (robot_id,)).fetchone()
+        return -1 if row[0] is None else int(row[0])
+
+    def counts(self) -> tuple[int, int]:
+        f = self.db.execute("SELECT COUNT(*) FROM fixes").fetchone()[0]
+        d = self.db.execute("SELECT COUNT(*) FROM detections").fetchone()[0]
+        return int(f), int(d)
+
+    def close(self) -> None:
+        self.db.close()

@@ -1,0 +1,75 @@
+"""Zenoh at the edge: shared CLI options, session configuration, and a callback inbox.
+
+Callbacks run on Zenoh's threads; they only push ``(key, payload, kind)`` into an
+:class:`Inbox` that the node's own thread drains (reference.md sec. 8).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+from pathlib import Path
+
+import zenoh
+
+__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS"]
+
+#: Liveliness lease: a hung (SIGSTOPped) node disappears after about 0.75 s.
+LEASE_MS = 1000
+
+log = logging.getLogger("uwb.bus")
+
+
+def add_zenoh_args(p: argparse.ArgumentParser, default_connect: str = "tcp/127.0.0.1:7447") -> None:
+    """The shared Zenoh options of every node."""
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=["client", "peer", "router"], default="client")
+    g.add_argument("--connect", action="append", default=None,
+                   help=f"endpoint to connect to (repeatable; default {default_connect})")
+    g.add_argument("--listen", action="append", default=None, help="endpoint to listen on (repeatable)")
+    g.add_argument("--config", type=Path, help="a Zenoh JSON5 configuration file (options above override it)")
+    p.set_defaults(_default_connect=default_connect)
+
+
+def make_config(args=None, *, mode: str | None = None, connect=None, listen=None, config: Path | None = None,
+                multicast: bool = False) -> zenoh.Config:
+    """A Zenoh configuration from CLI args or keywords; multicast scouting off by default."""
+    if args is not None:
+        mode = mode or args.mode
+        connect = connect if connect is not None else (args.connect or
+                                                       ([args._default_connect] if args.mode == "client" else []))
+        listen = listen if listen is not None else (args.listen or [])
+        config = config or args.config
+    conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode or "client"))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    return conf
+
+
+class Inbox:
+    """A bounded queue fed by Zenoh callbacks; the node thread reads it."""
+
+    def __init__(self, maxsize: int = 10000):
+        self.q: queue.Queue = queue.Queue(maxsize)
+        self.dropped = 0
+
+    def callback(self, tag: str):
+        def on_sample(sample) -> None:
+            try:
+                self.q.put_nowait((tag, str(sample.key_expr), sample.payload.to_bytes(), sample.kind))
+            except queue.Full:
+                self.dropped += 1
+        return on_sample
+
+    def get(self, timeout: float):
+        try:
+            return self.q.get(timeout=timeout)
+        except queue.Empty:
+            return None

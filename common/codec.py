@@ -1,0 +1,56 @@
+"""Encoding and decoding of wire messages: msgpack maps of the pydantic models."""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+import msgpack
+from pydantic import BaseModel, ValidationError
+
+__all__ = ["DecodeError", "encode", "decode", "encode_map", "decode_map"]
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message; ``reason`` says why."""
+
+    def __init__(self, model: str, reason: str):
+        super().__init__(f"bad {model} payload: {reason}")
+        self.model = model
+        self.reason = reason
+
+
+def encode(msg: BaseModel) -> bytes:
+    """msgpack bytes of a message (tuples become arrays)."""
+    return msgpack.packb(msg.model_dump(mode="json"), use_bin_type=True)
+
+
+def decode(payload: bytes, model: type[M]) -> M:
+    """Validate ``payload`` as ``model``; raise :class:`DecodeError` with the reason."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:                         # msgpack raises several types
+        raise DecodeError(model.__name__, f"not msgpack ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(data, dict):
+        raise DecodeError(model.__name__, f"expected a map, got {type(data).__name__}")
+    if data.get("v") != 1:
+        raise DecodeError(model.__name__, f"unsupported schema version {data.get('v')!r} (this node speaks 1)")
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        errs = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(root)'}: {e['msg']}"
+                         for e in exc.errors()[:5])
+        raise DecodeError(model.__name__, errs) from None
+
+
+def encode_map(data: dict) -> bytes:
+    """A plain msgpack map (query replies)."""
+    return msgpack.packb(data, use_bin_type=True)
+
+
+def decode_map(payload: bytes) -> dict:
+    data = msgpack.unpackb(payload, raw=False)
+    if not isinstance(data, dict):
+        raise DecodeError("map", f"expected a map, got {type(data).__name__}")
+    return data

@@ -1,0 +1,77 @@
+"""Every Zenoh key expression of the site (docs/protocol.md).  All live under ``uwb/<site>/``."""
+
+from __future__ import annotations
+
+import re
+
+__all__ = ["ROLES", "check_id", "alive", "alive_all", "announce", "tx", "control", "fix", "detection",
+           "truth", "history", "cc", "parse_id"]
+
+ROLES = ("anchor", "robot", "cc")
+_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def check_id(value: str, what: str = "id") -> str:
+    """Site and node ids: 1-64 characters of ``[A-Za-z0-9_.-]`` (no key-expression wildcards)."""
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ValueError(f"invalid {what} {value!r}: use 1-64 characters from A-Z a-z 0-9 _ . -")
+    return value
+
+
+def _base(site: str) -> str:
+    return f"uwb/{check_id(site, 'site id')}"
+
+
+def alive(site: str, role: str, node_id: str) -> str:
+    """Liveliness token of a node: ``uwb/<site>/alive/<role>/<id>``."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}")
+    return f"{_base(site)}/alive/{role}/{check_id(node_id)}"
+
+
+def alive_all(site: str, role: str = "*") -> str:
+    return f"{_base(site)}/alive/{role}/*"
+
+
+def announce(site: str, anchor_id: str = "*") -> str:
+    return f"{_base(site)}/anchor/{anchor_id if anchor_id == '*' else check_id(anchor_id)}/announce"
+
+
+def tx(site: str, anchor_id: str = "*") -> str:
+    return f"{_base(site)}/anchor/{anchor_id if anchor_id == '*' else check_id(anchor_id)}/tx"
+
+
+def control(site: str, anchor_id: str) -> str:
+    return f"{_base(site)}/anchor/{check_id(anchor_id)}/control"
+
+
+def fix(site: str, robot_id: str = "*") -> str:
+    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/fix"
+
+
+def detection(site: str, robot_id: str = "*") -> str:
+    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/detection"
+
+
+def truth(site: str, robot_id: str = "*") -> str:
+    """Emulator-only: the robot's true pose, for the launcher's error display."""
+    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/truth"
+
+
+def history(site: str, robot_id: str = "*") -> str:
+    """Queryable of a robot's recent fixes and detections (``?since=<epoch>``)."""
+    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/history"
+
+
+def cc(site: str, what: str) -> str:
+    if what not in ("victims", "robots", "anchors"):
+        raise ValueError("cc queryables are victims, robots and anchors")
+    return f"{_base(site)}/cc/{what}"
+
+
+def parse_id(key: str, position: int = 3) -> str:
+    """The node id inside a key such as ``uwb/<site>/anchor/<id>/tx`` (segment 3)."""
+    parts = str(key).split("/")
+    if len(parts) <= position:
+        raise ValueError(f"key {key!r} has no segment {position}")
+    return parts[position]

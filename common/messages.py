@@ -1,0 +1,152 @@
+"""Every wire message of the site: one frozen pydantic model each (docs/protocol.md).
+
+Payloads are msgpack maps of these fields (see :mod:`common.codec`); every map
+carries ``v``, the schema version, and unknown fields are rejected.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from .keys import check_id
+
+__all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "Control", "VictimOut",
+           "RobotOut", "AnchorOut", "MESSAGES"]
+
+SCHEMA_VERSION = 1
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    v: Literal[1] = SCHEMA_VERSION
+
+
+class Announce(_Msg):
+    """An anchor's identity, position and pulse.  Key ``uwb/<site>/anchor/<id>/announce``."""
+
+    site: str
+    anchor_id: str
+    lat_deg: float = Field(ge=-90, le=90)
+    lon_deg: float = Field(ge=-180, le=180)
+    alt_m: float
+    enu_m: Vec3
+    gps_sigma_m: float = Field(0.0, ge=0)
+    pulse_index: int = Field(ge=0)
+    pulse_order: int = Field(ge=2, le=10)
+    pulse_knot_s: float = Field(gt=0)
+    pulse_coefficients: tuple[float, ...] = Field(min_length=2, max_length=256)
+    code_seed: int
+    period_s: float = Field(gt=0)
+    tx_gain: float = Field(1.0, gt=0)
+    tx_energy_j: float = Field(gt=0)
+
+    @field_validator("site", "anchor_id")
+    @classmethod
+    def _ids(cls, v):
+        return check_id(v)
+
+
+class TxEvent(_Msg):
+    """One frame transmission.  Key ``uwb/<site>/anchor/<id>/tx``.
+
+    ``t_tx_ns`` is the GPS time of the frame's first symbol in integer
+    nanoseconds (exact); ``epoch`` counts periods since GPS time 0.
+    """
+
+    anchor_id: str
+    seq: int = Field(ge=0)
+    epoch: int = Field(ge=0)
+    t_tx_ns: int = Field(ge=0)
+
+
+class Fix(_Msg):
+    """A position fix.  Key ``uwb/<site>/robot/<id>/fix``."""
+
+    robot_id: str
+    t: float
+    epoch: int
+    t_tx_ns: int
+    enu_m: Vec3
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    cov_m2: Mat3
+    bias_m: float
+    anchors: tuple[str, ...]
+    residuals_m: tuple[float, ...]
+    excluded: tuple[str, ...] = ()
+    estimator: str
+    solver: str
+
+
+class Detection(_Msg):
+    """One link's body verdict.  Key ``uwb/<site>/robot/<id>/detection``."""
+
+    robot_id: str
+    t: float
+    epoch: int
+    anchor_id: str
+    anchor_enu_m: Vec3
+    robot_enu_m: Vec3
+    robot_cov_m2: Mat3
+    excess_att_db: float
+    phase_nl_rad: float
+    excess_delay_m: float
+    confidence: float = Field(ge=0, le=1)
+    human: bool
+
+
+class Truth(_Msg):
+    """Emulator only: the robot's true pose at an epoch.  Key ``uwb/<site>/robot/<id>/truth``."""
+
+    robot_id: str
+    epoch: int
+    enu_m: Vec3
+
+
+class Control(_Msg):
+    """A command to an anchor.  Key ``uwb/<site>/anchor/<id>/control``."""
+
+    cmd: Literal["stop"]
+
+
+class VictimOut(_Msg):
+    id: int
+    enu_m: Vec3
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    sigma_m: float
+    detections: int
+    first_seen: float
+    last_seen: float
+
+
+class RobotOut(_Msg):
+    robot_id: str
+    epoch: int
+    t: float
+    enu_m: Vec3
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    fixes: int
+    alive: bool
+
+
+class AnchorOut(_Msg):
+    anchor_id: str
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    enu_m: Vec3
+    pulse_index: int
+    alive: bool
+
+
+MESSAGES = {m.__name__: m for m in (Announce, TxEvent, Fix, Detection, Truth, Control)}

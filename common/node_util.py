@@ -1,0 +1,45 @@
+"""Small helpers every node process shares: logging, signals, wall clock (the edge)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+
+__all__ = ["setup_logging", "StopFlag", "gps_now_ns"]
+
+#: GPS time runs ahead of UTC by the leap seconds since 1980 (18 s since 2017).
+GPS_MINUS_UTC_S = 18
+
+
+def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    return logging.getLogger(name)
+
+
+class StopFlag:
+    """Set on SIGINT/SIGTERM (or by a command); nodes poll it."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                signal.signal(s, lambda *_: self.event.set())
+            except ValueError:           # not the main thread (tests)
+                pass
+
+    def set(self):
+        self.event.set()
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+    def wait(self, timeout: float) -> bool:
+        return self.event.wait(timeout)
+
+
+def gps_now_ns() -> int:
+    """Emulated GPS time (ns): the host's UTC clock plus the GPS-UTC offset."""
+    return time.time_ns() + GPS_MINUS_UTC_S * 1_000_000_000

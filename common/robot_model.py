@@ -1,0 +1,186 @@
+"""The emulated robot: motion, radio front end and per-epoch estimation (no I/O).
+
+:class:`RobotEmulator` is what the robot node runs for each epoch of anchor
+transmissions.  Its true pose and clock exist only inside :meth:`epoch`, where
+the front end synthesizes the received samples through the channel and the
+scene; everything it returns is estimated from those samples and from what the
+anchors announced.
+
+Clock model: the robot's clock reads ``t + b(t)`` with ``b(t) = offset + drift t``
+(``t`` since the robot started).  The receiver opens each frame's capture at
+``t_tx + b_hat - guard`` (``b_hat`` extrapolated from the last two fixes), so
+that arrivals fall inside the first symbol; the pseudo-range is then
+``c (toa - guard) + c b_hat``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bspline import pulse_spectrum
+from .channel import C_M_S, Clock, Room
+from .detection import DetectorParams
+from .radio import RadioConfig, anchor_symbols, toa_context
+from .receiver import EpochResult, process_epoch, simulate_epoch
+from .scene import Scene
+from .toa import get_estimator
+
+__all__ = ["AnchorView", "path_position", "RobotEmulator", "EpochOutput", "GUARD_S"]
+
+GUARD_S = 3e-9
+
+
+class CoefficientPulse:
+    """Hashable pulse ``f -> Psi(f)`` rebuilt from an announcement's coefficients."""
+
+    def __init__(self, coefficients, order: int, knot_s: float):
+        self.c = np.asarray(coefficients, float)
+        self.order = int(order)
+        self.knot_s = float(knot_s)
+        self._key = (self.c.tobytes(), self.order, self.knot_s)
+
+    def __call__(self, f_hz):
+        return pulse_spectrum(f_hz, self.c, self.order, self.knot_s)
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, CoefficientPulse) and self._key == other._key
+
+    @property
+    def duration_s(self) -> float:
+        return (self.c.size + self.order - 1) * self.knot_s
+
+
+@dataclass(frozen=True)
+class AnchorView:
+    """An anchor as the robot knows it (announced) and as the physics places it (true)."""
+
+    anchor_id: str
+    enu_m: np.ndarray
+    true_enu_m: np.ndarray
+    pulse: CoefficientPulse
+    code_seed: int
+    tx_gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class EpochOutput:
+    result: EpochResult
+    truth_m: np.ndarray
+    anchor_ids: tuple[str, ...]
+
+
+def path_position(path: np.ndarray, t_s: float, speed_m_s: float, loop: bool) -> np.ndarray:
+    """Floor position (x, y) at time ``t_s`` along a polyline traversed at constant speed."""
+    pts = np.asarray(path, float)
+    if loop and not np.allclose(pts[0], pts[-1]):
+        pts = np.vstack([pts, pts[:1]])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    total = seg.sum()
+    if total <= 0:
+        return pts[0].copy()
+    s = speed_m_s * max(t_s, 0.0)
+    s = s % total if loop else min(s, total)
+    k = int(np.searchsorted(np.cumsum(seg), s, side="right"))
+    k = min(k, seg.size - 1)
+    s0 = s - (np.cumsum(seg)[k - 1] if k > 0 else 0.0)
+    return pts[k] + (pts[k + 1] - pts[k]) * (s0 / seg[k] if seg[k] > 0 else 0.0)
+
+
+class RobotEmulator:
+    """One robot: its path, clock, front end and estimation chain.
+
+    Parameters
+    ----------
+    path : ndarray, shape (n, 2); speed_m_s; height_m; loop
+    cfg : RadioConfig
+    room : Room; scene : Scene
+    clock_offset_s, clock_drift : the true clock (front end only)
+    snr_1m_db : Es/N0 per symbol of a clear direct path at 1 m (link budget)
+    estimator : registry name of the ToA estimator
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, path, speed_m_s: float, height_m: float, loop: bool, cfg: RadioConfig, room: Room,
+                 scene: Scene, clock_offset_s: float, clock_drift: float, snr_1m_db: float,
+                 estimator: str, rng: np.random.Generator, detector: DetectorParams = DetectorParams()):
+        self.path = np.asarray(path, float)
+        self.speed = speed_m_s
+        self.height = height_m
+        self.loop = loop
+        self.cfg = cfg
+        self.room = room
+        self.scene = scene
+        self.clock = (clock_offset_s, clock_drift)
+        self.snr_1m_db = snr_1m_db
+        self.estimator_name = estimator
+        self.estimator = get_estimator(estimator)
+        self.rng = rng
+        self.detector = detector
+        self.bias_hist: list[tuple[float, float]] = []        # (t, bias_s) of recent fixes
+        self._ctx_cache: dict = {}
+
+    def true_position(self, t_s: float) -> np.ndarray:
+        return np.r_[path_position(self.path, t_s, self.speed, self.loop), self.height]
+
+    def bias_estimate(self, t_s: float) -> float:
+        """Clock bias (s) extrapolated from the last fixes (0 before the first)."""
+        if not self.bias_hist:
+            return 0.0
+        if len(self.bias_hist) == 1:
+            return self.bias_hist[-1][1]
+        (t0, b0), (t1, b1) = self.bias_hist[-2], self.bias_hist[-1]
+        rate = (b1 - b0) / (t1 - t0) if t1 > t0 else 0.0
+        return b1 + rate * (t_s - t1)
+
+    def _contexts(self, anchors, simultaneous):
+        key = (tuple(a.anchor_id for a in anchors), tuple(a.code_seed for a in anchors), simultaneous,
+               tuple(hash(a.pulse) for a in anchors))
+        if key not in self._ctx_cache:
+            codes = [anchor_symbols(self.cfg.n_symbols, a.code_seed) for a in anchors]
+            ctxs = []
+            for i, a in enumerate(anchors):
+                co = [codes[j] for j in range(len(anchors)) if j != i] if simultaneous else ()
+                ctxs.append(toa_context(a.pulse, codes[i], self.cfg, a.pulse.duration_s, co_channel=co))
+            if len(self._ctx_cache) > 32:
+                self._ctx_cache.clear()
+            self._ctx_cache[key] = (codes, ctxs)
+        return self._ctx_cache[key]
+
+    def _n0(self, anchors) -> float:
+        """N0 from the link budget: a clear 1 m direct path has Es/N0 = ``snr_1m_db``."""
+        from .radio import build_link, n0_for_snr
+        a = anchors[0]
+        ref = build_link(self.rng, np.zeros(3), np.array([1.0, 0, 0]), a.pulse,
+                         anchor_symbols(self.cfg.n_symbols, a.code_seed),
+                         RadioConfig(**{**self.cfg.__dict__, "channel_model": "none", "image_order": 0}), None)
+        return n0_for_snr(ref, self.cfg, self.snr_1m_db)
+
+    def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> EpochOutput:
+        """Receive one epoch's frames and estimate.
+
+        ``t_s``: time of the epoch since the robot started (s).  In TDMA mode each
+        anchor's frame is captured in its own slot, opened at its announced
+        transmit time; the clock drifts by well under a picosecond between slots.
+        """
+        truth = self.true_position(t_s)
+        codes, ctxs = self._contexts(anchors, simultaneous)
+        b_true = self.clock[0] + self.clock[1] * t_s
+        b_hat = self.bias_estimate(t_s)
+        clock = Clock(b_true - b_hat + GUARD_S, self.clock[1])
+        n0 = self._n0(anchors)
+        true_pos = np.array([a.true_enu_m for a in anchors])
+        frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
+                                   self.room, self.scene, clock, n0=n0, simultaneous=simultaneous)
+        # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
+        tx_times = np.full(len(anchors), GUARD_S - b_hat)
+        res = process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
+                            self.cfg, self.height, (self.room.lo, self.room.hi),
+                            tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector)
+        if res.fix is not None:
+            self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
+        return EpochOutput(res, truth, tuple(a.anchor_id for a in anchors))

@@ -1,0 +1,213 @@
+"""The site scenario: one validated model of everything a site needs, and its TOML loader.
+
+``load_scenario(path)`` reads a TOML file and validates it; errors name the file,
+the field and the reason.  ``default_scenario()`` is the embedded default
+(``common/data/default_site.toml``): the paper's 6 x 6 x 3 m room near Brest,
+four anchors at the upper corners, one robot on a loop across the floor, two
+victims, one behind a wooden door and one behind a brick wall.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .channel import IEEE_802_15_4A, Room
+from .geodesy import Origin, wgs84_to_enu
+from .keys import check_id
+from .radio import RadioConfig
+from .scene import Scene
+
+__all__ = ["ScenarioError", "Scenario", "AnchorSpec", "RobotSpec", "load_scenario", "parse_scenario",
+           "default_scenario", "DEFAULT_TOML"]
+
+
+class ScenarioError(ValueError):
+    """A scenario that does not validate; the message names the field and the reason."""
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class OriginSpec(_M):
+    lat_deg: float = Field(ge=-90, le=90)
+    lon_deg: float = Field(ge=-180, le=180)
+    alt_m: float = Field(ge=-500, le=9000)
+
+
+class RoomSpec(_M):
+    size_m: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    reflection: dict[str, float] = Field(default_factory=lambda: {
+        "x0": -0.4, "x1": -0.4, "y0": -0.4, "y1": -0.4, "z0": -0.5, "z1": -0.4})
+
+    @field_validator("size_m")
+    @classmethod
+    def _pos(cls, v):
+        if min(v) <= 0 or max(v) > 200:
+            raise ValueError("room sides must be in (0, 200] m")
+        return v
+
+    @field_validator("reflection")
+    @classmethod
+    def _refl(cls, v):
+        need = {"x0", "x1", "y0", "y1", "z0", "z1"}
+        if set(v) != need:
+            raise ValueError(f"reflection needs exactly the surfaces {sorted(need)}")
+        if any(abs(x) > 1 for x in v.values()):
+            raise ValueError("reflection coefficients must be within [-1, 1]")
+        return v
+
+
+class RadioSpec(_M):
+    fs_hz: float = Field(40e9, ge=22e9, le=100e9)
+    symbol_period_s: float = Field(60e-9, gt=10e-9, le=1e-6)
+    n_symbols: int = Field(32, ge=8, le=1024)
+    channel_model: str = "CM1"
+    diffuse_to_direct_db: float = Field(-3.0, ge=-40, le=10)
+    snr_1m_db: float = Field(50.0, ge=-10, le=120)
+    estimator: str = "dt_leading_edge"
+
+    @field_validator("channel_model")
+    @classmethod
+    def _cm(cls, v):
+        if v != "none" and v not in IEEE_802_15_4A:
+            raise ValueError(f"channel_model must be one of {sorted(IEEE_802_15_4A)} or 'none'")
+        return v
+
+    @model_validator(mode="after")
+    def _whole(self):
+        ns = self.symbol_period_s * self.fs_hz
+        if abs(ns - round(ns)) > 1e-6:
+            raise ValueError("symbol_period_s * fs_hz must be a whole number of samples")
+        return self
+
+    def config(self) -> RadioConfig:
+        return RadioConfig(fs_hz=self.fs_hz, symbol_period_s=self.symbol_period_s, n_symbols=self.n_symbols,
+                           channel_model=self.channel_model, diffuse_to_direct_db=self.diffuse_to_direct_db)
+
+
+class TimingSpec(_M):
+    mode: Literal["tdma", "simultaneous"] = "tdma"
+    rate_hz: float = Field(10.0, gt=0, le=100)
+
+
+class AnchorSpec(_M):
+    id: str
+    lat_deg: float = Field(ge=-90, le=90)
+    lon_deg: float = Field(ge=-180, le=180)
+    alt_m: float
+    pulse: int = Field(ge=0, lt=8)
+    gps_sigma_m: float = Field(0.0, ge=0, le=10)
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, v):
+        return check_id(v, "anchor id")
+
+
+class RobotSpec(_M):
+    id: str
+    path: tuple[tuple[float, float], ...] = Field(min_length=2)
+    speed_m_s: float = Field(0.3, gt=0, le=5)
+    height_m: float = Field(0.1, ge=0, le=2)
+    clock_offset_s: float = Field(3e-9, ge=-20e-9, le=20e-9)
+    clock_drift: float = Field(0.5e-6, ge=-50e-6, le=50e-6)
+    loop: bool = True
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, v):
+        return check_id(v, "robot id")
+
+
+class Scenario(_M):
+    site_id: str = "demo"
+    origin: OriginSpec
+    room: RoomSpec = RoomSpec()
+    radio: RadioSpec = RadioSpec()
+    timing: TimingSpec = TimingSpec()
+    anchors: tuple[AnchorSpec, ...] = ()
+    robots: tuple[RobotSpec, ...] = Field(min_length=1)
+    scene: Scene = Scene()
+
+    @field_validator("site_id")
+    @classmethod
+    def _site(cls, v):
+        return check_id(v, "site id")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        ids = [a.id for a in self.anchors]
+        dup = {i for i in ids if ids.count(i) > 1}
+        if dup:
+            raise ValueError(f"anchor ids must be unique; repeated: {sorted(dup)}")
+        rids = [r.id for r in self.robots]
+        if len(set(rids)) != len(rids):
+            raise ValueError("robot ids must be unique")
+        if self.timing.mode == "simultaneous":
+            pulses = [a.pulse for a in self.anchors]
+            if len(set(pulses)) != len(pulses):
+                raise ValueError("in simultaneous mode every anchor needs its own pulse index")
+        o = self.origin_()
+        size = np.asarray(self.room.size_m)
+        for a in self.anchors:
+            enu = wgs84_to_enu(a.lat_deg, a.lon_deg, a.alt_m, o)
+            if np.linalg.norm(enu) > 1000:
+                raise ValueError(f"anchor {a.id} is {np.linalg.norm(enu):.0f} m from the site origin (max 1 km)")
+        for r in self.robots:
+            for x, y in r.path:
+                if not (0 <= x <= size[0] and 0 <= y <= size[1]):
+                    raise ValueError(f"robot {r.id} path point ({x}, {y}) is outside the room")
+        return self
+
+    def origin_(self) -> Origin:
+        return Origin(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)
+
+    def room_(self) -> Room:
+        return Room(tuple(self.room.size_m), (0.0, 0.0, 0.0), dict(self.room.reflection))
+
+    def anchor_enu(self, anchor: AnchorSpec) -> np.ndarray:
+        return wgs84_to_enu(anchor.lat_deg, anchor.lon_deg, anchor.alt_m, self.origin_())
+
+
+def _format(exc: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid scenario"]
+    for e in exc.errors()[:10]:
+        where = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        lines.append(f"  {where}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    """Validate TOML text; raise :class:`ScenarioError` naming the field and the reason."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_format(exc, source)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read scenario: {exc.strerror}") from None
+    return parse_scenario(text, str(p))
+
+
+DEFAULT_TOML = "default_site.toml"
+
+
+def default_scenario() -> Scenario:
+    text = resources.files("common").joinpath("data", DEFAULT_TOML).read_text()
+    return parse_scenario(text, f"(embedded {DEFAULT_TOML})")

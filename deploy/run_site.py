@@ -1,0 +1,298 @@
+#!/usr/bin/env python3
+"""Launch a whole UWB rescue site, and change its membership at run time.
+
+    python deploy/run_site.py [SCENARIO.toml] [--duration S] [--listen EP] [--zenohd PATH]
+    python deploy/run_site.py add-anchor --id A5 --lat 48.39805 --lon -4.50296 --alt 52.9 [--pulse 4]
+    python deploy/run_site.py remove-anchor --id A5
+
+``run`` (the default) validates the scenario (the embedded default when none is
+given), starts a Zenoh router (a Python session in router mode, or the zenohd
+given with ``--zenohd``), then the command center, every anchor and every robot
+as separate processes.  It prints the site's status every two seconds,
+restarts a node that dies unexpectedly (with a backoff, and says so), and stops
+everything on Ctrl-C or after ``--duration`` seconds, leaving no process behind.
+Node logs go to ``--logdir``.
+
+``add-anchor`` runs one more anchor in the foreground, connected to the running
+site; ``remove-anchor`` tells an anchor to stop and waits until it has left.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import zenoh  # noqa: E402
+
+from common import keys  # noqa: E402
+from common.bus import make_config  # noqa: E402
+from common.codec import DecodeError, decode, decode_map, encode  # noqa: E402
+from common.messages import Control, Fix, Truth  # noqa: E402
+from common.scenario import ScenarioError, default_scenario, load_scenario  # noqa: E402
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+class Child:
+    """A supervised node process."""
+
+    def __init__(self, name: str, cmd: list[str], logdir: Path):
+        self.name, self.cmd, self.logdir = name, cmd, logdir
+        self.proc: subprocess.Popen | None = None
+        self.restarts = 0
+        self.next_start = 0.0
+        self.done = False
+
+    def start(self) -> None:
+        log = open(self.logdir / f"{self.name}.log", "ab")
+        self.proc = subprocess.Popen(self.cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT),
+                                     start_new_session=True)
+        log.close()
+
+    def poll(self, now: float, say) -> None:
+        if self.done:
+            return
+        if self.proc is None:
+            if now >= self.next_start:
+                self.start()
+            return
+        rc = self.proc.poll()
+        if rc is None:
+            return
+        if rc == 0:
+            say(f"{self.name} exited cleanly; not restarting")
+            self.done = True
+            return
+        delay = min(2.0 ** self.restarts, 30.0)
+        self.restarts += 1
+        say(f"{self.name} died (exit code {rc}); restarting in {delay:.0f} s (restart {self.restarts})")
+        self.proc = None
+        self.next_start = now + delay
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+    def reap(self, deadline: float) -> None:
+        if self.proc is None:
+            return
+        try:
+            self.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.proc.wait()
+
+
+def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path) -> list[tuple[str, list[str]]]:
+    py = [sys.executable, "-m"]
+    scen = ["--scenario", str(scenario_path)] if scenario_path else []
+    conn = ["--connect", endpoint]
+    out = [("cc", py + ["command_center", *scen, "--db", str(db), *conn])]
+    for a in sc.anchors:
+        out.append((f"anchor-{a.id}", py + ["anchors", *scen, "--id", a.id, "--lat", repr(a.lat_deg),
+                                             "--lon", repr(a.lon_deg), "--alt", repr(a.alt_m),
+                                             "--pulse", str(a.pulse), "--gps-sigma", repr(a.gps_sigma_m), *conn]))
+    for r in sc.robots:
+        out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *conn]))
+    return out
+
+
+def start_router(listen: str, zenohd: str | None):
+    """A router: zenohd if given, else a Python session in router mode (returned to close later)."""
+    if zenohd:
+        proc = subprocess.Popen([zenohd, "--listen", listen, "--no-multicast-scouting"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        return proc, None
+    return None, zenoh.open(make_config(mode="router", listen=[listen]))
+
+
+def run(argv) -> int:
+    ap = argparse.ArgumentParser(prog="run_site.py", description="Launch a UWB rescue site.")
+    ap.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the embedded default)")
+    ap.add_argument("--duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--listen", default=DEFAULT_LISTEN, help=f"router endpoint (default {DEFAULT_LISTEN})")
+    ap.add_argument("--zenohd", help="use this zenohd binary as the router")
+    ap.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="command-center database")
+    ap.add_argument("--logdir", type=Path, default=Path("uwb_logs"), help="where node logs go")
+    ap.add_argument("--status-every", type=float, default=2.0)
+    args = ap.parse_args(argv)
+    try:
+        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    args.logdir.mkdir(parents=True, exist_ok=True)
+    site = sc.site_id
+    stopping = {"flag": False}
+
+    def on_signal(*_):
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    def say(msg: str) -> None:
+        print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+    try:
+        router_proc, router = start_router(args.listen, args.zenohd)
+    except Exception as exc:
+        print(f"error: cannot start the router on {args.listen}: {exc}", file=sys.stderr)
+        return 2
+    say(f"site {site}: router on {args.listen}; {len(sc.anchors)} anchors, {len(sc.robots)} robot(s), "
+        f"{sc.timing.mode} at {sc.timing.rate_hz:g} Hz; logs in {args.logdir}/")
+    children = [Child(n, c, args.logdir) for n, c in node_commands(sc, args.scenario, args.listen, args.db)]
+    fixes: dict[str, list] = {r.id: [] for r in sc.robots}
+    truths: dict[tuple[str, int], list] = {}
+    errors: dict[str, list] = {r.id: [] for r in sc.robots}
+    monitor = zenoh.open(make_config(mode="client", connect=[args.listen]))
+    alive_anchors: set[str] = set()
+
+    def on_fix(sample):
+        try:
+            f = decode(sample.payload.to_bytes(), Fix)
+        except DecodeError:
+            return
+        fixes.setdefault(f.robot_id, []).append(time.monotonic())
+        t = truths.pop((f.robot_id, f.epoch), None)
+        if t is not None:
+            errors.setdefault(f.robot_id, []).append(sum((a - b) ** 2 for a, b in zip(f.enu_m, t)) ** 0.5)
+
+    def on_truth(sample):
+        try:
+            t = decode(sample.payload.to_bytes(), Truth)
+        except DecodeError:
+            return
+        truths[(t.robot_id, t.epoch)] = list(t.enu_m)
+        if len(truths) > 1000:
+            truths.pop(next(iter(truths)))
+
+    def on_alive(sample):
+        aid = str(sample.key_expr).split("/")[-1]
+        (alive_anchors.discard if sample.kind == zenoh.SampleKind.DELETE else alive_anchors.add)(aid)
+
+    subs = [monitor.declare_subscriber(keys.truth(site), on_truth),
+            monitor.declare_subscriber(keys.fix(site), on_fix),
+            monitor.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), on_alive, history=True)]
+    t0 = time.monotonic()
+    last_status = t0
+    summary = {}
+    try:
+        while not stopping["flag"]:
+            now = time.monotonic()
+            for ch in children:
+                ch.poll(now, say)
+            if args.duration and now - t0 >= args.duration:
+                break
+            if now - last_status >= args.status_every:
+                last_status = now
+                parts = [f"t={now - t0:5.0f}s", f"anchors alive {len(alive_anchors)} "
+                                                f"[{','.join(sorted(alive_anchors))}]"]
+                for rid, ts in fixes.items():
+                    recent = [x for x in ts if x > now - 5]
+                    err = errors.get(rid, [])[-20:]
+                    e = f", error {1000 * sorted(err)[len(err) // 2]:.1f} mm" if err else ""
+                    parts.append(f"{rid}: {len(recent) / 5:.1f} fixes/s{e}")
+                vic = []
+                for rep in monitor.get(keys.cc(site, "victims"), timeout=0.5):
+                    if rep.ok is not None:
+                        try:
+                            vic = decode_map(rep.ok.payload.to_bytes()).get("victims", [])
+                        except DecodeError:
+                            pass
+                parts.append(f"victims {len(vic)}" + (" " + " ".join(
+                    f"#{v['id']}({v['enu_m'][0]:.2f},{v['enu_m'][1]:.2f})" for v in vic) if vic else ""))
+                summary = {"victims": vic, "alive_anchors": sorted(alive_anchors)}
+                say(" | ".join(parts))
+            time.sleep(0.05)
+    finally:
+        say("stopping the site")
+        for ch in children:
+            ch.stop()
+        deadline = time.monotonic() + 5
+        for ch in children:
+            ch.reap(deadline)
+        for s in subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        monitor.close()
+        if router is not None:
+            router.close()
+        if router_proc is not None:
+            router_proc.terminate()
+            router_proc.wait(5)
+    if summary:
+        print(json.dumps({"final": summary}, indent=None))
+    say("stopped")
+    return 0
+
+
+def add_anchor(argv) -> int:
+    from anchors.node import main as anchor_main
+    ap = argparse.ArgumentParser(prog="run_site.py add-anchor", add_help=False)
+    ap.add_argument("--connect", action="append")
+    known, rest = ap.parse_known_args(argv)
+    conn = known.connect or [DEFAULT_LISTEN]
+    return anchor_main(rest + sum((["--connect", c] for c in conn), []))
+
+
+def remove_anchor(argv) -> int:
+    ap = argparse.ArgumentParser(prog="run_site.py remove-anchor")
+    ap.add_argument("--id", required=True)
+    ap.add_argument("--site")
+    ap.add_argument("--scenario", type=Path)
+    ap.add_argument("--connect", action="append")
+    ap.add_argument("--timeout", type=float, default=5.0)
+    args = ap.parse_args(argv)
+    try:
+        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        site = args.site or sc.site_id
+        alive_key = keys.alive(site, "anchor", args.id)
+    except (ScenarioError, ValueError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    with zenoh.open(make_config(mode="client", connect=args.connect or [DEFAULT_LISTEN])) as s:
+        if not [r for r in s.liveliness().get(alive_key, timeout=1.0) if r.ok is not None]:
+            print(f"error: no anchor {args.id!r} is alive on site {site!r}", file=sys.stderr)
+            return 1
+        s.put(keys.control(site, args.id), encode(Control(cmd="stop")))
+        deadline = time.monotonic() + args.timeout
+        while time.monotonic() < deadline:
+            if not [r for r in s.liveliness().get(alive_key, timeout=0.5) if r.ok is not None]:
+                print(f"anchor {args.id} removed from site {site}")
+                return 0
+            time.sleep(0.1)
+    print(f"error: anchor {args.id} did not leave within {args.timeout:g} s", file=sys.stderr)
+    return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "add-anchor":
+        return add_anchor(argv[1:])
+    if argv and argv[0] == "remove-anchor":
+        return remove_anchor(argv[1:])
+    if argv and argv[0] == "run":
+        argv = argv[1:]
+    return run(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

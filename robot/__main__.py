@@ -1,0 +1,5 @@
+import sys
+
+from robot.node import main
+
+sys.exit(main())
