@@ -102,7 +102,8 @@ def main(argv=None) -> int:
            "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
                         "score": v.score} for v in victims],
            "errors_m": errs, "false_victims": false,
-           "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_p95_m": float(np.percentile(fix_err, 95)),
+           "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_median_m": float(np.median(fix_err)),
+           "fix_error_p95_m": float(np.percentile(fix_err, 95)),
            "error_vs_poses": curve, "wall_time_s": time.perf_counter() - t0,
            "path_m": [path_position(r.path, e / sc.timing.rate_hz, r.speed_m_s, r.loop).tolist()
                       for e in range(0, n_epochs, 10)]}

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.linalg import lsmr
 
 __all__ = ["LinkObservation", "Victim", "FusionParams", "ShadowGrid"]
 
@@ -59,12 +61,15 @@ class Victim:
 class FusionParams:
     cell_m: float = 0.05
     radius_m: float = 0.25
-    body_height_m: float = 1.0
+    body_height_m: float = 1.75
     threshold: float = 10.0
-    relative: float = 0.25
+    relative: float = 0.4
     min_detections: int = 3
     p_clip: float = 0.995
     samples: int = 64
+    method: str = "tomography"
+    damp: float = 0.3
+    image_threshold: float = 0.35
 
 
 @dataclass
@@ -92,6 +97,7 @@ class ShadowGrid:
         self.logodds = np.zeros((self.xs.size, self.ys.size))
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
         self._blocked: list[tuple[np.ndarray, float]] = []       # (cell mask, t)
+        self._rows: list[tuple[np.ndarray, np.ndarray, float]] = []   # sparse footprints and targets
 
     def _footprint(self, obs: LinkObservation) -> np.ndarray:
         """Weights in [0, 1] of the cells whose body column the link passes near."""
@@ -115,18 +121,47 @@ class ShadowGrid:
         pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
         w = self._footprint(obs)
         self.logodds += w * np.log(pc / (1 - pc))
+        flat = w.ravel()
+        nz = np.flatnonzero(flat)
+        if nz.size:
+            self._rows.append((nz, flat[nz], 2 * pc - 1))
         if pc > 0.5:
             self._blocked.append((w > 0.3, float(obs.t)))
+
+    def image(self) -> np.ndarray:
+        """The tomographic image: damped least squares ``min |W x - y|^2 + damp^2 |x|^2``.
+
+        ``y = 2 p - 1`` per link (+1 blocked, -1 clear); back-projection alone
+        (the log-odds image) blurs a victim along the fan of links that saw it,
+        and the inversion undoes most of that blur.  Negative cells are clipped.
+        """
+        if not self._rows:
+            return np.zeros(self.logodds.shape)
+        idx = np.concatenate([r[0] for r in self._rows])
+        val = np.concatenate([r[1] for r in self._rows])
+        ptr = np.r_[0, np.cumsum([r[0].size for r in self._rows])]
+        W = csr_matrix((val, idx, ptr), shape=(len(self._rows), self.logodds.size))
+        y = np.array([r[2] for r in self._rows])
+        x = lsmr(W, y, damp=self.params.damp, atol=1e-6, btol=1e-6, maxiter=500)[0]
+        return np.maximum(x, 0).reshape(self.logodds.shape)
 
     def victims(self) -> list[Victim]:
         """Current victim estimates, strongest first."""
         p = self.params
-        mask = self.logodds > p.threshold
+        if p.method == "tomography":
+            img = ndimage.gaussian_filter(self.image(), 1.5)
+            evidence = self.logodds > p.threshold
+            peak = img[evidence].max() if evidence.any() else 0.0
+            mask = evidence & (img > p.image_threshold * peak) if peak > 0 else np.zeros_like(evidence)
+            weights = img
+        else:
+            mask = self.logodds > p.threshold
+            weights = self.logodds
         labels, n = ndimage.label(mask)
         out = []
         for k in range(1, n + 1):
             region = labels == k
-            w = np.where(region, self.logodds, 0.0)
+            w = np.where(region, weights, 0.0)
             wsum = w.sum()
             support = [t for m, t in self._blocked if (m & region).any()]
             if len(support) < p.min_detections:
@@ -135,7 +170,7 @@ class ShadowGrid:
             cy = float((w * self._cells[..., 1]).sum() / wsum)
             var = float((w * ((self._cells[..., 0] - cx) ** 2 + (self._cells[..., 1] - cy) ** 2)).sum() / wsum)
             out.append(Victim(0, np.array([cx, cy, 0.0]), float(np.sqrt(var / 2 + (p.cell_m ** 2) / 12)),
-                              len(support), min(support), max(support), float(self.logodds[region].max())))
+                              len(support), min(support), max(support), float(weights[region].max())))
         out.sort(key=lambda v: -v.score)
         # shadows of two victims cross in weaker ghost regions (as in any tomography)
         if out:
