@@ -124,24 +124,25 @@ class ShadowGrid:
         flat = w.ravel()
         nz = np.flatnonzero(flat)
         if nz.size:
-            self._rows.append((nz, flat[nz], 2 * pc - 1))
+            self._rows.append((nz, flat[nz], 2 * pc - 1, float(obs.t)))
         if pc > 0.5:
             self._blocked.append((w > 0.3, float(obs.t)))
 
-    def image(self) -> np.ndarray:
+    def image(self, rows=None) -> np.ndarray:
         """The tomographic image: damped least squares ``min |W x - y|^2 + damp^2 |x|^2``.
 
         ``y = 2 p - 1`` per link (+1 blocked, -1 clear); back-projection alone
         (the log-odds image) blurs a victim along the fan of links that saw it,
         and the inversion undoes most of that blur.  Negative cells are clipped.
         """
-        if not self._rows:
+        rows = self._rows if rows is None else rows
+        if not rows:
             return np.zeros(self.logodds.shape)
-        idx = np.concatenate([r[0] for r in self._rows])
-        val = np.concatenate([r[1] for r in self._rows])
-        ptr = np.r_[0, np.cumsum([r[0].size for r in self._rows])]
-        W = csr_matrix((val, idx, ptr), shape=(len(self._rows), self.logodds.size))
-        y = np.array([r[2] for r in self._rows])
+        idx = np.concatenate([r[0] for r in rows])
+        val = np.concatenate([r[1] for r in rows])
+        ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
+        W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
+        y = np.array([r[2] for r in rows])
         x = lsmr(W, y, damp=self.params.damp, atol=1e-6, btol=1e-6, maxiter=500)[0]
         return np.maximum(x, 0).reshape(self.logodds.shape)
 
@@ -149,14 +150,10 @@ class ShadowGrid:
         """Current victim estimates, strongest first."""
         p = self.params
         if p.method == "tomography":
-            img = ndimage.gaussian_filter(self.image(), 1.5)
-            evidence = self.logodds > p.threshold
-            peak = img[evidence].max() if evidence.any() else 0.0
-            mask = evidence & (img > p.image_threshold * peak) if peak > 0 else np.zeros_like(evidence)
-            weights = img
-        else:
-            mask = self.logodds > p.threshold
-            weights = self.logodds
+            return self._victims_by_explaining_away()
+        # plain back-projection ("backprojection" method)
+        mask = self.logodds > p.threshold
+        weights = self.logodds
         labels, n = ndimage.label(mask)
         out = []
         for k in range(1, n + 1):
@@ -177,3 +174,50 @@ class ShadowGrid:
             out = [v for v in out if v.score >= p.relative * out[0].score]
         return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
                 for i, v in enumerate(out)]
+
+    def _victims_by_explaining_away(self) -> list[Victim]:
+        """Strongest victim first; its blocked links are then explained and removed.
+
+        Two victims' shadows cross in ghost spots that no victim occupies: once
+        the real victims have claimed the links through them, a ghost keeps too
+        little support to stand (a CLEAN-like pursuit over the tomographic image).
+        """
+        p = self.params
+        clear = [r for r in self._rows if r[2] <= 0]
+        blocked = [r for r in self._rows if r[2] > 0]
+        cells = self._cells.reshape(-1, 2)
+        found = []
+        for _ in range(20):
+            if len(blocked) < p.min_detections:
+                break
+            img = ndimage.gaussian_filter(self.image(clear + blocked), 1.5)
+            img = np.where(self.logodds > p.threshold, img, 0.0)   # only where the evidence is strong
+            k = int(np.argmax(img))
+            peak = img.flat[k]
+            if peak <= 0:
+                break
+            region_all, _ = ndimage.label(img > p.image_threshold * peak)
+            region = region_all == region_all.flat[k]
+            flat_region = np.flatnonzero(region.ravel())
+            w = np.where(region, img, 0.0)
+            wsum = w.sum()
+            c = (w.ravel()[:, None] * cells).sum(axis=0) / wsum
+            var = float((w.ravel() * ((cells - c) ** 2).sum(axis=1)).sum() / wsum)
+            # the blocked links that pass over the victim's cell claim it
+            ci = int(np.argmin(((cells - c) ** 2).sum(axis=1)))
+            claim = [r for r in blocked if ci in set(r[0][r[1] > 0.2].tolist())]
+            if len(claim) < p.min_detections:
+                break
+            ts = [r[3] for r in claim]
+            claimed = {id(r) for r in claim}
+            if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
+                blocked = [r for r in blocked if id(r) not in claimed]   # the same victim again
+                continue
+            found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
+                                len(claim), min(ts), max(ts), float(peak)))
+            blocked = [r for r in blocked if id(r) not in claimed]
+        if found:
+            top = found[0].score
+            found = [v for v in found if v.score >= p.relative * top]
+        return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
+                for i, v in enumerate(found)]

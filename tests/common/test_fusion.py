@@ -7,7 +7,7 @@ from common.fusion import FusionParams, LinkObservation, ShadowGrid
 ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
 
 
-def seg_dist_to_column(a, r, c, height=1.0):
+def seg_dist_to_column(a, r, c, height=1.75):   # a standing victim
     s = np.linspace(0, 1, 200)
     pts = r + s[:, None] * (a - r)
     low = pts[:, 2] <= height
