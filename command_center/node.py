@@ -45,6 +45,8 @@ class State:
         self.anchors: dict[str, Announce] = {}
         self.alive: set[str] = set()
         self.lock = threading.Lock()
+        self._victims: dict = {"victims": []}
+        self._dirty = True
         for (p,) in store.fixes():
             self._fix(decode(p, Fix))
         for (p,) in store.detections():
@@ -71,9 +73,9 @@ class State:
                 self._fix(f)
 
     def add_detection(self, d: Detection, payload: bytes) -> None:
-        with self.lock:
-            if self.store.add_detection(d.robot_id, d.epoch, d.anchor_id, d.t, payload):
-                self._det(d)
+        if self.store.add_detection(d.robot_id, d.epoch, d.anchor_id, d.t, payload):
+            self._det(d)
+            self._dirty = True
 
     def add_anchor(self, a: Announce, payload: bytes) -> None:
         with self.lock:
@@ -81,15 +83,28 @@ class State:
             self.store.put_anchor(a.anchor_id, payload)
 
     def victims(self) -> dict:
+        """The latest victim estimates (computed by :meth:`refresh`, so queries answer at once)."""
         with self.lock:
-            vs = self.grid.victims()
+            return self._victims
+
+    def refresh(self) -> None:
+        """Re-run victim localization if detections arrived since the last run.
+
+        Runs on the node's main thread, the only one that changes the grid, so
+        the lock is held only to swap the result the queryables serve.
+        """
+        if not self._dirty:
+            return
+        self._dirty = False
+        vs = self.grid.victims()
         out = []
         for v in vs:
             lat, lon, alt = enu_to_wgs84(v.enu_m, self.origin)
             out.append({"id": v.id, "enu_m": [float(x) for x in v.enu_m], "lat_deg": lat, "lon_deg": lon,
                         "alt_m": alt, "sigma_m": v.sigma_m, "detections": v.detections,
                         "first_seen": v.first_seen, "last_seen": v.last_seen})
-        return {"victims": out}
+        with self.lock:
+            self._victims = {"victims": out}
 
     def robots_map(self, alive_robots: set[str]) -> dict:
         with self.lock:
@@ -176,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     site = sc.site_id
     store = Store(args.db)
     state = State(sc, store)
+    state.refresh()
     f0, d0 = store.counts()
     log.info("database %s: restored %d fixes, %d detections, %d victims", args.db, f0, d0,
              len(state.victims()["victims"]))
@@ -219,7 +235,11 @@ def main(argv: list[str] | None = None) -> int:
                 inbox.callback("announce")(rep.ok)
         backfilled: set[str] = set()
         n_msgs = 0
+        last_refresh = time.monotonic()
         while not stop.is_set():
+            if time.monotonic() - last_refresh > 1.0:
+                state.refresh()
+                last_refresh = time.monotonic()
             item = inbox.get(0.05)
             while item is not None:
                 tag, key, data, kind = item

@@ -112,9 +112,20 @@ class ShadowGrid:
         excess_z = np.maximum(pts[:, 2] - p.body_height_m, 0.0)
         pos_sigma = float(np.sqrt(max(np.trace(np.asarray(obs.robot_cov_m2)[:2, :2]), 0.0)))
         rad = p.radius_m + pos_sigma
-        d2 = ((self._cells[:, :, None, :] - pts[None, None, :, :2]) ** 2).sum(-1) + excess_z ** 2
+        out = np.zeros(self.logodds.shape)
+        # only the cells around the link's low part can be touched
+        c = p.cell_m
+        lo = np.floor((pts[:, :2].min(axis=0) - rad - self.lo_m) / c).astype(int)
+        hi = np.ceil((pts[:, :2].max(axis=0) + rad - self.lo_m) / c).astype(int)
+        lo = np.clip(lo, 0, np.array(out.shape))
+        hi = np.clip(hi, 0, np.array(out.shape))
+        if np.any(hi <= lo):
+            return out
+        sub = self._cells[lo[0]:hi[0], lo[1]:hi[1]]
+        d2 = ((sub[:, :, None, :] - pts[None, None, :, :2]) ** 2).sum(-1) + excess_z ** 2
         dmin = np.sqrt(d2.min(axis=2))
-        return np.clip(1.0 - dmin / rad, 0.0, 1.0)
+        out[lo[0]:hi[0], lo[1]:hi[1]] = np.clip(1.0 - dmin / rad, 0.0, 1.0)
+        return out
 
     def add(self, obs: LinkObservation) -> None:
         """Fold one link's evidence into the image."""
