@@ -39,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alt", type=float, required=True, help="ellipsoidal height (m)")
     p.add_argument("--gps-sigma", type=float, default=0.0, help="GPS error sigma (m) of the announced position")
     p.add_argument("--pulse", type=int, default=0, help="pulse index in the site's orthogonal set")
+    p.add_argument("--slot", type=int, help="TDMA slot (default: the pulse index)")
     p.add_argument("--period", type=float, help="transmission period (s; default: 1 / scenario rate)")
     p.add_argument("--announce-every", type=float, default=2.0)
     p.add_argument("-v", "--verbose", action="store_true")
@@ -65,8 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     period = args.period or 1.0 / sc.timing.rate_hz
     period_ns = int(round(period * 1e9))
     slot_ns = tdma_slot_ns(sc.radio.n_symbols, sc.radio.symbol_period_s) if sc.timing.mode == "tdma" else 0
-    if slot_ns * (args.pulse + 1) >= period_ns:
-        log.error("TDMA slot %d does not fit in the %.3f s period", args.pulse, period)
+    slot = args.pulse if args.slot is None else args.slot
+    if slot < 0 or slot_ns * (slot + 1) >= period_ns:
+        log.error("TDMA slot %d does not fit in the %.3f s period", slot, period)
         return 2
     rng = np.random.default_rng(abs(hash(args.id)) % (2 ** 32))
     lat, lon, alt = args.lat, args.lon, args.alt
@@ -122,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             if stop.wait(max(wait, 0.0)):
                 break
             pub_tx.put(encode(TxEvent(anchor_id=args.id, seq=seq, epoch=int(epoch),
-                                      t_tx_ns=int(epoch * period_ns + slot_ns * args.pulse))))
+                                      t_tx_ns=int(epoch * period_ns + slot_ns * slot))))
             seq += 1
             if time.monotonic() - last_ann > args.announce_every:
                 pub_ann.put(payload)

@@ -115,9 +115,13 @@ def main(argv: list[str] | None = None) -> int:
             b = BasisSpec.for_duration(m, ns, dur * 1e-9)
             print(f"sweep m={m} N_s={ns} {dur} ns", file=sys.stderr)
             p = timed_design(4, b, mask, rng=rng, n_starts=2)
+            try:
+                bound = single_pulse_lp_bound(b, mask)
+            except RuntimeError:          # HiGHS occasionally gives up on these LPs
+                bound = None
             rows.append({"order": m, "n_basis": ns, "duration_ns": dur, "knot_ps": b.knot_s * 1e12,
                          "nesp": p.nesp.tolist(), "nesp_min": float(p.nesp.min()),
-                         "lp_bound": single_pulse_lp_bound(b, mask),
+                         "lp_bound": bound,
                          "design_time_s": p.info["design_time_s"]})
         out["sweep"] = rows
 

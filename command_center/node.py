@@ -29,7 +29,7 @@ from common.codec import DecodeError, decode, decode_map, encode_map
 from common.fusion import LinkObservation, ShadowGrid
 from common.geodesy import enu_to_wgs84
 from common.messages import Announce, Detection, Fix
-from common.node_util import StopFlag, setup_logging
+from common.node_util import StopFlag, gps_now_ns, setup_logging
 from common.scenario import ScenarioError, default_scenario, load_scenario
 
 
@@ -47,6 +47,7 @@ class State:
         self.lock = threading.Lock()
         self._victims: dict = {"victims": []}
         self._dirty = True
+        self._worker: threading.Thread | None = None
         for (p,) in store.fixes():
             self._fix(decode(p, Fix))
         for (p,) in store.detections():
@@ -69,7 +70,7 @@ class State:
 
     def add_fix(self, f: Fix, payload: bytes) -> None:
         with self.lock:
-            if self.store.add_fix(f.robot_id, f.epoch, f.t, payload):
+            if self.store.add_fix(f.robot_id, f.epoch, f.t, payload, f.t_tx_ns, gps_now_ns()):
                 self._fix(f)
 
     def add_detection(self, d: Detection, payload: bytes) -> None:
@@ -87,16 +88,25 @@ class State:
         with self.lock:
             return self._victims
 
-    def refresh(self) -> None:
+    def refresh(self, background: bool = True) -> None:
         """Re-run victim localization if detections arrived since the last run.
 
-        Runs on the node's main thread, the only one that changes the grid, so
-        the lock is held only to swap the result the queryables serve.
+        Called from the node's main thread, the only one that changes the grid:
+        it hands a snapshot to a worker thread so that storing messages never
+        waits for the localization; the lock guards only the result swap.
         """
-        if not self._dirty:
+        if not self._dirty or (self._worker is not None and self._worker.is_alive()):
             return
         self._dirty = False
-        vs = self.grid.victims()
+        snap = self.grid.snapshot()
+        if background:
+            self._worker = threading.Thread(target=self._localize, args=(snap,), daemon=True, name="fusion")
+            self._worker.start()
+        else:
+            self._localize(snap)
+
+    def _localize(self, grid) -> None:
+        vs = grid.victims()
         out = []
         for v in vs:
             lat, lon, alt = enu_to_wgs84(v.enu_m, self.origin)
@@ -191,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     site = sc.site_id
     store = Store(args.db)
     state = State(sc, store)
-    state.refresh()
+    state.refresh(background=False)          # restored victims are there before the first query
     f0, d0 = store.counts()
     log.info("database %s: restored %d fixes, %d detections, %d victims", args.db, f0, d0,
              len(state.victims()["victims"]))
@@ -237,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         n_msgs = 0
         last_refresh = time.monotonic()
         while not stop.is_set():
-            if time.monotonic() - last_refresh > 1.0:
+            if time.monotonic() - last_refresh > 3.0:
                 state.refresh()
                 last_refresh = time.monotonic()
             item = inbox.get(0.05)

@@ -13,7 +13,7 @@ from pathlib import Path
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS fixes (
     robot_id TEXT NOT NULL, epoch INTEGER NOT NULL, t REAL NOT NULL, payload BLOB NOT NULL,
-    PRIMARY KEY (robot_id, epoch));
+    t_tx_ns INTEGER, stored_ns INTEGER, PRIMARY KEY (robot_id, epoch));
 CREATE TABLE IF NOT EXISTS detections (
     robot_id TEXT NOT NULL, epoch INTEGER NOT NULL, anchor_id TEXT NOT NULL, t REAL NOT NULL,
     payload BLOB NOT NULL, PRIMARY KEY (robot_id, epoch, anchor_id));
@@ -30,8 +30,11 @@ class Store:
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(SCHEMA)
 
-    def add_fix(self, robot_id: str, epoch: int, t: float, payload: bytes) -> bool:
-        cur = self.db.execute("INSERT OR IGNORE INTO fixes VALUES (?, ?, ?, ?)", (robot_id, epoch, t, payload))
+    def add_fix(self, robot_id: str, epoch: int, t: float, payload: bytes, t_tx_ns: int = 0,
+                stored_ns: int = 0) -> bool:
+        """Store a fix once; ``stored_ns`` (GPS ns) lets a benchmark measure end-to-end latency."""
+        cur = self.db.execute("INSERT OR IGNORE INTO fixes VALUES (?, ?, ?, ?, ?, ?)",
+                              (robot_id, epoch, t, payload, t_tx_ns, stored_ns))
         return cur.rowcount > 0
 
     def add_detection(self, robot_id: str, epoch: int, anchor_id: str, t: float, payload: bytes) -> bool:

@@ -55,6 +55,7 @@ __all__ = [
     "link_symbol_spectrum",
     "synthesize_frame",
     "training_symbols",
+    "NoiseBank",
 ]
 
 #: Speed of light in vacuum (m/s).
@@ -357,7 +358,7 @@ def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: flo
 def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol_period_s: float,
                      *, clock: Clock = Clock(), n0_w_per_hz: float = 0.0,
                      rng: np.random.Generator | None = None, channel_span_s: float = 200e-9,
-                     phases: int = 32) -> np.ndarray:
+                     phases: int = 32, noise_bank: "NoiseBank | None" = None) -> np.ndarray:
     """Received samples of one frame (volts), shape (n_samples,).
 
     Each link's symbol ``k`` is sent at true time ``tx_offset_s + k * Ts`` after the
@@ -378,6 +379,8 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
         Required when ``n0_w_per_hz > 0``.
     channel_span_s : float
         Length of one received symbol waveform kept (must cover the multipath).
+    noise_bank : NoiseBank, optional
+        Draw the noise from a pre-generated record (fast) instead of new FFTs.
     """
     fs = fe.fs_hz
     n_span = int(np.ceil(channel_span_s * fs))
@@ -410,7 +413,10 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
     if n0_w_per_hz > 0:
         if rng is None:
             raise ValueError("a noisy frame needs an rng")
-        frame = frame + filtered_noise(rng, n_samples, fe, n0_w_per_hz)
+        if noise_bank is not None:
+            frame = frame + noise_bank.draw(rng, n_samples, n0_w_per_hz)
+        else:
+            frame = frame + filtered_noise(rng, n_samples, fe, n0_w_per_hz)
     if fe.adc_bits:
         frame = quantize(frame, fe.adc_bits, fe.adc_full_scale_sigma)
     return frame
@@ -428,6 +434,29 @@ def filtered_noise(rng: np.random.Generator, n: int, fe: FrontEnd, n0_w_per_hz: 
         spec[-1] = spec[-1].real * np.sqrt(2)
     spec *= _fe_response(fe, n)
     return sfft.irfft(spec, n, workers=1)
+
+
+class NoiseBank:
+    """Filtered receiver noise drawn from one long pre-generated record.
+
+    Generating band-limited noise for every frame costs two long FFTs; a bank
+    holds ``length`` samples of noise of unit one-sided PSD shaped by the
+    front end, and each draw is a random circular slice of it, scaled to the
+    frame's ``N0``.  Slices are stationary Gaussian noise with the right
+    spectrum; two frames share samples only when their random offsets fall
+    within a frame of each other.
+    """
+
+    def __init__(self, rng: np.random.Generator, fe: FrontEnd, length: int = 1 << 21):
+        self.fe = fe
+        self.buf = filtered_noise(rng, length, fe, 1.0)
+
+    def draw(self, rng: np.random.Generator, n: int, n0_w_per_hz: float) -> np.ndarray:
+        if n > self.buf.size:
+            raise ValueError("frame longer than the noise bank")
+        i = int(rng.integers(0, self.buf.size))
+        idx = (i + np.arange(n)) % self.buf.size if i + n > self.buf.size else slice(i, i + n)
+        return self.buf[idx] * np.sqrt(n0_w_per_hz)
 
 
 def quantize(x: np.ndarray, bits: int, full_scale_sigma: float) -> np.ndarray:

@@ -139,6 +139,15 @@ class ShadowGrid:
         if pc > 0.5:
             self._blocked.append((w > 0.3, float(obs.t)))
 
+    def snapshot(self) -> "ShadowGrid":
+        """A copy that later :meth:`add` calls on this grid do not touch (for a worker thread)."""
+        other = ShadowGrid.__new__(ShadowGrid)
+        other.__dict__.update(self.__dict__)
+        other.logodds = self.logodds.copy()
+        other._blocked = list(self._blocked)
+        other._rows = list(self._rows)
+        return other
+
     def image(self, rows=None) -> np.ndarray:
         """The tomographic image: damped least squares ``min |W x - y|^2 + damp^2 |x|^2``.
 
@@ -154,7 +163,7 @@ class ShadowGrid:
         ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
         W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
         y = np.array([r[2] for r in rows])
-        x = lsmr(W, y, damp=self.params.damp, atol=1e-6, btol=1e-6, maxiter=500)[0]
+        x = lsmr(W, y, damp=self.params.damp, atol=1e-5, btol=1e-5, maxiter=400)[0]
         return np.maximum(x, 0).reshape(self.logodds.shape)
 
     def victims(self) -> list[Victim]:

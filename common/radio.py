@@ -181,10 +181,10 @@ def n0_for_snr(link: Link, cfg: RadioConfig, snr_db: float) -> float:
 
 
 def frame(links: Sequence[Link], cfg: RadioConfig, clock: Clock, n0: float,
-          rng: np.random.Generator) -> np.ndarray:
+          rng: np.random.Generator, noise_bank=None) -> np.ndarray:
     """Received frame of the given links (see :func:`common.channel.synthesize_frame`)."""
     return synthesize_frame(links, cfg.front_end, cfg.frame_samples, cfg.symbol_period_s, clock=clock,
-                            n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s)
+                            n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s, noise_bank=noise_bank)
 
 
 def range_m(toa_s: float) -> float:

@@ -143,7 +143,8 @@ def _rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
 def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.ndarray, pulses: Sequence,
                    symbols: Sequence[np.ndarray], cfg: RadioConfig, room: Room | None, scene: Scene | None,
                    clock: Clock, snr_db: float | None = None, n0: float | None = None,
-                   simultaneous: bool = False, diffuse_seed: int | None = None) -> tuple[list, np.ndarray]:
+                   simultaneous: bool = False, diffuse_seed: int | None = None,
+                   noise_bank=None) -> tuple[list, np.ndarray]:
     """Frames a robot at ``robot_m`` receives from every anchor through the scene.
 
     Noise: ``n0`` directly, or ``snr_db`` (Es/N0 per symbol of the weakest link
@@ -166,10 +167,10 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
                  for i, a in enumerate(np.asarray(anchors_m, float))]
         n0 = min(n0_for_snr(lk, cfg, snr_db) for lk in clear)
     if simultaneous:
-        fr = frame(links, cfg, clock, n0, rng)
+        fr = frame(links, cfg, clock, n0, rng, noise_bank)
         frames = [fr] * len(links)
     else:
-        frames = [frame([lk], cfg, clock, n0, rng) for lk in links]
+        frames = [frame([lk], cfg, clock, n0, rng, noise_bank) for lk in links]
     return frames, np.array([lk.paths[0].delay_s for lk in links])
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bspline import pulse_spectrum
-from .channel import C_M_S, Clock, Room
+from .channel import C_M_S, Clock, NoiseBank, Room
 from .detection import DetectorParams
 from .radio import RadioConfig, anchor_symbols, toa_context
 from .receiver import EpochResult, process_epoch, simulate_epoch
@@ -123,6 +123,8 @@ class RobotEmulator:
         self.detector = detector
         self.bias_hist: list[tuple[float, float]] = []        # (t, bias_s) of recent fixes
         self._ctx_cache: dict = {}
+        self._n0_cache: dict = {}
+        self.noise = NoiseBank(rng, cfg.front_end)
 
     def true_position(self, t_s: float) -> np.ndarray:
         return np.r_[path_position(self.path, t_s, self.speed, self.loop), self.height]
@@ -155,10 +157,14 @@ class RobotEmulator:
         """N0 from the link budget: a clear 1 m direct path has Es/N0 = ``snr_1m_db``."""
         from .radio import build_link, n0_for_snr
         a = anchors[0]
+        if hash(a.pulse) in self._n0_cache:
+            return self._n0_cache[hash(a.pulse)]
         ref = build_link(self.rng, np.zeros(3), np.array([1.0, 0, 0]), a.pulse,
                          anchor_symbols(self.cfg.n_symbols, a.code_seed),
                          RadioConfig(**{**self.cfg.__dict__, "channel_model": "none", "image_order": 0}), None)
-        return n0_for_snr(ref, self.cfg, self.snr_1m_db)
+        n0 = n0_for_snr(ref, self.cfg, self.snr_1m_db)
+        self._n0_cache[hash(a.pulse)] = n0
+        return n0
 
     def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> EpochOutput:
         """Receive one epoch's frames and estimate.
@@ -175,7 +181,8 @@ class RobotEmulator:
         n0 = self._n0(anchors)
         true_pos = np.array([a.true_enu_m for a in anchors])
         frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
-                                   self.room, self.scene, clock, n0=n0, simultaneous=simultaneous)
+                                   self.room, self.scene, clock, n0=n0, simultaneous=simultaneous,
+                                   noise_bank=self.noise)
         # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
         tx_times = np.full(len(anchors), GUARD_S - b_hat)
         res = process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,

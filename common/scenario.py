@@ -103,6 +103,7 @@ class AnchorSpec(_M):
     lon_deg: float = Field(ge=-180, le=180)
     alt_m: float
     pulse: int = Field(ge=0, lt=8)
+    slot: int | None = Field(None, ge=0, le=1000)
     gps_sigma_m: float = Field(0.0, ge=0, le=10)
 
     @field_validator("id")
@@ -150,6 +151,10 @@ class Scenario(_M):
         rids = [r.id for r in self.robots]
         if len(set(rids)) != len(rids):
             raise ValueError("robot ids must be unique")
+        if self.timing.mode == "tdma":
+            slots = [a.pulse if a.slot is None else a.slot for a in self.anchors]
+            if len(set(slots)) != len(slots):
+                raise ValueError("in TDMA mode every anchor needs its own slot (slot, or else pulse)")
         if self.timing.mode == "simultaneous":
             pulses = [a.pulse for a in self.anchors]
             if len(set(pulses)) != len(pulses):

@@ -106,7 +106,8 @@ def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path) -> li
     for a in sc.anchors:
         out.append((f"anchor-{a.id}", py + ["anchors", *scen, "--id", a.id, "--lat", repr(a.lat_deg),
                                              "--lon", repr(a.lon_deg), "--alt", repr(a.alt_m),
-                                             "--pulse", str(a.pulse), "--gps-sigma", repr(a.gps_sigma_m), *conn]))
+                                             "--pulse", str(a.pulse), "--gps-sigma", repr(a.gps_sigma_m),
+                                             *(["--slot", str(a.slot)] if a.slot is not None else []), *conn]))
     for r in sc.robots:
         out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *conn]))
     return out
