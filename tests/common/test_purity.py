@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 CORE = ["masks", "bspline", "spectrum", "pulse_design", "classic_pulses", "channel", "toa",
-        "position", "bounds", "radio"]
+        "position", "bounds", "radio", "materials", "body", "scene", "detection", "fusion", "receiver",
+        "robot_model"]
 FORBIDDEN = {"zenoh", "msgpack", "time", "datetime", "os", "pathlib", "socket", "sqlite3",
              "subprocess", "logging", "json", "io", "random", "threading"}
 ROOT = Path(__file__).resolve().parents[2] / "common"
