@@ -67,6 +67,7 @@ class FusionParams:
     min_detections: int = 3
     p_clip: float = 0.995
     samples: int = 64
+    shadow_range_m: float = 0.0      # > 0 favours shadows cast near the robot (off: walls then pull victims)
     method: str = "tomography"
     damp: float = 0.3
     image_threshold: float = 0.35
@@ -123,8 +124,14 @@ class ShadowGrid:
             return out
         sub = self._cells[lo[0]:hi[0], lo[1]:hi[1]]
         d2 = ((sub[:, :, None, :] - pts[None, None, :, :2]) ** 2).sum(-1) + excess_z ** 2
-        dmin = np.sqrt(d2.min(axis=2))
-        out[lo[0]:hi[0], lo[1]:hi[1]] = np.clip(1.0 - dmin / rad, 0.0, 1.0)
+        near = np.clip(1.0 - np.sqrt(d2) / rad, 0.0, 1.0)
+        if p.shadow_range_m > 0:
+            # a body shadows a link deepest near the receiver (the creeping arc is
+            # longest there, common.body), so a detected shadow is most likely
+            # cast close to the robot
+            s_h = np.linalg.norm(pts[:, :2] - r[:2], axis=1)
+            near = near * np.exp(-s_h / p.shadow_range_m)
+        out[lo[0]:hi[0], lo[1]:hi[1]] = near.max(axis=2)
         return out
 
     def add(self, obs: LinkObservation) -> None:
