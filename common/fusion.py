@@ -64,7 +64,7 @@ class FusionParams:
     body_height_m: float = 1.75
     threshold: float = 10.0
     relative: float = 0.4
-    min_detections: int = 3
+    min_detections: int = 8
     p_clip: float = 0.995
     samples: int = 64
     shadow_range_m: float = 0.0      # > 0 favours shadows cast near the robot (off: walls then pull victims)

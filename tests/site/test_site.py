@@ -101,6 +101,15 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     m = watch.count()
     assert wait_for(lambda: len([f for f in watch.since(m) if "A2" not in f.anchors]) >= 10, 5)
 
+    # SIGSTOP an anchor: the 1 s lease notices the hung node and fixes go on without it
+    hung = procs.items["anchor-A3"]
+    os.kill(hung.pid, signal.SIGSTOP)
+    try:
+        n = watch.count()
+        assert wait_for(lambda: len([f for f in watch.since(n) if "A3" not in f.anchors]) >= 5, 6)
+    finally:
+        os.kill(hung.pid, signal.SIGCONT)
+
     # kill -9 the command center, restart it: nothing stored is lost, victims come back at once
     before = wait_for(lambda: query(client, "robots"), 5)
     assert before and before["robots"][0]["fixes"] > 0
