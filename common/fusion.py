@@ -210,39 +210,48 @@ class ShadowGrid:
         little support to stand (a CLEAN-like pursuit over the tomographic image).
         """
         p = self.params
-        clear = [r for r in self._rows if r[2] <= 0]
-        blocked = [r for r in self._rows if r[2] > 0]
+        if not self._rows:
+            return []
+        rows = self._rows
+        idx = np.concatenate([r[0] for r in rows])
+        val = np.concatenate([r[1] for r in rows])
+        ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
+        W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
+        y = np.array([r[2] for r in rows])
+        t = np.array([r[3] for r in rows])
+        passes = (W > 0.2).tocsc()                     # which links pass over which cell
+        active = np.ones(len(rows), bool)
+        blocked = y > 0
         cells = self._cells.reshape(-1, 2)
+        strong = (self.logodds > p.threshold).ravel()
         found = []
         for _ in range(20):
-            if len(blocked) < p.min_detections:
+            if (blocked & active).sum() < p.min_detections:
                 break
-            img = ndimage.gaussian_filter(self.image(clear + blocked), 1.5)
-            img = np.where(self.logodds > p.threshold, img, 0.0)   # only where the evidence is strong
+            x = lsmr(W[active], y[active], damp=p.damp, atol=1e-5, btol=1e-5, maxiter=400)[0]
+            img = ndimage.gaussian_filter(np.maximum(x, 0).reshape(self.logodds.shape), 1.5)
+            img = np.where(strong.reshape(img.shape), img, 0.0)     # only where the evidence is strong
             k = int(np.argmax(img))
             peak = img.flat[k]
             if peak <= 0:
                 break
             region_all, _ = ndimage.label(img > p.image_threshold * peak)
             region = region_all == region_all.flat[k]
-            flat_region = np.flatnonzero(region.ravel())
-            w = np.where(region, img, 0.0)
-            wsum = w.sum()
-            c = (w.ravel()[:, None] * cells).sum(axis=0) / wsum
-            var = float((w.ravel() * ((cells - c) ** 2).sum(axis=1)).sum() / wsum)
+            w = np.where(region, img, 0.0).ravel()
+            c = (w[:, None] * cells).sum(axis=0) / w.sum()
+            var = float((w * ((cells - c) ** 2).sum(axis=1)).sum() / w.sum())
             # the blocked links that pass over the victim's cell claim it
             ci = int(np.argmin(((cells - c) ** 2).sum(axis=1)))
-            claim = [r for r in blocked if ci in set(r[0][r[1] > 0.2].tolist())]
-            if len(claim) < p.min_detections:
+            over = np.zeros(len(rows), bool)
+            over[passes.indices[passes.indptr[ci]:passes.indptr[ci + 1]]] = True
+            claim = over & blocked & active
+            if claim.sum() < p.min_detections:
                 break
-            ts = [r[3] for r in claim]
-            claimed = {id(r) for r in claim}
+            active &= ~claim
             if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
-                blocked = [r for r in blocked if id(r) not in claimed]   # the same victim again
-                continue
+                continue                                # the same victim again
             found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
-                                len(claim), min(ts), max(ts), float(peak)))
-            blocked = [r for r in blocked if id(r) not in claimed]
+                                int(claim.sum()), float(t[claim].min()), float(t[claim].max()), float(peak)))
         if found:
             top = found[0].score
             found = [v for v in found if v.score >= p.relative * top]
