@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common.classic_pulses import best_gaussian_derivative, best_hermite_set  # noqa: E402
 from common.masks import fcc_indoor  # noqa: E402
 from common.pulse_cli import progress_printer, pulse_report, timed_design  # noqa: E402
-from common.pulse_design import BasisSpec, design_pulses, single_pulse_lp_bound  # noqa: E402
+from common.pulse_design import BasisSpec, single_pulse_lp_bound  # noqa: E402
 from common.spectrum import bin_grid  # noqa: E402
 
 

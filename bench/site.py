@@ -110,7 +110,6 @@ def run_one(n: int, duration: float, port: int) -> dict:
         rows = sqlite3.connect(db).execute("SELECT epoch, t_tx_ns, stored_ns FROM fixes WHERE t_tx_ns >= ? AND "
                                            "t_tx_ns < ? ORDER BY epoch", (gps0, gps1)).fetchall()
     lat = np.array([(s - t) / 1e6 for _, t, s in rows if s and t])
-    epochs = np.array([e for e, _, _ in rows])
     span = int(round((gps1 - gps0) / 1e8))          # epochs of 100 ms in the window
     cpu = {k: (c1[k] - c0[k]) / wall for k in c0}
     robot_cpu = cpu.get("robot", float("nan"))

@@ -25,7 +25,7 @@ import zenoh
 from command_center.store import Store
 from common import keys
 from common.bus import Inbox, add_zenoh_args, make_config
-from common.codec import DecodeError, decode, decode_map, encode_map
+from common.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.fusion import LinkObservation, ShadowGrid
 from common.geodesy import enu_to_wgs84
 from common.messages import Announce, Detection, Fix
@@ -255,20 +255,11 @@ def main(argv: list[str] | None = None) -> int:
                 tag, key, data, kind = item
                 try:
                     if tag == "fix":
-                        m = decode(data, Fix)
-                        if m.robot_id != keys.parse_id(key):
-                            raise DecodeError("Fix", "robot_id does not match the key")
-                        state.add_fix(m, data)
+                        state.add_fix(decode_keyed(data, Fix, key, "robot_id"), data)
                     elif tag == "detection":
-                        m = decode(data, Detection)
-                        if m.robot_id != keys.parse_id(key):
-                            raise DecodeError("Detection", "robot_id does not match the key")
-                        state.add_detection(m, data)
+                        state.add_detection(decode_keyed(data, Detection, key, "robot_id"), data)
                     elif tag == "announce":
-                        m = decode(data, Announce)
-                        if m.anchor_id != keys.parse_id(key):
-                            raise DecodeError("Announce", "anchor_id does not match the key")
-                        state.add_anchor(m, data)
+                        state.add_anchor(decode_keyed(data, Announce, key, "anchor_id"), data)
                     elif tag == "alive":
                         parts = key.split("/")
                         role, nid = parts[3], parts[4]

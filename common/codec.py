@@ -7,7 +7,7 @@ from typing import TypeVar
 import msgpack
 from pydantic import BaseModel, ValidationError
 
-__all__ = ["DecodeError", "encode", "decode", "encode_map", "decode_map"]
+__all__ = ["DecodeError", "encode", "decode", "decode_keyed", "encode_map", "decode_map"]
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -42,6 +42,15 @@ def decode(payload: bytes, model: type[M]) -> M:
         errs = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(root)'}: {e['msg']}"
                          for e in exc.errors()[:5])
         raise DecodeError(model.__name__, errs) from None
+
+
+def decode_keyed(payload: bytes, model: type[M], key: str, id_field: str, position: int = 3) -> M:
+    """:func:`decode`, then check that ``id_field`` equals the id in segment ``position`` of ``key``."""
+    msg = decode(payload, model)
+    parts = str(key).split("/")
+    if len(parts) <= position or getattr(msg, id_field) != parts[position]:
+        raise DecodeError(model.__name__, f"{id_field} {getattr(msg, id_field)!r} does not match the key")
+    return msg
 
 
 def encode_map(data: dict) -> bytes:

@@ -340,7 +340,6 @@ class DtLeadingEdge(_AveragedMF):
         self.dt = DirtyTemplate(data_aided)
 
     def estimate(self, frame, ctx):
-        ns = ctx.samples_per_symbol
         fs = ctx.fs_hz
         n_c = self.dt.coarse(frame, ctx)
         if ctx.prefiltered:

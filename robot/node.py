@@ -23,7 +23,7 @@ import zenoh
 
 from common import keys
 from common.bus import Inbox, add_zenoh_args, make_config
-from common.codec import DecodeError, decode, encode, encode_map
+from common.codec import DecodeError, decode_keyed, encode, encode_map
 from common.geodesy import enu_to_wgs84
 from common.messages import Announce, Detection, Fix, Truth, TxEvent
 from common.node_util import StopFlag, gps_now_ns, setup_logging
@@ -144,9 +144,7 @@ def main(argv: list[str] | None = None) -> int:
                         table.alive.add(aid)
                 elif tag == "announce":
                     try:
-                        ann = decode(data, Announce)
-                        if ann.anchor_id != keys.parse_id(key):
-                            raise DecodeError("Announce", f"anchor_id {ann.anchor_id!r} does not match the key")
+                        ann = decode_keyed(data, Announce, key, "anchor_id")
                         if ann.site != site:
                             raise DecodeError("Announce", f"site {ann.site!r} is not {site!r}")
                     except (DecodeError, ValueError) as exc:
@@ -157,9 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                         table.ann[ann.anchor_id] = ann
                 elif tag == "tx":
                     try:
-                        ev = decode(data, TxEvent)
-                        if ev.anchor_id != keys.parse_id(key):
-                            raise DecodeError("TxEvent", "anchor_id does not match the key")
+                        ev = decode_keyed(data, TxEvent, key, "anchor_id")
                     except (DecodeError, ValueError) as exc:
                         log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
                     else:

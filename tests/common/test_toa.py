@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common.bounds import crlb_toa_s, effective_bandwidth_hz
-from common.channel import C_M_S, Clock, Link, Room, direct_path
+from common.channel import C_M_S, Clock, Link, Room
 from common.pulse_library import load_pulse_set
 from common.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame, n0_for_snr,
                           toa_context)

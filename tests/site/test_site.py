@@ -11,7 +11,6 @@ import sys
 import threading
 
 import msgpack
-import pytest
 
 from common import keys
 from common.codec import decode, decode_map
