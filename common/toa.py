@@ -31,6 +31,7 @@ All candidate offsets of the dirty template are evaluated at once in O(N): with
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -257,13 +258,14 @@ def _interp_peak(z: np.ndarray, i: int, half: int = 16, up: int = 32) -> float:
     return a + (j + frac) / up
 
 
-class ToaEstimator:
+class ToaEstimator(ABC):
     """Interface: ``estimate(frame, ctx) -> ToaEstimate``."""
 
     name = "base"
 
-    def estimate(self, frame: np.ndarray, ctx: ToaContext) -> ToaEstimate:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def estimate(self, frame: np.ndarray, ctx: ToaContext) -> ToaEstimate:
+        """ToA of the anchor's direct path in ``frame`` (s from its first sample)."""
 
 
 class DirtyTemplate(ToaEstimator):
