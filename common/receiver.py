@@ -181,7 +181,14 @@ class _SceneResponse:
         self.a, self.b, self.scene = np.asarray(a, float), np.asarray(b, float), scene
         probe = link_response(np.array([6e9]), self.a, self.b, scene)
         self.active = probe is not None
+        self._last = (None, None)
 
     def __call__(self, f):
+        # every specular path of the link asks for the same grid: compute it once
+        key = (np.shape(f), float(f.flat[0]), float(f.flat[-1]))
+        if self._last[0] == key:
+            return self._last[1]
         h = link_response(f, self.a, self.b, self.scene)
-        return np.ones(np.shape(f), complex) if h is None else h
+        h = np.ones(np.shape(f), complex) if h is None else h
+        self._last = (key, h)
+        return h

@@ -137,6 +137,10 @@ def run(argv) -> int:
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
+    # nodes run from the project folder: hand them absolute paths
+    args.db = args.db.resolve()
+    args.logdir = args.logdir.resolve()
+    scenario_path = args.scenario.resolve() if args.scenario else None
     args.logdir.mkdir(parents=True, exist_ok=True)
     site = sc.site_id
     stopping = {"flag": False}
@@ -157,7 +161,7 @@ def run(argv) -> int:
         return 2
     say(f"site {site}: router on {args.listen}; {len(sc.anchors)} anchors, {len(sc.robots)} robot(s), "
         f"{sc.timing.mode} at {sc.timing.rate_hz:g} Hz; logs in {args.logdir}/")
-    children = [Child(n, c, args.logdir) for n, c in node_commands(sc, args.scenario, args.listen, args.db)]
+    children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db)]
     fixes: dict[str, list] = {r.id: [] for r in sc.robots}
     truths: dict[tuple[str, int], list] = {}
     errors: dict[str, list] = {r.id: [] for r in sc.robots}

@@ -178,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                     t_start_ns = epoch * period_ns
                 t_s = (epoch * period_ns - t_start_ns) / 1e9
                 views = [table.view(a) for a in usable]
+                t_proc = time.perf_counter()
                 out = emu.epoch(t_s, views, simultaneous)
                 res = out.result
                 if res.fix is None:
@@ -214,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
                     pub_truth.put(encode(Truth(robot_id=spec.id, epoch=int(epoch),
                                                enu_m=tuple(float(x) for x in out.truth_m))))
                 n_fix += 1
+                log.debug("epoch %d: %.1f ms after the first transmission, %.1f ms of processing", epoch,
+                          (gps_now_ns() - evs[usable[0]].t_tx_ns) / 1e6, 1e3 * (time.perf_counter() - t_proc))
             if time.monotonic() - last_report > 10:
                 log.info("%d fixes so far; anchors in use %s", n_fix, table.usable())
                 last_report = time.monotonic()
