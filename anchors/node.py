@@ -12,6 +12,7 @@ import argparse
 import sys
 import threading
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     if slot < 0 or slot_ns * (slot + 1) >= period_ns:
         log.error("TDMA slot %d does not fit in the %.3f s period", slot, period)
         return 2
-    rng = np.random.default_rng(abs(hash(args.id)) % (2 ** 32))
+    rng = np.random.default_rng(zlib.crc32(args.id.encode()))      # a GPS error stable per anchor id
     lat, lon, alt = args.lat, args.lon, args.alt
     origin = sc.origin_()
     enu_true = wgs84_to_enu(lat, lon, alt, origin)
