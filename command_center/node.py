@@ -48,6 +48,7 @@ class State:
         self._victims: dict = {"victims": []}
         self._dirty = True
         self._worker: threading.Thread | None = None
+        self.last_duration_s = 0.0
         for (p,) in store.fixes():
             self._fix(decode(p, Fix))
         for (p,) in store.detections():
@@ -106,7 +107,9 @@ class State:
             self._localize(snap)
 
     def _localize(self, grid) -> None:
+        t0 = time.monotonic()
         vs = grid.victims()
+        self.last_duration_s = time.monotonic() - t0
         out = []
         for v in vs:
             lat, lon, alt = enu_to_wgs84(v.enu_m, self.origin)
@@ -247,7 +250,8 @@ def main(argv: list[str] | None = None) -> int:
         n_msgs = 0
         last_refresh = time.monotonic()
         while not stop.is_set():
-            if time.monotonic() - last_refresh > 3.0:
+            # localization starts at most every three times its last run time: a third of a core
+            if time.monotonic() - last_refresh > max(3.0, 3 * state.last_duration_s):
                 state.refresh()
                 last_refresh = time.monotonic()
             item = inbox.get(0.05)
