@@ -16,9 +16,8 @@
      (``c (toa - toa_expected)``).  A body hides the direct path and the ToA
      locks on a later one; a wall only delays it by ``(sqrt(eps) - 1) t``.
 3. **Decision.**  A logistic score ``w0 + w . features`` (weights in
-   :class:`DetectorParams`, fitted by ``bench/detection.py``); ``confidence``
-   is the posterior probability of a body on the link under the training
-   priors.  ``human = confidence >= 0.5``.
+   :class:`DetectorParams`; ``bench/detection.py`` also fits them);
+   ``confidence`` is the logistic of that score.  ``human = confidence >= 0.5``.
 
 Pure: numpy in, numpy out.
 """
@@ -36,8 +35,10 @@ __all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features
 class DetectorParams:
     """Decision rule ``score = w0 + w_att att_db + w_phase phase_rad + w_delay delay_m``.
 
-    The weights come from the logistic fit of ``bench/detection.py`` (seed 11,
-    see docs/detection.md), so the confidence is calibrated on that data.
+    The defaults are set by hand (a body: ~15 dB and tens of cm late; a wall: a
+    few dB and a few cm); ``bench/detection.py`` also fits the weights by logistic
+    regression and reports both rules (docs/detection.md).  The confidence is a
+    score, not a calibrated probability.
     """
 
     w0: float = -4.0
