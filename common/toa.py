@@ -23,6 +23,9 @@ Estimators (one interface, :class:`ToaEstimator`, and a registry by name):
     band-limited interpolation of the matched-filter peak.
 ``matched_filter``
     Baseline: the strongest peak of the matched filter on the same symbol response.
+``dt_leading_edge_ml``
+    ``dt_leading_edge`` followed by a joint fit of the first few paths (slower,
+    about a third less multipath bias).
 
 All candidate offsets of the dirty template are evaluated at once in O(N): with
 ``q(n) = r(n) r(n - Ns)`` and its cumulative sum ``Q``, each ``x(k; n)`` is
@@ -394,3 +397,92 @@ def get_estimator(name: str, **params) -> ToaEstimator:
     except KeyError:
         raise ValueError(f"unknown ToA estimator {name!r}; choose one of {sorted(ESTIMATORS)}") from None
     return factory(**params)
+
+
+class DtLeadingEdgeML(DtLeadingEdge):
+    """:class:`DtLeadingEdge`, then a joint fit of the first few paths.
+
+    Paths that arrive within the pulse's autocorrelation (a few hundred ps: the
+    reflections off the walls and ceiling next to an anchor, the floor bounce)
+    bias a single-peak estimate by picoseconds.  Here the matched-filter output
+    around the leading edge is modelled as ``sum_k a_k R(t - tau_k)`` with ``R`` the
+    template's autocorrelation; paths are seeded greedily (CLEAN), then all
+    delays are refined by nonlinear least squares with the amplitudes solved
+    linearly at each step (variable projection).  The earliest path is the ToA.
+
+    Parameters
+    ----------
+    n_paths : int
+        Paths in the model.
+    before_s, after_s : float
+        Fit window around the leading-edge estimate.
+    """
+
+    name = "dt_leading_edge_ml"
+
+    def __init__(self, n_paths: int = 4, before_s: float = 0.3e-9, after_s: float = 1.2e-9, **kw):
+        super().__init__(**kw)
+        self.n_paths = n_paths
+        self.before_s = before_s
+        self.after_s = after_s
+        self._acf: dict = {}
+
+    def _autocorr(self, ctx: ToaContext):
+        key = (id(ctx.template), ctx.template.size)
+        if key not in self._acf:
+            from scipy.interpolate import CubicSpline
+            t = ctx.template
+            r = np.correlate(t, t, mode="full")                # lags -(n-1) .. n-1
+            up = 16
+            n = r.size
+            spec = np.fft.rfft(r, n)
+            fine = np.fft.irfft(spec, n * up) * up
+            lags = np.arange(n * up) / up - (t.size - 1)
+            self._acf[key] = CubicSpline(lags, fine, extrapolate=False)
+        return self._acf[key]
+
+    def estimate(self, frame, ctx):
+        from scipy.optimize import least_squares
+        base = super().estimate(frame, ctx)
+        fs = ctx.fs_hz
+        z, lead = self._mf(frame, ctx, ctx.template.size)
+        i0 = base.toa_s * fs - lead                            # fractional index of the first path
+        a = max(int(np.floor(i0 - self.before_s * fs)), 0)
+        b = min(int(np.ceil(i0 + self.after_s * fs)) + 1, z.size)
+        if b - a < 8:
+            return base
+        n = np.arange(a, b, dtype=float)
+        seg = z[a:b]
+        acf = self._autocorr(ctx)
+
+        def basis(taus):
+            m = np.stack([acf(n - tk) for tk in taus], axis=1)
+            return np.nan_to_num(m)
+
+        # greedy seeding on the residual, the first path fixed at the leading edge
+        taus = [i0]
+        for _ in range(self.n_paths - 1):
+            A = basis(taus)
+            coef = np.linalg.lstsq(A, seg, rcond=None)[0]
+            res = seg - A @ coef
+            j = int(np.argmax(np.abs(res)))
+            cand = float(n[j])
+            if min(abs(cand - t) for t in taus) < 2:           # too close to an existing path
+                break
+            taus.append(cand)
+
+        def resid(x):
+            A = basis(x)
+            coef = np.linalg.lstsq(A, seg, rcond=None)[0]
+            return seg - A @ coef
+
+        lo = np.array(taus) - 3
+        hi = np.array(taus) + 3
+        sol = least_squares(resid, np.array(taus), bounds=(lo, hi), x_scale=1.0, max_nfev=60)
+        first = float(sol.x[0])
+        if not np.isfinite(first) or abs(first - i0) > 2:       # a fit that ran away: keep the edge
+            return base
+        return ToaEstimate((first + lead) / fs, base.coarse_s, base.peak, base.snr_db)
+
+
+ESTIMATORS["dt_leading_edge_ml"] = lambda **kw: DtLeadingEdgeML(**kw)

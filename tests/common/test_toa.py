@@ -131,3 +131,20 @@ def test_crlb_known_value():
     with pytest.raises(ValueError):
         crlb_toa_s(1e9, 0.0)
     assert C_M_S * crlb_toa_s(7.1e9, 1e4) < 1e-3     # sub-mm at 40 dB for a full-band pulse
+
+
+def test_joint_path_fit_reduces_the_multipath_bias():
+    """Noise-free CM1 links with reflections: the joint fit beats the single-peak edge."""
+    cfg, syms, ctx = setup(64)
+    rng = np.random.default_rng(5)
+    le, ml = get_estimator("dt_leading_edge"), get_estimator("dt_leading_edge_ml")
+    e_le, e_ml = [], []
+    for _ in range(12):
+        rx = np.r_[rng.uniform(0.3, 5.7, 2), 0.1]
+        link = build_link(rng, ANCHOR, rx, PULSE, syms, cfg, Room())
+        fr = frame([link], cfg, Clock(3e-9, 0.0), 0.0, rng)
+        truth = link.paths[0].delay_s + 3e-9
+        e_le.append(le.estimate(fr, ctx).toa_s - truth)
+        e_ml.append(ml.estimate(fr, ctx).toa_s - truth)
+    assert np.sqrt(np.mean(np.square(e_ml))) < np.sqrt(np.mean(np.square(e_le)))
+    assert np.max(np.abs(e_ml)) < 10e-12
