@@ -57,22 +57,24 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     n = len(frames)
     anchors = np.asarray(anchors_m, float)
     gains = np.ones(n) if tx_gains is None else np.asarray(tx_gains, float)
-    toas = np.array([estimator.estimate(fr, ctx).toa_s for fr, ctx in zip(frames, contexts)])
+    # one ISI-free symbol response per link serves both the ToA and the detection
+    ys, responses = [], []
+    for fr, ctx in zip(frames, contexts):
+        try:
+            r = symbol_response(fr, ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
+                                ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
+        except ValueError:
+            r = None
+        responses.append(r)
+        ys.append(None if r is None else r[0])
+    toas = np.array([estimator.estimate(fr, ctx, response=r).toa_s
+                     for fr, ctx, r in zip(frames, contexts, responses)])
     rho = (toas - np.asarray(tx_times_s)) * C_M_S
     need = 3 if known_height_m is not None else 4
     try:
         fix0 = locate(anchors, rho, known_height_m=known_height_m, bounds=bounds, sigma_m=range_sigma_m)
     except GeometryError as exc:
         return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
-    ys = []
-    for i in range(n):
-        ctx = contexts[i]
-        try:
-            ys.append(symbol_response(frames[i], ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
-                                      co_channel=ctx.co_channel))
-        except ValueError:
-            ys.append(None)
-
     def solve(mask):
         return locate(anchors[mask], rho[mask], known_height_m=known_height_m, bounds=bounds,
                       sigma_m=range_sigma_m)

@@ -267,8 +267,13 @@ class ToaEstimator(ABC):
     name = "base"
 
     @abstractmethod
-    def estimate(self, frame: np.ndarray, ctx: ToaContext) -> ToaEstimate:
-        """ToA of the anchor's direct path in ``frame`` (s from its first sample)."""
+    def estimate(self, frame: np.ndarray, ctx: ToaContext, response=None) -> ToaEstimate:
+        """ToA of the anchor's direct path in ``frame`` (s from its first sample).
+
+        ``response``: the ``(y, noise)`` pair of :func:`symbol_response` for this
+        frame and context (``extra = template size``), when the caller already has
+        it; estimators that work on the symbol response then skip that step.
+        """
 
 
 class DirtyTemplate(ToaEstimator):
@@ -283,7 +288,7 @@ class DirtyTemplate(ToaEstimator):
         j = dt_objective(frame, ns, ns, self.data_aided, ctx.symbols if self.data_aided else None)
         return int(np.argmax(j))
 
-    def estimate(self, frame, ctx):
+    def estimate(self, frame, ctx, response=None):
         n = self.coarse(frame, ctx)
         lag = ctx.template_lead if ctx.prefiltered else 0
         t = (n + lag) / ctx.fs_hz
@@ -293,11 +298,13 @@ class DirtyTemplate(ToaEstimator):
 class _AveragedMF(ToaEstimator):
     """Shared steps: symbol average, matched filter, envelope."""
 
-    def _mf(self, frame, ctx, extra, with_noise=False):
+    def _mf(self, frame, ctx, extra, with_noise=False, response=None):
         """Matched filter of the symbol response; with ``with_noise`` also its noise std."""
         ns = ctx.samples_per_symbol
-        y, noise = symbol_response(frame, ns, ctx.symbols, extra, ctx.params.get("isi_blocks", 4),
-                                   with_noise=True, co_channel=ctx.co_channel)
+        if response is None:
+            response = symbol_response(frame, ns, ctx.symbols, extra, ctx.params.get("isi_blocks", 4),
+                                       with_noise=True, co_channel=ctx.co_channel)
+        y, noise = response
         if not ctx.prefiltered:
             y = matched_filter(y, ctx.template)
             noise = matched_filter(noise, ctx.template) if with_noise else None
@@ -311,8 +318,8 @@ class MatchedFilterPeak(_AveragedMF):
 
     name = "matched_filter"
 
-    def estimate(self, frame, ctx):
-        z, lead = self._mf(frame, ctx, ctx.template.size)
+    def estimate(self, frame, ctx, response=None):
+        z, lead = self._mf(frame, ctx, ctx.template.size, response=response)
         i = int(np.argmax(z))
         t = (_interp_peak(z, i) + lead) / ctx.fs_hz
         return ToaEstimate(t, t, float(z[i]))
@@ -344,12 +351,12 @@ class DtLeadingEdge(_AveragedMF):
         self.noise_factor = noise_factor
         self.dt = DirtyTemplate(data_aided)
 
-    def estimate(self, frame, ctx):
+    def estimate(self, frame, ctx, response=None):
         fs = ctx.fs_hz
         n_c = self.dt.coarse(frame, ctx)
         if ctx.prefiltered:
             n_c += ctx.template_lead
-        z, lead, sigma = self._mf(frame, ctx, ctx.template.size, with_noise=True)
+        z, lead, sigma = self._mf(frame, ctx, ctx.template.size, with_noise=True, response=response)
         env = _envelope(z)
         # search window: around the coarse estimate, and before the strongest
         # matched-filter peak (the direct path is never after it)
@@ -441,11 +448,15 @@ class DtLeadingEdgeML(DtLeadingEdge):
             self._acf[key] = CubicSpline(lags, fine, extrapolate=False)
         return self._acf[key]
 
-    def estimate(self, frame, ctx):
+    def estimate(self, frame, ctx, response=None):
         from scipy.optimize import least_squares
-        base = super().estimate(frame, ctx)
+        if response is None:
+            response = symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
+                                       ctx.params.get("isi_blocks", 4), with_noise=True,
+                                       co_channel=ctx.co_channel)
+        base = super().estimate(frame, ctx, response)
         fs = ctx.fs_hz
-        z, lead = self._mf(frame, ctx, ctx.template.size)
+        z, lead = self._mf(frame, ctx, ctx.template.size, response=response)
         i0 = base.toa_s * fs - lead                            # fractional index of the first path
         a = max(int(np.floor(i0 - self.before_s * fs)), 0)
         b = min(int(np.ceil(i0 + self.after_s * fs)) + 1, z.size)
