@@ -13,7 +13,7 @@ import threading
 import msgpack
 
 from common import keys
-from common.codec import decode, decode_map
+from common.codec import DecodeError, decode, decode_map
 from common.messages import Fix
 from common.scenario import default_scenario
 
@@ -37,7 +37,10 @@ class FixWatch:
         self.sub = session.declare_subscriber(keys.fix(SITE), self._on)
 
     def _on(self, sample):
-        f = decode(sample.payload.to_bytes(), Fix)
+        try:
+            f = decode(sample.payload.to_bytes(), Fix)
+        except DecodeError:
+            return                      # the garbage this test puts on the fix key
         with self.lock:
             self.fixes.append(f)
 
@@ -82,11 +85,11 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     assert "dropped message on uwb/demo/anchor/A1/tx" in procs.log("robot")
     assert "dropped message on" in procs.log("cc")
 
-    # an anchor added at run time is used within 2 s of its first transmission
+    # an anchor added at run time (the launcher's add-anchor) is used by the robot
     a5 = ["-m", "anchors", "--id", "A5", "--lat", "48.398053058", "--lon", "-4.502959487", "--alt", "52.9",
           "--pulse", "4", "--connect", router]
-    procs.start("anchor-A5", a5)
-    assert wait_for(lambda: any("A5" in f.anchors for f in watch.since(n)), 15), procs.log("robot")
+    procs.start("anchor-A5", [str(ROOT / "deploy/run_site.py"), "add-anchor", *a5[2:]])
+    assert wait_for(lambda: any("A5" in f.anchors for f in watch.since(n)), 15), procs.log("anchor-A5")
     # the same id again is refused with a clear error
     dup = subprocess.run([sys.executable, *a5], cwd=str(ROOT), env=dict(os.environ, PYTHONPATH=str(ROOT)),
                          capture_output=True, text=True, timeout=30)
@@ -109,6 +112,14 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     finally:
         os.kill(hung.pid, signal.SIGCONT)
 
+    # remove-anchor stops it; the robot stops using it
+    rm = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "remove-anchor", "--id", "A5",
+                         "--connect", router], capture_output=True, text=True, timeout=30)
+    assert rm.returncode == 0 and "removed" in rm.stdout, rm.stderr
+    assert procs.items["anchor-A5"].wait(10) == 0
+    n = watch.count()
+    assert wait_for(lambda: len([f for f in watch.since(n) if "A5" not in f.anchors]) >= 5, 5)
+
     # kill -9 the command center, restart it: nothing stored is lost, victims come back at once
     before = wait_for(lambda: query(client, "robots"), 5)
     assert before and before["robots"][0]["fixes"] > 0
@@ -128,6 +139,16 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     anchors = query(client, "anchors")["anchors"]
     assert {a["anchor_id"] for a in anchors} >= {"A1", "A2", "A3", "A4", "A5"}
     assert not [a for a in anchors if a["anchor_id"] == "A2"][0]["alive"]
+
+    # the query command prints JSON, or a table
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    q = subprocess.run([sys.executable, "-m", "command_center", "query", "robots", "--json", "--connect", router],
+                       capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=env)
+    assert q.returncode == 0, q.stderr
+    assert json.loads(q.stdout)["robots"][0]["robot_id"] == "R1"
+    q = subprocess.run([sys.executable, "-m", "command_center", "query", "victims", "--connect", router],
+                       capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=env)
+    assert q.returncode == 0 and "sigma m" in q.stdout
 
 
 def test_bad_scenario_is_a_clear_error(tmp_path):
