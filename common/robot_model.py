@@ -124,6 +124,8 @@ class RobotEmulator:
         self.bias_hist: list[tuple[float, float]] = []        # (t, bias_s) of recent fixes
         self._ctx_cache: dict = {}
         self._n0_cache: dict = {}
+        self.misses = 0
+        self.search_steps = 8
         self.noise = NoiseBank(rng, cfg.front_end)
 
     def true_position(self, t_s: float) -> np.ndarray:
@@ -166,28 +168,50 @@ class RobotEmulator:
         self._n0_cache[hash(a.pulse)] = n0
         return n0
 
+    def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
+        """Frames captured from ``t_tx + b_hat - guard``, and the estimation on them."""
+        truth = self.true_position(t_s)
+        codes, ctxs = self._contexts(anchors, simultaneous)
+        b_true = self.clock[0] + self.clock[1] * t_s
+        clock = Clock(b_true - b_hat + GUARD_S, self.clock[1])
+        true_pos = np.array([a.true_enu_m for a in anchors])
+        frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
+                                   self.room, self.scene, clock, n0=self._n0(anchors), simultaneous=simultaneous,
+                                   noise_bank=self.noise)
+        # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
+        tx_times = np.full(len(anchors), GUARD_S - b_hat)
+        return process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
+                             self.cfg, self.height, (self.room.lo, self.room.hi),
+                             tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector)
+
+    @staticmethod
+    def _good(res: EpochResult) -> bool:
+        return res.fix is not None and float(np.sqrt(np.mean(res.fix.residuals_m ** 2))) < 0.3
+
     def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> EpochOutput:
         """Receive one epoch's frames and estimate.
 
         ``t_s``: time of the epoch since the robot started (s).  In TDMA mode each
         anchor's frame is captured in its own slot, opened at its announced
         transmit time; the clock drifts by well under a picosecond between slots.
+
+        Acquisition: until two fixes give the clock's rate, or after two missed
+        epochs, a capture that yields no consistent fix is retried with the window
+        moved by half a symbol at a time, up to ``search_steps`` each way (a
+        receiver searching a longer recording).
         """
-        truth = self.true_position(t_s)
-        codes, ctxs = self._contexts(anchors, simultaneous)
-        b_true = self.clock[0] + self.clock[1] * t_s
         b_hat = self.bias_estimate(t_s)
-        clock = Clock(b_true - b_hat + GUARD_S, self.clock[1])
-        n0 = self._n0(anchors)
-        true_pos = np.array([a.true_enu_m for a in anchors])
-        frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
-                                   self.room, self.scene, clock, n0=n0, simultaneous=simultaneous,
-                                   noise_bank=self.noise)
-        # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
-        tx_times = np.full(len(anchors), GUARD_S - b_hat)
-        res = process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
-                            self.cfg, self.height, (self.room.lo, self.room.hi),
-                            tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector)
-        if res.fix is not None:
+        res = self._receive(t_s, anchors, simultaneous, b_hat)
+        if not self._good(res) and (len(self.bias_hist) < 2 or self.misses >= 2):
+            step = self.cfg.symbol_period_s / 2
+            for k in sorted(range(-self.search_steps, self.search_steps + 1), key=abs)[1:]:
+                trial = self._receive(t_s, anchors, simultaneous, b_hat + k * step)
+                if self._good(trial):
+                    res = trial
+                    break
+        if self._good(res):
             self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
-        return EpochOutput(res, truth, tuple(a.anchor_id for a in anchors))
+            self.misses = 0
+        else:
+            self.misses += 1
+        return EpochOutput(res, self.true_position(t_s), tuple(a.anchor_id for a in anchors))

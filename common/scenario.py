@@ -118,7 +118,7 @@ class RobotSpec(_M):
     speed_m_s: float = Field(0.3, gt=0, le=5)
     height_m: float = Field(0.1, ge=0, le=2)
     clock_offset_s: float = Field(3e-9, ge=-20e-9, le=20e-9)
-    clock_drift: float = Field(0.5e-6, ge=-50e-6, le=50e-6)
+    clock_drift: float = Field(0.05e-6, ge=-0.5e-6, le=0.5e-6)   # acquisition is tested to +-0.5 ppm
     loop: bool = True
 
     @field_validator("id")
