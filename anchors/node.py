@@ -19,7 +19,7 @@ import numpy as np
 import zenoh
 
 from common import keys
-from common.bus import Inbox, add_zenoh_args, make_config
+from common.bus import Inbox, add_zenoh_args, make_config, serve_queries
 from common.codec import DecodeError, decode, encode
 from common.geodesy import wgs84_to_enu
 from common.messages import Announce, Control, TxEvent
@@ -101,18 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         pub_ann = session.declare_publisher(keys.announce(site, args.id))
         pub_tx = session.declare_publisher(keys.tx(site, args.id))
 
-        def serve():
-            while not stop.is_set():
-                try:
-                    q = qbl.try_recv()
-                except Exception:
-                    return
-                if q is None:
-                    time.sleep(0.01)
-                    continue
-                q.reply(keys.announce(site, args.id), payload)
-
-        threading.Thread(target=serve, daemon=True, name="announce-queryable").start()
+        threading.Thread(target=serve_queries, daemon=True, name="announce-queryable",
+                         args=(qbl, stop, lambda q: q.reply(keys.announce(site, args.id), payload))).start()
         pub_ann.put(payload)
         log.info("up: site %s, ENU %s m, pulse %d, %s mode, period %.3f s", site, np.round(enu_meas, 3),
                  args.pulse, sc.timing.mode, period)

@@ -10,11 +10,12 @@ import argparse
 import json
 import logging
 import queue
+import time
 from pathlib import Path
 
 import zenoh
 
-__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS"]
+__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS", "serve_queries"]
 
 #: Liveliness lease: a hung (SIGSTOPped) node disappears after about 0.75 s.
 LEASE_MS = 1000
@@ -73,3 +74,19 @@ class Inbox:
             return self.q.get(timeout=timeout)
         except queue.Empty:
             return None
+
+
+def serve_queries(queryable, stop, answer, idle_s: float = 0.01) -> None:
+    """Answer a channel-handler queryable on the calling thread until ``stop`` is set.
+
+    ``answer(query)`` replies; run this in a daemon thread of the node.
+    """
+    while not stop.is_set():
+        try:
+            q = queryable.try_recv()
+        except Exception:          # the queryable was undeclared: the node is closing
+            return
+        if q is None:
+            time.sleep(idle_s)
+            continue
+        answer(q)

@@ -22,7 +22,7 @@ import numpy as np
 import zenoh
 
 from common import keys
-from common.bus import Inbox, add_zenoh_args, make_config
+from common.bus import Inbox, add_zenoh_args, make_config, serve_queries
 from common.codec import DecodeError, decode_keyed, encode, encode_map
 from common.geodesy import enu_to_wgs84
 from common.messages import Announce, Detection, Fix, Truth, TxEvent
@@ -105,24 +105,17 @@ def main(argv: list[str] | None = None) -> int:
         pub_truth = session.declare_publisher(keys.truth(site, spec.id)) if args.publish_truth else None
         qbl = session.declare_queryable(keys.history(site, spec.id), handler=zenoh.handlers.FifoChannel(32))
 
-        def serve_history():
-            while not stop.is_set():
-                try:
-                    q = qbl.try_recv()
-                except Exception:
-                    return
-                if q is None:
-                    time.sleep(0.02)
-                    continue
-                try:
-                    since = int(q.parameters.get("since") or -1)
-                except (ValueError, TypeError):
-                    since = -1
-                with hist_lock:
-                    items = [(k, p) for e, k, p in hist if e > since]
-                q.reply(keys.history(site, spec.id), encode_map({"items": [[k, p] for k, p in items]}))
+        def answer_history(q):
+            try:
+                since = int(q.parameters.get("since") or -1)
+            except (ValueError, TypeError):
+                since = -1
+            with hist_lock:
+                items = [[k, p] for e, k, p in hist if e > since]
+            q.reply(keys.history(site, spec.id), encode_map({"items": items}))
 
-        threading.Thread(target=serve_history, daemon=True, name="history").start()
+        threading.Thread(target=serve_queries, args=(qbl, stop, answer_history, 0.02), daemon=True,
+                         name="history").start()
         for rep in session.get(keys.announce(site), timeout=2.0):
             if rep.ok is not None:
                 inbox.callback("announce")(rep.ok)
