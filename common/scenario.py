@@ -22,6 +22,7 @@ from .geodesy import Origin, wgs84_to_enu
 from .keys import check_id
 from .radio import RadioConfig
 from .scene import Scene
+from .toa import get_estimator
 
 __all__ = ["ScenarioError", "Scenario", "AnchorSpec", "RobotSpec", "load_scenario", "parse_scenario",
            "default_scenario", "DEFAULT_TOML"]
@@ -78,6 +79,12 @@ class RadioSpec(_M):
     def _cm(cls, v):
         if v != "none" and v not in IEEE_802_15_4A:
             raise ValueError(f"channel_model must be one of {sorted(IEEE_802_15_4A)} or 'none'")
+        return v
+
+    @field_validator("estimator")
+    @classmethod
+    def _estimator(cls, v):
+        get_estimator(v)                  # raises ValueError with the reason
         return v
 
     @model_validator(mode="after")

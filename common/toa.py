@@ -398,11 +398,28 @@ def register(name: str, factory) -> None:
 
 
 def get_estimator(name: str, **params) -> ToaEstimator:
-    """Build a registered estimator by name (configuration strings)."""
+    """Build an estimator from a configuration string.
+
+    ``name`` is a registered name, or ``"package.module:factory"`` for an estimator
+    of your own (a class or callable taking ``**params``): the module is imported
+    in the process that asks, so a scenario can name it for the robot node.
+    """
+    if ":" in name:
+        import importlib
+        mod, _, attr = name.partition(":")
+        try:
+            factory = getattr(importlib.import_module(mod), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ValueError(f"cannot load ToA estimator {name!r}: {exc}") from None
+        est = factory(**params)
+        if not isinstance(est, ToaEstimator):
+            raise ValueError(f"{name!r} did not build a ToaEstimator")
+        return est
     try:
         factory = ESTIMATORS[name]
     except KeyError:
-        raise ValueError(f"unknown ToA estimator {name!r}; choose one of {sorted(ESTIMATORS)}") from None
+        raise ValueError(f"unknown ToA estimator {name!r}; choose one of {sorted(ESTIMATORS)} "
+                         "or give 'module:factory'") from None
     return factory(**params)
 
 

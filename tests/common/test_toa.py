@@ -124,6 +124,13 @@ def test_registry():
     with pytest.raises(ValueError, match="already registered"):
         register("matched_filter", lambda **kw: None)
     assert get_estimator("dt_leading_edge", threshold=0.5).threshold == 0.5
+    # an estimator of one's own, by module path (what a scenario can name for the robot)
+    assert get_estimator("common.toa:MatchedFilterPeak").name == "matched_filter"
+    with pytest.raises(ValueError, match="cannot load"):
+        get_estimator("no_such_module:Thing")
+    with pytest.raises(ValueError, match="did not build"):
+        get_estimator("common.toa:ToaContext", fs_hz=1, samples_per_symbol=1, symbols=None, template=None,
+                      template_lead=0)
 
 
 def test_crlb_known_value():

@@ -159,6 +159,11 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "anchors.0.lat_deg" in r.stderr and "less than or equal to 90" in r.stderr
+    bad.write_text(open(ROOT / "common/data/default_site.toml").read().replace(
+        'estimator = "dt_leading_edge"', 'estimator = "nope"'))
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "radio.estimator" in r.stderr and "unknown ToA estimator" in r.stderr
     bad.write_text("site_id = [")
     r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), str(bad)],
                        capture_output=True, text=True, timeout=60)
