@@ -20,6 +20,7 @@ transmission, and speed figures (medians).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -28,6 +29,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 
 from common.bounds import crlb_toa_s, effective_bandwidth_hz, peb_m  # noqa: E402
 from common.channel import C_M_S, Clock, Link, Room, symbol_energy  # noqa: E402
@@ -51,25 +54,6 @@ OUTLIER_M = 0.10
 DRIFT_SIGMA = 1e-6          # receiver clock drift, 1 ppm (TCXO class)
 
 
-class Bar:
-    """A progress bar on stderr."""
-
-    def __init__(self, total: int, width: int = 30):
-        self.total, self.done, self.width, self.t0 = total, 0, width, time.perf_counter()
-
-    def step(self, label: str, n: int = 1) -> None:
-        self.done += n
-        f = self.done / self.total
-        el = time.perf_counter() - self.t0
-        eta = el / f - el if f > 0 else 0
-        sys.stderr.write(f"\r[{'#' * int(self.width * f):<{self.width}}] {100 * f:5.1f}% {label:<26} "
-                         f"{el:6.0f}s eta {eta:4.0f}s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        sys.stderr.write("\n")
-
-
 class Setup:
     """Pulses, contexts and estimators shared by every trial."""
 
@@ -89,8 +73,7 @@ class Setup:
         self.beta_hz = effective_bandwidth_hz(f, e)
 
     def with_symbols(self, n_symbols: int) -> "Setup":
-        cfg = RadioConfig(**{**self.cfg.__dict__, "n_symbols": n_symbols})
-        return Setup(cfg, len(self.pulses))
+        return Setup(dataclasses.replace(self.cfg, n_symbols=n_symbols), len(self.pulses))
 
 
 def trial_rng(seed: int, *key: int) -> np.random.Generator:

@@ -28,6 +28,8 @@ from scipy.optimize import minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
+
 from common.channel import Clock, Room  # noqa: E402
 from common.detection import DetectorParams, score  # noqa: E402
 from common.pulse_library import load_pulse_set  # noqa: E402
@@ -42,21 +44,6 @@ H = 0.1
 ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9], [3.0, 5.9, 2.9]])
 CASES = ["none", "wood_door", "brick_wall", "human", "human_behind_door", "human_behind_wall"]
 HUMAN = {"human", "human_behind_door", "human_behind_wall"}
-
-
-class Bar:
-    def __init__(self, total):
-        self.total, self.done, self.t0 = total, 0, time.perf_counter()
-
-    def step(self, label):
-        self.done += 1
-        f = self.done / self.total
-        el = time.perf_counter() - self.t0
-        sys.stderr.write(f"\r[{'#' * int(30 * f):<30}] {100 * f:5.1f}% {label:<24} {el:5.0f}s")
-        sys.stderr.flush()
-
-    def close(self):
-        sys.stderr.write("\n")
 
 
 def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng) -> Scene:

@@ -28,9 +28,14 @@ from common.bus import Inbox, add_zenoh_args, make_config
 from common.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.fusion import LinkObservation, ShadowGrid
 from common.geodesy import enu_to_wgs84
-from common.messages import Announce, Detection, Fix
+from common.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
 from common.node_util import StopFlag, gps_now_ns, setup_logging
 from common.scenario import ScenarioError, default_scenario, load_scenario
+
+
+def _reply(model) -> dict:
+    """One entry of a query reply: the validated model's fields (the map itself carries no version)."""
+    return model.model_dump(mode="json", exclude={"v"})
 
 
 class State:
@@ -113,24 +118,24 @@ class State:
         out = []
         for v in vs:
             lat, lon, alt = enu_to_wgs84(v.enu_m, self.origin)
-            out.append({"id": v.id, "enu_m": [float(x) for x in v.enu_m], "lat_deg": lat, "lon_deg": lon,
-                        "alt_m": alt, "sigma_m": v.sigma_m, "detections": v.detections,
-                        "first_seen": v.first_seen, "last_seen": v.last_seen})
+            out.append(_reply(VictimOut(id=v.id, enu_m=tuple(float(x) for x in v.enu_m), lat_deg=lat,
+                                        lon_deg=lon, alt_m=alt, sigma_m=v.sigma_m, detections=v.detections,
+                                        first_seen=v.first_seen, last_seen=v.last_seen)))
         with self.lock:
             self._victims = {"victims": out}
 
     def robots_map(self, alive_robots: set[str]) -> dict:
         with self.lock:
-            return {"robots": [{"robot_id": rid, "epoch": f.epoch, "t": f.t, "enu_m": list(f.enu_m),
-                                "lat_deg": f.lat_deg, "lon_deg": f.lon_deg, "alt_m": f.alt_m, "fixes": n,
-                                "anchors": list(f.anchors), "alive": rid in alive_robots}
+            return {"robots": [_reply(RobotOut(robot_id=rid, epoch=f.epoch, t=f.t, enu_m=f.enu_m,
+                                               lat_deg=f.lat_deg, lon_deg=f.lon_deg, alt_m=f.alt_m, fixes=n,
+                                               anchors=f.anchors, alive=rid in alive_robots))
                                for rid, (f, n) in sorted(self.robots.items())]}
 
     def anchors_map(self, alive_anchors: set[str]) -> dict:
         with self.lock:
-            return {"anchors": [{"anchor_id": a.anchor_id, "lat_deg": a.lat_deg, "lon_deg": a.lon_deg,
-                                 "alt_m": a.alt_m, "enu_m": list(a.enu_m), "pulse_index": a.pulse_index,
-                                 "alive": a.anchor_id in alive_anchors}
+            return {"anchors": [_reply(AnchorOut(anchor_id=a.anchor_id, lat_deg=a.lat_deg, lon_deg=a.lon_deg,
+                                                 alt_m=a.alt_m, enu_m=a.enu_m, pulse_index=a.pulse_index,
+                                                 alive=a.anchor_id in alive_anchors))
                                 for a in sorted(self.anchors.values(), key=lambda a: a.anchor_id)]}
 
 

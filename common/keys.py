@@ -18,6 +18,11 @@ def check_id(value: str, what: str = "id") -> str:
     return value
 
 
+def _node(node_id: str) -> str:
+    """A node id segment, or the ``*`` wildcard of a subscription."""
+    return node_id if node_id == "*" else check_id(node_id)
+
+
 def _base(site: str) -> str:
     return f"uwb/{check_id(site, 'site id')}"
 
@@ -34,11 +39,11 @@ def alive_all(site: str, role: str = "*") -> str:
 
 
 def announce(site: str, anchor_id: str = "*") -> str:
-    return f"{_base(site)}/anchor/{anchor_id if anchor_id == '*' else check_id(anchor_id)}/announce"
+    return f"{_base(site)}/anchor/{_node(anchor_id)}/announce"
 
 
 def tx(site: str, anchor_id: str = "*") -> str:
-    return f"{_base(site)}/anchor/{anchor_id if anchor_id == '*' else check_id(anchor_id)}/tx"
+    return f"{_base(site)}/anchor/{_node(anchor_id)}/tx"
 
 
 def control(site: str, anchor_id: str) -> str:
@@ -46,21 +51,21 @@ def control(site: str, anchor_id: str) -> str:
 
 
 def fix(site: str, robot_id: str = "*") -> str:
-    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/fix"
+    return f"{_base(site)}/robot/{_node(robot_id)}/fix"
 
 
 def detection(site: str, robot_id: str = "*") -> str:
-    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/detection"
+    return f"{_base(site)}/robot/{_node(robot_id)}/detection"
 
 
 def truth(site: str, robot_id: str = "*") -> str:
     """Emulator-only: the robot's true pose, for the launcher's error display."""
-    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/truth"
+    return f"{_base(site)}/robot/{_node(robot_id)}/truth"
 
 
 def history(site: str, robot_id: str = "*") -> str:
     """Queryable of a robot's recent fixes and detections (``?since=<epoch>``)."""
-    return f"{_base(site)}/robot/{robot_id if robot_id == '*' else check_id(robot_id)}/history"
+    return f"{_base(site)}/robot/{_node(robot_id)}/history"
 
 
 def cc(site: str, what: str) -> str:

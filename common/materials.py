@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EPS0", "ITU_P2040", "TISSUES", "Material", "permittivity", "cole_cole", "Layer",
+__all__ = ["EPS0", "ITU_P2040", "TISSUES", "permittivity", "cole_cole", "Layer",
            "stack_transmission", "slab_transmission"]
 
 EPS0 = 8.8541878128e-12
@@ -72,16 +72,6 @@ def permittivity(material: str, f_hz: np.ndarray) -> np.ndarray:
     if material in TISSUES:
         return cole_cole(material, f_hz)
     return itu_permittivity(material, f_hz)
-
-
-@dataclass(frozen=True)
-class Material:
-    """A named material (see :func:`permittivity`)."""
-
-    name: str
-
-    def eps(self, f_hz: np.ndarray) -> np.ndarray:
-        return permittivity(self.name, f_hz)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from .keys import check_id
 
 __all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "Control", "VictimOut",
-           "RobotOut", "AnchorOut", "MESSAGES"]
+           "RobotOut", "AnchorOut"]
 
 SCHEMA_VERSION = 1
 
@@ -136,6 +136,7 @@ class RobotOut(_Msg):
     lon_deg: float
     alt_m: float
     fixes: int
+    anchors: tuple[str, ...]
     alive: bool
 
 
@@ -148,5 +149,3 @@ class AnchorOut(_Msg):
     pulse_index: int
     alive: bool
 
-
-MESSAGES = {m.__name__: m for m in (Announce, TxEvent, Fix, Detection, Truth, Control)}

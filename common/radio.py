@@ -12,14 +12,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
+from .channel import (IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
                       direct_path, image_paths, pulse_template, symbol_energy, synthesize_frame,
                       training_symbols)
 from .pulse_design import PulseSet
 from .toa import ToaContext, matched_filter
 
 __all__ = ["RadioConfig", "AnchorPulse", "anchor_symbols", "build_link", "toa_context",
-           "prefilter", "n0_for_snr", "frame", "range_m"]
+           "prefilter", "n0_for_snr", "frame"]
 
 
 @dataclass(frozen=True)
@@ -186,6 +186,3 @@ def frame(links: Sequence[Link], cfg: RadioConfig, clock: Clock, n0: float,
     return synthesize_frame(links, cfg.front_end, cfg.frame_samples, cfg.symbol_period_s, clock=clock,
                             n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s, noise_bank=noise_bank)
 
-
-def range_m(toa_s: float) -> float:
-    return toa_s * C_M_S

@@ -22,7 +22,7 @@ from .detection import DetectorParams, LinkFeatures, link_features, transfer_fun
 from .position import Fix, GeometryError, locate
 from .radio import RadioConfig, build_link, frame, n0_for_snr
 from .scene import Scene, link_response
-from .toa import ToaContext, ToaEstimator, symbol_response
+from .toa import ToaContext, ToaEstimator, context_response
 
 __all__ = ["EpochResult", "process_epoch", "simulate_epoch"]
 
@@ -61,8 +61,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     ys, responses = [], []
     for fr, ctx in zip(frames, contexts):
         try:
-            r = symbol_response(fr, ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
-                                ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
+            r = context_response(fr, ctx)
         except ValueError:
             r = None
         responses.append(r)

@@ -15,7 +15,7 @@ that arrivals fall inside the first symbol; the pseudo-range is then
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -163,7 +163,7 @@ class RobotEmulator:
             return self._n0_cache[hash(a.pulse)]
         ref = build_link(self.rng, np.zeros(3), np.array([1.0, 0, 0]), a.pulse,
                          anchor_symbols(self.cfg.n_symbols, a.code_seed),
-                         RadioConfig(**{**self.cfg.__dict__, "channel_model": "none", "image_order": 0}), None)
+                         replace(self.cfg, channel_model="none", image_order=0), None)
         n0 = n0_for_snr(ref, self.cfg, self.snr_1m_db)
         self._n0_cache[hash(a.pulse)] = n0
         return n0

@@ -45,8 +45,8 @@ __all__ = [
     "ToaEstimator",
     "dt_objective",
     "dt_objective_loop",
-    "symbol_average",
     "symbol_response",
+    "context_response",
     "matched_filter",
     "ESTIMATORS",
     "get_estimator",
@@ -155,18 +155,6 @@ def dt_objective_loop(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool) 
     return out
 
 
-def symbol_average(r: np.ndarray, ns: int, symbols: np.ndarray, extra: int) -> np.ndarray:
-    """Data-aided average ``y[n] = mean_k s_k r[k Ns + n]`` for ``n < Ns + extra``.
-
-    Symbols whose window runs past the frame are left out.
-    """
-    n_sym = min(symbols.size, (r.size - ns - extra) // ns + 1)
-    if n_sym < 1:
-        raise ValueError("frame shorter than one symbol")
-    idx = np.arange(n_sym)[:, None] * ns + np.arange(ns + extra)[None, :]
-    return (symbols[:n_sym, None] * r[idx]).mean(axis=0)
-
-
 def _symbol_matrix(symbols: np.ndarray, n_rows: int, n_blocks: int) -> np.ndarray:
     k = np.arange(n_rows)[:, None] - np.arange(n_blocks)[None, :]
     sym = np.asarray(symbols, float)
@@ -222,6 +210,16 @@ def symbol_response(r: np.ndarray, ns: int, symbols: np.ndarray, extra: int,
         raise ValueError("frame has no degrees of freedom left to measure the noise")
     noise = (w @ R) * (np.linalg.norm(Sp[0]) / np.linalg.norm(w))
     return y, noise
+
+
+def context_response(frame: np.ndarray, ctx: "ToaContext"):
+    """:func:`symbol_response` of ``frame`` as ``ctx`` describes it, with its noise record.
+
+    ``extra`` is the template length (room for the matched filter), and the
+    co-channel anchors and ISI depth come from the context.
+    """
+    return symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
+                           ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
 
 
 def matched_filter(y: np.ndarray, template: np.ndarray) -> np.ndarray:
@@ -300,10 +298,8 @@ class _AveragedMF(ToaEstimator):
 
     def _mf(self, frame, ctx, extra, with_noise=False, response=None):
         """Matched filter of the symbol response; with ``with_noise`` also its noise std."""
-        ns = ctx.samples_per_symbol
         if response is None:
-            response = symbol_response(frame, ns, ctx.symbols, extra, ctx.params.get("isi_blocks", 4),
-                                       with_noise=True, co_channel=ctx.co_channel)
+            response = context_response(frame, ctx)
         y, noise = response
         if not ctx.prefiltered:
             y = matched_filter(y, ctx.template)
@@ -468,9 +464,7 @@ class DtLeadingEdgeML(DtLeadingEdge):
     def estimate(self, frame, ctx, response=None):
         from scipy.optimize import least_squares
         if response is None:
-            response = symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
-                                       ctx.params.get("isi_blocks", 4), with_noise=True,
-                                       co_channel=ctx.co_channel)
+            response = context_response(frame, ctx)
         base = super().estimate(frame, ctx, response)
         fs = ctx.fs_hz
         z, lead = self._mf(frame, ctx, ctx.template.size, response=response)
