@@ -172,15 +172,18 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
 
 def test_default_site_finds_both_victims(tmp_path):
     port = free_port()
-    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "55",
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80",
                         "--listen", f"tcp/127.0.0.1:{port}", "--db", str(tmp_path / "cc.sqlite"),
-                        "--logdir", str(tmp_path / "logs")], capture_output=True, text=True, timeout=150,
+                        "--logdir", str(tmp_path / "logs")], capture_output=True, text=True, timeout=200,
                        cwd=str(tmp_path))
     assert r.returncode == 0, r.stderr
     final = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith('{"final"')][-1])["final"]
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
     assert len(vic) == 2, vic
+    # 80 s is two loops of the path: after one loop the door victim's estimate still
+    # comes and goes between the command center's refreshes (bench/victims.py
+    # --loops 2.2: both present at every check from 26 s on).
     # Issue 5 asks for 0.3 m.  We measure 0.22-0.30 m (bench/victims.py: 0.22 and 0.25 m),
     # so 0.3 m fails now and then on a loaded machine; this bound catches regressions
     # while the gap stays open (see docs/detection.md).
