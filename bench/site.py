@@ -85,7 +85,24 @@ def children_of(port: int) -> dict[str, int]:
         else:
             continue
         procs[name] = int(pid)
+    # the command center's localization worker (a spawned child without the port on its command line)
+    if "command_center" in procs:
+        kids = descendants(procs["command_center"])
+        for i, k in enumerate(kids):
+            procs[f"command_center child {i + 1}"] = k
     return procs
+
+
+def descendants(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids = [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            continue
+        for k in kids:
+            out += [k, *descendants(k)]
+    return out
 
 
 def run_one(n: int, duration: float, port: int) -> dict:

@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from command_center.localizer import Localizer
 from command_center.store import Store
 from common import keys
 from common.bus import Inbox, add_zenoh_args, make_config
 from common.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
-from common.fusion import LinkObservation, ShadowGrid
 from common.geodesy import enu_to_wgs84
 from common.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
 from common.node_util import StopFlag, gps_now_ns, setup_logging
@@ -39,28 +39,36 @@ def _reply(model) -> dict:
 
 
 class State:
-    """Victim fusion, latest robot fixes and anchors, rebuilt from the store on start."""
+    """Latest robot fixes and anchors, and the victims, rebuilt from the store on start.
+
+    Victim localization runs in a :class:`~command_center.localizer.Localizer`
+    child process that reads the stored detections itself; this process only
+    stores, asks for a pass, and swaps in the answer.  The last answer is kept
+    in the database too, so that a restarted command center serves victims at
+    once, before its first pass over the restored detections finishes.
+    """
 
     def __init__(self, scenario, store: Store):
         self.sc = scenario
         self.origin = scenario.origin_()
         self.store = store
-        self.grid = ShadowGrid((0, 0), scenario.room.size_m[:2])
         self.robots: dict[str, tuple[Fix, int]] = {}
         self.anchors: dict[str, Announce] = {}
-        self.alive: set[str] = set()
         self.lock = threading.Lock()
         self._victims: dict = {"victims": []}
         self._dirty = True
-        self._worker: threading.Thread | None = None
-        self.last_duration_s = 0.0
+        self.localizer: Localizer | None = None
         for (p,) in store.fixes():
             self._fix(decode(p, Fix))
-        for (p,) in store.detections():
-            self._det(decode(p, Detection))
         for (p,) in store.anchors():
             a = decode(p, Announce)
             self.anchors[a.anchor_id] = a
+        snap = store.victims()
+        if snap is not None:
+            try:
+                self._victims = decode_map(snap)
+            except DecodeError:
+                pass
 
     def _fix(self, f: Fix) -> None:
         prev = self.robots.get(f.robot_id)
@@ -70,10 +78,6 @@ class State:
         else:
             self.robots[f.robot_id] = (prev[0], n)
 
-    def _det(self, d: Detection) -> None:
-        self.grid.add(LinkObservation(np.asarray(d.anchor_enu_m), np.asarray(d.robot_enu_m),
-                                      np.asarray(d.robot_cov_m2), d.t, d.confidence))
-
     def add_fix(self, f: Fix, payload: bytes) -> None:
         with self.lock:
             if self.store.add_fix(f.robot_id, f.epoch, f.t, payload, f.t_tx_ns, gps_now_ns()):
@@ -81,7 +85,6 @@ class State:
 
     def add_detection(self, d: Detection, payload: bytes) -> None:
         if self.store.add_detection(d.robot_id, d.epoch, d.anchor_id, d.t, payload):
-            self._det(d)
             self._dirty = True
 
     def add_anchor(self, a: Announce, payload: bytes) -> None:
@@ -90,39 +93,43 @@ class State:
             self.store.put_anchor(a.anchor_id, payload)
 
     def victims(self) -> dict:
-        """The latest victim estimates (computed by :meth:`refresh`, so queries answer at once)."""
+        """The latest victim estimates (queries answer at once, from the last pass)."""
         with self.lock:
             return self._victims
 
-    def refresh(self, background: bool = True) -> None:
-        """Re-run victim localization if detections arrived since the last run.
+    @property
+    def last_duration_s(self) -> float:
+        return 0.0 if self.localizer is None else self.localizer.last_duration_s
 
-        Called from the node's main thread, the only one that changes the grid:
-        it hands a snapshot to a worker thread so that storing messages never
-        waits for the localization; the lock guards only the result swap.
-        """
-        if not self._dirty or (self._worker is not None and self._worker.is_alive()):
-            return
+    def start_localizer(self, lo, hi) -> None:
+        self.localizer = Localizer(self.store.path, lo, hi)
+
+    def refresh(self) -> bool:
+        """Ask for a localization pass if detections arrived since the last one."""
+        if self.localizer is None or not self._dirty or self.localizer.busy:
+            return False
         self._dirty = False
-        snap = self.grid.snapshot()
-        if background:
-            self._worker = threading.Thread(target=self._localize, args=(snap,), daemon=True, name="fusion")
-            self._worker.start()
-        else:
-            self._localize(snap)
+        if not self.localizer.request():
+            self._dirty = True
+            return False
+        return True
 
-    def _localize(self, grid) -> None:
-        t0 = time.monotonic()
-        vs = grid.victims()
-        self.last_duration_s = time.monotonic() - t0
+    def collect(self, timeout: float = 0.0) -> bool:
+        """Swap in the result of a finished pass; True if there was one."""
+        if self.localizer is None:
+            return False
+        vs = self.localizer.poll(timeout)
+        if vs is None:
+            return False
         out = []
         for v in vs:
-            lat, lon, alt = enu_to_wgs84(v.enu_m, self.origin)
-            out.append(_reply(VictimOut(id=v.id, enu_m=tuple(float(x) for x in v.enu_m), lat_deg=lat,
-                                        lon_deg=lon, alt_m=alt, sigma_m=v.sigma_m, detections=v.detections,
-                                        first_seen=v.first_seen, last_seen=v.last_seen)))
+            lat, lon, alt = enu_to_wgs84(np.asarray(v["enu_m"]), self.origin)
+            out.append(_reply(VictimOut(lat_deg=lat, lon_deg=lon, alt_m=alt, **v)))
+        data = {"victims": out}
         with self.lock:
-            self._victims = {"victims": out}
+            self._victims = data
+            self.store.put_victims(encode_map(data), time.time(), self.localizer.n_links)
+        return True
 
     def robots_map(self, alive_robots: set[str]) -> dict:
         with self.lock:
@@ -209,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     site = sc.site_id
     store = Store(args.db)
     state = State(sc, store)
-    state.refresh(background=False)          # restored victims are there before the first query
+    state.start_localizer((0, 0), sc.room.size_m[:2])
     f0, d0 = store.counts()
     log.info("database %s: restored %d fixes, %d detections, %d victims", args.db, f0, d0,
              len(state.victims()["victims"]))
@@ -256,8 +263,15 @@ def main(argv: list[str] | None = None) -> int:
         last_refresh = time.monotonic()
         while not stop.is_set():
             # localization starts at most every three times its last run time: a third of a core
-            if time.monotonic() - last_refresh > max(3.0, 3 * state.last_duration_s):
-                state.refresh()
+            if state.collect():
+                log.debug("localization: %d victims from %d links in %.2f s", len(state.victims()["victims"]),
+                          state.localizer.n_links, state.last_duration_s)
+            if not state.localizer.alive():
+                log.error("the localization worker died; restarting it")
+                state.start_localizer((0, 0), sc.room.size_m[:2])
+                state._dirty = True
+            # a pass starts at most every three times the last one took: a third of a core
+            if time.monotonic() - last_refresh > max(3.0, 3 * state.last_duration_s) and state.refresh():
                 last_refresh = time.monotonic()
             item = inbox.get(0.05)
             while item is not None:
@@ -303,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
                 ent.undeclare()
             except Exception:
                 pass
+    state.localizer.close()
     f1, d1 = store.counts()
     store.close()
     log.info("down: %d fixes, %d detections stored", f1, d1)

@@ -19,6 +19,9 @@ CREATE TABLE IF NOT EXISTS detections (
     payload BLOB NOT NULL, PRIMARY KEY (robot_id, epoch, anchor_id));
 CREATE TABLE IF NOT EXISTS anchors (
     anchor_id TEXT PRIMARY KEY, payload BLOB NOT NULL);
+CREATE TABLE IF NOT EXISTS victims_snapshot (
+    k INTEGER PRIMARY KEY CHECK (k = 0), computed_at REAL NOT NULL, n_links INTEGER NOT NULL,
+    payload BLOB NOT NULL);
 """
 
 
@@ -44,6 +47,15 @@ class Store:
 
     def put_anchor(self, anchor_id: str, payload: bytes) -> None:
         self.db.execute("INSERT OR REPLACE INTO anchors VALUES (?, ?)", (anchor_id, payload))
+
+    def put_victims(self, payload: bytes, computed_at: float, n_links: int) -> None:
+        """The latest localization result (a msgpack map), served at once after a restart."""
+        self.db.execute("INSERT OR REPLACE INTO victims_snapshot VALUES (0, ?, ?, ?)",
+                        (computed_at, n_links, payload))
+
+    def victims(self) -> bytes | None:
+        row = self.db.execute("SELECT payload FROM victims_snapshot WHERE k = 0").fetchone()
+        return None if row is None else bytes(row[0])
 
     def detections(self):
         return self.db.execute("SELECT payload FROM detections ORDER BY epoch, anchor_id").fetchall()

@@ -333,6 +333,32 @@ def _fe_response(fe: "FrontEnd", n: int) -> np.ndarray:
     return out
 
 
+def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) -> np.ndarray:
+    """``sum_p g_p H_p(f) exp(-j 2 pi f (tau_p - base))`` on a uniform grid ``f = k df``.
+
+    The phasor of bin ``b block + k`` factors as ``exp(-j 2 pi b block df tau)
+    exp(-j 2 pi k df tau)``, so the paths without a response of their own sum as
+    one small matrix product instead of ``n_paths x n_f`` complex exponentials
+    (exact to rounding, ~1e-13).
+    """
+    out = np.zeros(f.size, complex)
+    if not link.paths:
+        return out
+    df = f[1] - f[0] if f.size > 1 else 0.0
+    nb = -(-f.size // block)
+    tau = np.array([p.delay_s - base_delay_s for p in link.paths])
+    g = np.array([p.gain for p in link.paths])
+    inner = np.exp(-2j * np.pi * np.outer(tau, np.arange(block) * df))           # (P, block)
+    outer = np.exp(-2j * np.pi * np.outer(tau, f[0] + np.arange(nb) * block * df))  # (P, nb)
+    plain = np.array([p.response is None for p in link.paths])
+    if plain.any():
+        out += ((g[plain, None] * outer[plain]).T @ inner[plain]).ravel()[:f.size]
+    for i in np.flatnonzero(~plain):
+        ph = (outer[i][:, None] * inner[i][None, :]).ravel()[:f.size]
+        out += g[i] * ph * link.paths[i].response(f)
+    return out
+
+
 def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:
     """Spectrum of one received symbol waveform on the rfft grid of ``n_fft`` samples.
 
@@ -340,12 +366,7 @@ def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: flo
     sample 0); shape (n_fft // 2 + 1,).
     """
     f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
-    spec = np.zeros(f.size, complex)
-    for p in link.paths:
-        h = p.gain * np.exp(-2j * np.pi * f * (p.delay_s - base_delay_s))
-        if p.response is not None:
-            h = h * p.response(f)
-        spec += h
+    spec = _delay_sum(link, f, base_delay_s)
     if link.diffuse_delays_s.size:
         idx = np.round((link.diffuse_delays_s - base_delay_s) * fe.fs_hz).astype(int)
         keep = (idx >= 0) & (idx < n_fft)

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features", "classify", "score"]
+__all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features", "spectrum_stats",
+           "features_from_stats", "classify", "score"]
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,26 @@ def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float = 
     return conf, conf >= 0.5
 
 
+def spectrum_stats(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:
+    """What the features need from a transfer function, independent of the range.
+
+    Returns ``(mean over the band of -20 log10 |H|, phase residual in rad)``; the
+    excess attenuation is the first plus ``20 log10`` of the expected gain.
+    """
+    mag = np.maximum(np.abs(h), 1e-300)
+    return float(np.mean(-20 * np.log10(mag))), _phase_residual(f, h)
+
+
+def features_from_stats(att_raw_db: float, phase_nl_rad: float, expected_gain: float,
+                        excess_delay_m: float = 0.0, params: DetectorParams = DetectorParams()) -> LinkFeatures:
+    """Features and decision from :func:`spectrum_stats` and the expected free-space gain."""
+    if expected_gain <= 0:
+        raise ValueError("expected_gain must be > 0")
+    att = att_raw_db + 20 * float(np.log10(expected_gain))
+    conf, human = classify(att, phase_nl_rad, excess_delay_m, params)
+    return LinkFeatures(att, phase_nl_rad, excess_delay_m, conf, human)
+
+
 def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float, excess_delay_m: float = 0.0,
                   params: DetectorParams = DetectorParams()) -> LinkFeatures:
     """Features and decision for one link.
@@ -133,8 +154,4 @@ def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float, excess_del
     """
     if expected_gain <= 0:
         raise ValueError("expected_gain must be > 0")
-    mag = np.maximum(np.abs(h), 1e-300)
-    att = float(np.mean(-20 * np.log10(mag / expected_gain)))
-    ph = _phase_residual(f, h)
-    conf, human = classify(att, ph, excess_delay_m, params)
-    return LinkFeatures(att, ph, excess_delay_m, conf, human)
+    return features_from_stats(*spectrum_stats(f, h), expected_gain, excess_delay_m, params)

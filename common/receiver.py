@@ -18,8 +18,8 @@ from typing import Sequence
 import numpy as np
 
 from .channel import C_M_S, Clock, Room
-from .detection import DetectorParams, LinkFeatures, link_features, transfer_function
-from .position import Fix, GeometryError, locate
+from .detection import DetectorParams, LinkFeatures, features_from_stats, spectrum_stats, transfer_function
+from .position import Fix, GeometryError, gauss_newton, locate
 from .radio import RadioConfig, build_link, frame, n0_for_snr
 from .scene import Scene, link_response
 from .toa import ToaContext, ToaEstimator, context_response
@@ -78,33 +78,50 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         return locate(anchors[mask], rho[mask], known_height_m=known_height_m, bounds=bounds,
                       sigma_m=range_sigma_m)
 
+    def solve_from(mask, start: Fix):
+        """Gauss-Newton on a subset, started at a fix of a superset (no closed form: a
+        subset with a late link removed is close to it, and needs no root selection)."""
+        p0 = start.position_m.copy()
+        if known_height_m is not None:
+            p0[2] = known_height_m
+        try:
+            return gauss_newton(anchors[mask], rho[mask], p0, start.bias_m, range_sigma_m,
+                                known_height=known_height_m is not None)
+        except GeometryError:
+            return solve(mask)
+
+    # each link's transfer function does not depend on the reference fix: once per link
+    stats = []
+    for i in range(n):
+        try:
+            if ys[i] is None:
+                raise ValueError("no symbol response")
+            f, h = transfer_function(ys[i], contexts[i].fs_hz, float(toas[i]),
+                                     _rx_pulse_spectrum_fn(contexts[i], cfg), detector)
+            stats.append(spectrum_stats(f, h))
+        except ValueError:
+            stats.append(None)
+
     def features(used):
         """Each link judged against the fix of the other used links (leave one out)."""
         full = solve(used)
         out = []
         for i in range(n):
+            if stats[i] is None:
+                out.append(None)
+                continue
             ref = full
             others = used.copy()
             others[i] = False
             if used[i] and others.sum() >= need:
-                try:
-                    ref = solve(others)
-                except GeometryError:
-                    ref = full
+                ref = solve_from(others, full)
             d_hat = float(np.linalg.norm(anchors[i] - ref.position_m))
             # where the direct path should be, from the other links; the window holds
             # the first arrival the receiver saw, judged against free space there
             toa_exp = (d_hat + ref.bias_m) / C_M_S + float(tx_times_s[i])
-            try:
-                if ys[i] is None:
-                    raise ValueError("no symbol response")
-                f, h = transfer_function(ys[i], contexts[i].fs_hz, float(toas[i]),
-                                         _rx_pulse_spectrum_fn(contexts[i], cfg), detector)
-                expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
-                lateness = float((toas[i] - toa_exp) * C_M_S)
-                out.append(link_features(f, h, expected, lateness, detector))
-            except ValueError:
-                out.append(None)
+            expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
+            lateness = float((toas[i] - toa_exp) * C_M_S)
+            out.append(features_from_stats(*stats[i], expected, lateness, detector))
         return full, out
 
     # drop the most obstructed link while obstructed links remain and enough are left
@@ -129,16 +146,32 @@ class _RxSpectrum:
 
     def __init__(self, pulse, fe):
         self.pulse, self.fe = pulse, fe
+        self._last = (None, None)
 
     def __call__(self, f):
-        return self.pulse(f) * self.fe.response(f)
+        # the detector asks for the same band grid every epoch
+        key = (f.size, float(f[0]), float(f[-1])) if f.size else None
+        if key is not None and self._last[0] == key:
+            return self._last[1]
+        out = self.pulse(f) * self.fe.response(f)
+        self._last = (key, out)
+        return out
+
+
+_RX_SPECTRA: dict = {}
 
 
 def _rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
     pulse = ctx.params.get("pulse")
     if pulse is None:
         raise ValueError("the ToA context carries no pulse (params['pulse'])")
-    return _RxSpectrum(pulse, cfg.front_end)
+    key = (id(ctx), id(pulse), cfg.front_end)
+    fn = _RX_SPECTRA.get(key)
+    if fn is None or fn.pulse is not pulse:
+        if len(_RX_SPECTRA) > 256:
+            _RX_SPECTRA.clear()
+        fn = _RX_SPECTRA[key] = _RxSpectrum(pulse, cfg.front_end)
+    return fn
 
 
 def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.ndarray, pulses: Sequence,

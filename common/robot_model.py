@@ -127,6 +127,7 @@ class RobotEmulator:
         self.misses = 0
         self.search_steps = 8
         self.noise = NoiseBank(rng, cfg.front_end)
+        self._prepared: tuple | None = None
 
     def true_position(self, t_s: float) -> np.ndarray:
         return np.r_[path_position(self.path, t_s, self.speed, self.loop), self.height]
@@ -168,21 +169,54 @@ class RobotEmulator:
         self._n0_cache[hash(a.pulse)] = n0
         return n0
 
-    def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
-        """Frames captured from ``t_tx + b_hat - guard``, and the estimation on them."""
+    def _capture(self, t_s, anchors, simultaneous, b_hat) -> list:
+        """The front end: frames captured from ``t_tx + b_hat - guard`` (true pose and clock)."""
         truth = self.true_position(t_s)
-        codes, ctxs = self._contexts(anchors, simultaneous)
+        codes, _ = self._contexts(anchors, simultaneous)
         b_true = self.clock[0] + self.clock[1] * t_s
         clock = Clock(b_true - b_hat + GUARD_S, self.clock[1])
         true_pos = np.array([a.true_enu_m for a in anchors])
         frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
                                    self.room, self.scene, clock, n0=self._n0(anchors), simultaneous=simultaneous,
                                    noise_bank=self.noise)
+        return frames
+
+    def _estimate(self, frames, anchors, simultaneous, b_hat) -> EpochResult:
+        """The receiver: estimation on the captured samples and the announcements only."""
+        _, ctxs = self._contexts(anchors, simultaneous)
         # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
         tx_times = np.full(len(anchors), GUARD_S - b_hat)
         return process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
                              self.cfg, self.height, (self.room.lo, self.room.hi),
                              tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector)
+
+    def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
+        key = self._capture_key(t_s, anchors, simultaneous, b_hat)
+        if self._prepared is not None and self._prepared[0] == key:
+            frames = self._prepared[1]
+        else:
+            frames = self._capture(t_s, anchors, simultaneous, b_hat)
+        self._prepared = None
+        return self._estimate(frames, anchors, simultaneous, b_hat)
+
+    @staticmethod
+    def _capture_key(t_s, anchors, simultaneous, b_hat) -> tuple:
+        return (round(t_s, 9), tuple((a.anchor_id, a.code_seed, hash(a.pulse), a.true_enu_m.tobytes())
+                                     for a in anchors), simultaneous, b_hat)
+
+    def prepare(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> None:
+        """Synthesize the next epoch's capture ahead of its transmissions.
+
+        An emulation artefact, not a receiver step: a real front end records the
+        samples while the pulses arrive, so the time the emulator spends
+        synthesizing them should not count as processing latency.  The robot node
+        calls this in its idle time for the epoch it expects next; :meth:`epoch`
+        uses the capture if the epoch, the anchors and the capture window match,
+        and synthesizes afresh otherwise.
+        """
+        b_hat = self.bias_estimate(t_s)
+        self._prepared = (self._capture_key(t_s, anchors, simultaneous, b_hat),
+                          self._capture(t_s, anchors, simultaneous, b_hat))
 
     @staticmethod
     def _good(res: EpochResult) -> bool:

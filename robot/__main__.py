@@ -2,4 +2,5 @@ import sys
 
 from robot.node import main
 
-sys.exit(main())
+if __name__ == "__main__":      # also imported as __mp_main__ by spawned workers
+    sys.exit(main())

@@ -121,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                 inbox.callback("announce")(rep.ok)
         log.info("up on site %s, %s mode; path of %d points", site, sc.timing.mode, len(spec.path))
         n_fix, last_report = 0, time.monotonic()
+        prepared_epoch, last_epoch = None, -1
         while not stop.is_set():
             item = inbox.get(0.02)
             while item is not None:
@@ -165,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
                 if not (complete or overdue):
                     break
                 del pending[epoch]
+                last_epoch = max(last_epoch, epoch)
                 if len(usable) < need:
                     continue
                 if t_start_ns is None:
@@ -210,6 +212,16 @@ def main(argv: list[str] | None = None) -> int:
                 n_fix += 1
                 log.debug("epoch %d: %.1f ms after the first transmission, %.1f ms of processing", epoch,
                           (gps_now_ns() - evs[usable[0]].t_tx_ns) / 1e6, 1e3 * (time.perf_counter() - t_proc))
+            # idle: synthesize the next epoch's capture now (emulator time, not receiver latency)
+            if t_start_ns is not None and not pending:
+                period_ns = int(round(1e9 / sc.timing.rate_hz))
+                # the epoch after the last one processed; one whose start has passed
+                # and whose transmissions are still in flight comes first
+                nxt = max(last_epoch + 1, gps_now_ns() // period_ns)
+                if nxt != prepared_epoch and len(table.usable()) >= need:
+                    emu.prepare((nxt * period_ns - t_start_ns) / 1e9, [table.view(a) for a in table.usable()],
+                                simultaneous)
+                    prepared_epoch = nxt
             if time.monotonic() - last_report > 10:
                 log.info("%d fixes so far; anchors in use %s", n_fix, table.usable())
                 last_report = time.monotonic()

@@ -123,3 +123,18 @@ def test_frames_are_deterministic_for_a_seed():
                                 n0_w_per_hz=1e-22, rng=rng)
     np.testing.assert_array_equal(make(5), make(5))
     assert not np.array_equal(make(5), make(6))
+
+
+def test_factored_delay_sum_equals_the_direct_sum():
+    from common.channel import Link, Path as RayPath, _delay_sum
+    rng = np.random.default_rng(5)
+    f = np.fft.rfftfreq(8192, 1 / 40e9)
+    resp = lambda f: np.exp(-f / 20e9) * np.exp(-2j * np.pi * f * 0.3e-9)   # noqa: E731
+    paths = [RayPath(float(d), float(g), resp if i == 2 else None)
+             for i, (d, g) in enumerate(zip(rng.uniform(10e-9, 60e-9, 9), rng.normal(size=9)))]
+    link = Link(paths=tuple(paths), pulse_spectrum=None, symbols=np.ones(1), tx_offset_s=0.0,
+                diffuse_delays_s=np.zeros(0), diffuse_gains=np.zeros(0))
+    direct = sum(p.gain * np.exp(-2j * np.pi * f * (p.delay_s - 5e-9)) * (1 if p.response is None else p.response(f))
+                 for p in paths)
+    got = _delay_sum(link, f, 5e-9)
+    assert np.max(np.abs(got - direct)) < 1e-10 * np.max(np.abs(direct))

@@ -9,6 +9,7 @@ import sqlite3
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import msgpack
 import pytest
@@ -124,8 +125,13 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     # kill -9 the command center, restart it: nothing stored is lost, victims come back at once
     before = wait_for(lambda: query(client, "robots"), 5)
     assert before and before["robots"][0]["fixes"] > 0
+    victims_before = query(client, "victims")
+    cc_children = _children(procs.items["cc"].pid)
+    assert cc_children, "the command center runs its localization in a child process"
     os.kill(procs.items["cc"].pid, signal.SIGKILL)
     procs.items["cc"].wait()
+    # its localization worker does not outlive it
+    assert wait_for(lambda: not any(Path(f"/proc/{c}").exists() for c in cc_children), 15)
     with sqlite3.connect(db) as con:
         stored = con.execute("SELECT COUNT(*) FROM fixes").fetchone()[0]
         stored_det = con.execute("SELECT COUNT(*) FROM detections").fetchone()[0]
@@ -134,6 +140,8 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     procs.start("cc2", ["-m", "command_center", "--db", str(db), "--connect", router])
     after = wait_for(lambda: query(client, "robots"), 10)
     assert after["robots"][0]["fixes"] >= stored
+    victims_after = query(client, "victims")
+    assert victims_after is not None and (victims_after["victims"] or not victims_before["victims"])
     # what the robot published while the command center was down is fetched from its history
     assert wait_for(lambda: len(sqlite3.connect(db).execute(
         "SELECT epoch FROM fixes WHERE epoch = ?", (epoch_down,)).fetchall()) == 1, 10)
@@ -150,6 +158,16 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     q = subprocess.run([sys.executable, "-m", "command_center", "query", "victims", "--connect", router],
                        capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=env)
     assert q.returncode == 0 and "sigma m" in q.stdout
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
 
 
 def test_bad_scenario_is_a_clear_error(tmp_path):
