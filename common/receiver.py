@@ -70,25 +70,48 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                      for fr, ctx, r in zip(frames, contexts, responses)])
     rho = (toas - np.asarray(tx_times_s)) * C_M_S
     need = 3 if known_height_m is not None else 4
-    try:
-        fix0 = locate(anchors, rho, known_height_m=known_height_m, bounds=bounds, sigma_m=range_sigma_m)
-    except GeometryError as exc:
-        return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
+
     def solve(mask):
         return locate(anchors[mask], rho[mask], known_height_m=known_height_m, bounds=bounds,
                       sigma_m=range_sigma_m)
 
-    def solve_from(mask, start: Fix):
-        """Gauss-Newton on a subset, started at a fix of a superset (no closed form: a
-        subset with a late link removed is close to it, and needs no root selection)."""
+    def solve_from(mask, start: Fix, warm_first: bool = False):
+        """A subset's fix: the closed form, or Gauss-Newton started at a fix of a
+        superset (first, with ``warm_first``: a subset without one link is close to
+        it and needs no root selection); ``start`` itself if both fail."""
         p0 = start.position_m.copy()
         if known_height_m is not None:
             p0[2] = known_height_m
-        try:
-            return gauss_newton(anchors[mask], rho[mask], p0, start.bias_m, range_sigma_m,
-                                known_height=known_height_m is not None)
-        except GeometryError:
-            return solve(mask)
+        tries = [lambda: solve(mask),
+                 lambda: gauss_newton(anchors[mask], rho[mask], p0, start.bias_m, range_sigma_m,
+                                      known_height=known_height_m is not None)]
+        for attempt in (tries[::-1] if warm_first else tries):
+            try:
+                return attempt()
+            except GeometryError:
+                continue
+        return start
+
+    used = np.ones(n, bool)
+    try:
+        fix0 = solve(used)
+    except GeometryError as exc:
+        # one wild link (a body hiding the direct path by metres) can leave the closed
+        # form without a valid root: take the most consistent fix without one link
+        fix0, worst = None, None
+        if n - 1 >= need:
+            for i in range(n):
+                m = used.copy()
+                m[i] = False
+                try:
+                    cand = solve(m)
+                except GeometryError:
+                    continue
+                if fix0 is None or np.sum(cand.residuals_m ** 2) < np.sum(fix0.residuals_m ** 2):
+                    fix0, worst = cand, i
+        if fix0 is None:
+            return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
+        used[worst] = False
 
     # each link's transfer function does not depend on the reference fix: once per link
     stats = []
@@ -102,9 +125,9 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         except ValueError:
             stats.append(None)
 
-    def features(used):
+    def features(used, prev: Fix):
         """Each link judged against the fix of the other used links (leave one out)."""
-        full = solve(used)
+        full = solve_from(used, prev)
         out = []
         for i in range(n):
             if stats[i] is None:
@@ -114,7 +137,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             others = used.copy()
             others[i] = False
             if used[i] and others.sum() >= need:
-                ref = solve_from(others, full)
+                ref = solve_from(others, full, warm_first=True)
             d_hat = float(np.linalg.norm(anchors[i] - ref.position_m))
             # where the direct path should be, from the other links; the window holds
             # the first arrival the receiver saw, judged against free space there
@@ -125,13 +148,9 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         return full, out
 
     # drop the most obstructed link while obstructed links remain and enough are left
-    used = np.ones(n, bool)
     fix, feats = fix0, []
     for _ in range(n):
-        try:
-            fix, feats = features(used)
-        except GeometryError as exc:
-            return EpochResult(fix0, toas, [None] * n, np.ones(n, bool), str(exc))
+        fix, feats = features(used, fix)
         bad = [i for i in range(n) if used[i] and feats[i] is not None
                and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
         if not bad or used.sum() <= need:

@@ -127,8 +127,14 @@ def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = 0.3)
     centre, along, across, height = body.box()
     u = b - a
     dist = np.linalg.norm(u)
+    horiz = float(u[:2] @ u[:2])
+    if horiz < 1e-12:
+        return None                       # vertical link: no body model
+    # where the link passes the body's vertical axis (a steep link seen in 3D
+    # would otherwise meet a body standing behind its low end)
+    t = float((centre[:2] - a[:2]) @ u[:2]) / horiz
     u = u / dist
-    s = float((centre - a) @ u)
+    s = t * dist
     if not (0.05 < s < dist - 0.05):
         return None
     # screen basis: x horizontal and perpendicular to the link, y completes it
@@ -137,7 +143,7 @@ def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = 0.3)
         return None                       # vertical link: no body model
     ex /= np.linalg.norm(ex)
     ey = np.cross(ex, u)
-    los = a + s * u                       # where the LOS crosses the screen plane
+    los = a + s * u                       # where the LOS crosses the body's axis
     rel = centre - los
     half_x = abs(along @ ex[:2]) + abs(across @ ex[:2])
     half_y = height / 2 * abs(ey[2]) + (abs(along @ ey[:2]) + abs(across @ ey[:2]))
