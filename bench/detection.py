@@ -206,6 +206,7 @@ def main(argv=None) -> int:
                                  "pos_err_mean_m": float(np.nanmean([r["pos_err_m"] for r in rows if r["case"] == c]))}
                              for c in CASES}
         out["per_snr"][str(snr)] = entry
+    out["rows"] = {"train": train, "test": test}     # every trial's features, for other decision rules
     out["one_of_five_blocked"] = blocked_fifth(args.seed, 6 if args.quick else 40, 20, bar)
     bar.close()
     out["benchmark_total_s"] = time.perf_counter() - t0

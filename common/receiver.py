@@ -40,7 +40,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                   tx_times_s: np.ndarray, estimator: ToaEstimator, cfg: RadioConfig,
                   known_height_m: float | None, bounds, tx_gains: np.ndarray | None = None,
                   detector: DetectorParams = DetectorParams(), nlos_att_db: float = 6.0,
-                  range_sigma_m: float = 0.003) -> EpochResult:
+                  range_sigma_m: float = 0.003, weak_nlos_att_db: float = 1.5) -> EpochResult:
     """Estimate ToAs, fix, detect bodies per link, and re-fix without blocked links.
 
     Parameters
@@ -53,6 +53,16 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         receiver's clock model (pseudo-range = c (toa - tx)).
     tx_gains : ndarray, shape (n,), optional
         Transmit amplitude of each anchor (path gain at 1 m); 1 by default.
+    nlos_att_db : float
+        A link whose excess attenuation exceeds this is left out of the fix
+        (while enough links remain), as is one the detector calls a body.
+    range_sigma_m : float
+        Range standard deviation of a clear link; residuals over 3 of them make
+        the fix inconsistent.
+    weak_nlos_att_db : float
+        In an inconsistent fix with no link over ``nlos_att_db``, the most
+        attenuated link is left out if it exceeds this (a door delays the first
+        arrival by centimetres and attenuates it by a few dB).
     """
     n = len(frames)
     anchors = np.asarray(anchors_m, float)
@@ -97,8 +107,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix0 = solve(used)
     except GeometryError as exc:
         # one wild link (a body hiding the direct path by metres) can leave the closed
-        # form without a valid root: take the most consistent fix without one link
-        fix0, worst = None, None
+        # form without a valid root: drop the link that is latest against the fix of
+        # the others (an obstruction only ever delays the first arrival; with one
+        # link to spare every subset fits exactly, so residuals cannot tell)
+        fix0, worst, best = None, None, -np.inf
         if n - 1 >= need:
             for i in range(n):
                 m = used.copy()
@@ -107,8 +119,11 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                     cand = solve(m)
                 except GeometryError:
                     continue
-                if fix0 is None or np.sum(cand.residuals_m ** 2) < np.sum(fix0.residuals_m ** 2):
-                    fix0, worst = cand, i
+                late = rho[i] - np.linalg.norm(anchors[i] - cand.position_m) - cand.bias_m
+                rms = float(np.sqrt(np.mean(cand.residuals_m ** 2)))
+                merit = late - 10 * rms
+                if merit > best:
+                    fix0, worst, best = cand, i, merit
         if fix0 is None:
             return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
         used[worst] = False
@@ -153,6 +168,13 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix, feats = features(used, fix)
         bad = [i for i in range(n) if used[i] and feats[i] is not None
                and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
+        if not bad and float(np.sqrt(np.mean(fix.residuals_m ** 2))) > 3 * range_sigma_m:
+            # inconsistent ranges but no clear culprit (a door delays by centimetres):
+            # the most attenuated link, if it is attenuated at all
+            cand = [i for i in range(n) if used[i] and feats[i] is not None
+                    and feats[i].excess_att_db > weak_nlos_att_db]
+            if cand:
+                bad = [max(cand, key=lambda i: feats[i].excess_att_db)]
         if not bad or used.sum() <= need:
             break
         worst = max(bad, key=lambda i: feats[i].excess_att_db)
