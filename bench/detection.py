@@ -1,6 +1,6 @@
 """Human-body detection on links: ROC against SNR, confusion table, blocked-link robustness.
 
-    python bench/detection.py [--quick] --json out/detection.json
+    python bench/detection.py [--quick] --json out/detection.json [--channel-model none --image-order 0]
 
 Each trial places the robot on the floor of the 6 x 6 x 3 m room, picks one of
 the four corner anchors, and puts an obstruction on that link 0.4-1.2 m from
@@ -21,6 +21,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -152,8 +153,8 @@ def roc(s, y) -> dict:
             "auc": auc}
 
 
-def blocked_fifth(seed, trials, snr, bar) -> dict:
-    rig = Rig(RadioConfig(), 5)
+def blocked_fifth(seed, trials, snr, bar, cfg: RadioConfig = RadioConfig()) -> dict:
+    rig = Rig(cfg, 5)
     with_body, without = [], []
     for t in range(trials):
         rng = np.random.default_rng([seed, 77, t])
@@ -176,16 +177,22 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--channel-model", default=RadioConfig().channel_model,
+                    help="diffuse multipath: CM1, CM2, CM3 or none (default %(default)s)")
+    ap.add_argument("--image-order", type=int, default=RadioConfig().image_order,
+                    help="specular reflections off the room: 0, 1 or 2 (default %(default)s)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     snrs = [0, 10, 20] if args.quick else [0, 5, 10, 15, 20, 25, 30]
     trials = 4 if args.quick else 30
-    rig = Rig(RadioConfig(), 4)
+    cfg = replace(RadioConfig(), channel_model=args.channel_model, image_order=args.image_order)
+    rig = Rig(cfg, 4)
     bar = Bar(2 * len(snrs) * len(CASES) * trials + (6 if args.quick else 40))
     train = collect(rig, snrs, trials, args.seed, bar)
     test = collect(rig, snrs, trials, args.seed + 1, bar)
     fitted = fit_params(train)
     out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
+           "channel_model": cfg.channel_model, "image_order": cfg.image_order,
            "fitted_params": fitted.__dict__, "default_params": DetectorParams().__dict__, "per_snr": {}}
     for snr in snrs:
         rows = [r for r in test if r["snr_db"] == snr]
@@ -207,7 +214,7 @@ def main(argv=None) -> int:
                              for c in CASES}
         out["per_snr"][str(snr)] = entry
     out["rows"] = {"train": train, "test": test}     # every trial's features, for other decision rules
-    out["one_of_five_blocked"] = blocked_fifth(args.seed, 6 if args.quick else 40, 20, bar)
+    out["one_of_five_blocked"] = blocked_fifth(args.seed, 6 if args.quick else 40, 20, bar, cfg)
     bar.close()
     out["benchmark_total_s"] = time.perf_counter() - t0
     args.json.parent.mkdir(parents=True, exist_ok=True)

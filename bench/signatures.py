@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--png", type=Path)
     args = ap.parse_args(argv)
-    f_full = np.linspace(3.1e9, 10.6e9, 3001)
+    f_full = np.linspace(3.0e9, 11.0e9, 3201)      # the issue: at least 3 to 11 GHz
     f_zoom = np.linspace(6.0e9, 6.2e9, 401)
     out = {"band_hz": [f_full[0], f_full[-1]], "zoom_hz": [f_zoom[0], f_zoom[-1]],
            "geometry": {"antenna_distance_m": D_M, "wood_door_m": WOOD[1], "brick_wall_m": BRICK[1],

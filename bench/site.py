@@ -1,6 +1,6 @@
 """End-to-end site benchmark: latency from transmission to stored fix, fix rate, CPU per process.
 
-    python bench/site.py --json out/site.json [--duration S] [--anchors 4 16]
+    python bench/site.py --json out/site.json [--duration S] [--anchors 4 16] [--repeat N]
 
 For each anchor count, writes a scenario (the default room; 4 corner anchors, or
 16 anchors around the ceiling edge with pulses reused in TDMA slots), runs
@@ -147,15 +147,28 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--anchors", type=int, nargs="+", default=[4, 16])
     ap.add_argument("--port", type=int, default=17600)
+    ap.add_argument("--repeat", type=int, default=3, help="runs per anchor count (the summary takes medians)")
     args = ap.parse_args(argv)
-    out = {"duration_s": args.duration, "rate_hz": 10, "runs": []}
+    out = {"duration_s": args.duration, "rate_hz": 10, "repeat": args.repeat, "runs": [], "summary": {}}
     for i, n in enumerate(args.anchors):
-        print(f"running the site with {n} anchors for {args.duration:g} s ...", file=sys.stderr)
-        r = run_one(n, args.duration, args.port + i)
-        out["runs"].append(r)
-        print(f"{n:>2} anchors: {r['fix_rate_hz']:.2f} fixes/s ({100 * r['fix_fraction']:.0f} % of epochs), "
-              f"latency median {r['latency_ms_median']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms, "
-              f"robot CPU {100 * r['robot_cpu_fraction']:.0f} % of a core")
+        mine = []
+        for k in range(args.repeat):
+            print(f"running the site with {n} anchors for {args.duration:g} s ({k + 1}/{args.repeat}) ...",
+                  file=sys.stderr)
+            r = run_one(n, args.duration, args.port + i * args.repeat + k)
+            out["runs"].append(r)
+            mine.append(r)
+            print(f"{n:>2} anchors: {r['fix_rate_hz']:.2f} fixes/s ({100 * r['fix_fraction']:.0f} % of epochs), "
+                  f"latency median {r['latency_ms_median']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms, "
+                  f"robot CPU {100 * r['robot_cpu_fraction']:.0f} % of a core")
+        med = {key: float(np.median([r[key] for r in mine if r[key] is not None]))
+               for key in ("latency_ms_median", "latency_ms_p99", "latency_ms_p90", "fix_fraction",
+                           "robot_cpu_fraction")}
+        med["robot_keeps_up_runs"] = sum(r["robot_keeps_up"] for r in mine)
+        out["summary"][str(n)] = med
+        print(f"{n:>2} anchors, median of {args.repeat} runs: latency median {med['latency_ms_median']:.1f} ms, "
+              f"p99 {med['latency_ms_p99']:.1f} ms, fixes {100 * med['fix_fraction']:.0f} % of epochs, "
+              f"robot CPU {100 * med['robot_cpu_fraction']:.0f} %")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
     print(f"wrote {args.json}")

@@ -1,0 +1,125 @@
+"""One receiver epoch on emulated frames: blocked links stay out of the fix."""
+
+import numpy as np
+import pytest
+
+from common.channel import C_M_S, Clock, Room
+from common.position import GeometryError, locate
+from common.pulse_library import load_pulse_set
+from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context
+from common.receiver import process_epoch, simulate_epoch
+from common.scene import Body, Scene, link_response
+from common.toa import ToaEstimate, get_estimator
+
+ROOM = Room()
+H = 0.1
+ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9], [3.0, 5.9, 2.9]])
+ROBOT = np.array([2.0, 3.6, H])
+CFG = RadioConfig()
+
+
+@pytest.fixture(scope="module")
+def rig():
+    ps = load_pulse_set(8)
+    pulses = [AnchorPulse(ps, i) for i in range(5)]
+    codes = [anchor_symbols(CFG.n_symbols, 1000 + i) for i in range(5)]
+    ctx = [toa_context(p, c, CFG, ps.basis.duration_s) for p, c in zip(pulses, codes)]
+    return pulses, codes, ctx
+
+
+def body_on_link(k: int, r: float = 0.8, robot=ROBOT) -> Scene:
+    u = (ANCHORS[k, :2] - robot[:2]) / np.linalg.norm(ANCHORS[k, :2] - robot[:2])
+    at = robot[:2] + r * u
+    return Scene(bodies=(Body(id="v", position=tuple(at), posture="standing",
+                              heading_deg=float(np.degrees(np.arctan2(u[0], -u[1])))),))
+
+
+def epoch(rig, scene, seed, estimator=None):
+    pulses, codes, ctx = rig
+    rng = np.random.default_rng(seed)
+    frames, _ = simulate_epoch(rng, ROBOT, ANCHORS, pulses, codes, CFG, ROOM, scene, Clock(4e-9, 0.0),
+                               snr_db=20.0, diffuse_seed=seed)
+    return process_epoch(frames, ctx, ANCHORS, np.zeros(5), estimator or get_estimator("dt_leading_edge"),
+                         CFG, H, (ROOM.lo, ROOM.hi))
+
+
+def test_only_the_blocked_link_is_obstructed_in_the_scene():
+    # a body on the link to anchor 0 stands behind the robot for the steep link to
+    # anchor 4: that link passes nowhere near it
+    for robot in (ROBOT, np.array([1.904, 3.759, H])):     # the second once met a phantom body on link 4
+        scene = body_on_link(0, 0.73, robot)
+        assert link_response(np.array([6e9]), ANCHORS[0], robot, scene) is not None
+        for k in range(1, 5):
+            assert link_response(np.array([6e9]), ANCHORS[k], robot, scene) is None, k
+
+
+def test_a_body_on_one_of_five_links_does_not_pull_the_fix(rig):
+    res = epoch(rig, body_on_link(0), 5)
+    assert res.fix is not None
+    assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005
+    assert not res.used[0] and res.used[1:].all()
+    assert res.features[0].human or res.features[0].excess_att_db > 6.0
+    assert all(not f.human for f in res.features[1:])
+
+
+class _Late:
+    """The real estimator, with one link's first arrival missed by ``late_m``."""
+
+    name = "late"
+
+    def __init__(self, k, late_m):
+        self.inner, self.k, self.late = get_estimator("dt_leading_edge"), k, late_m
+        self.calls = 0
+
+    def estimate(self, frame, ctx, response=None):
+        e = self.inner.estimate(frame, ctx, response=response)
+        shift = self.late / C_M_S if self.calls % 5 == self.k else 0.0
+        self.calls += 1
+        return ToaEstimate(e.toa_s + shift, e.coarse_s, e.peak, e.snr_db)
+
+
+def test_a_wild_link_that_leaves_the_closed_form_without_a_root_is_dropped(rig):
+    res_clear = epoch(rig, Scene(), 6)
+    rho = res_clear.toa_s * C_M_S
+    rho_bad = rho.copy()
+    rho_bad[0] += 4.8
+    with pytest.raises(GeometryError):            # the situation this test is about
+        locate(ANCHORS, rho_bad, known_height_m=H, bounds=(ROOM.lo, ROOM.hi), sigma_m=0.003)
+    res = epoch(rig, Scene(), 6, _Late(0, 4.8))
+    assert res.fix is not None and not res.used[0]
+    assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005
+
+
+def _emulator(seed):
+    from common.robot_model import RobotEmulator
+    from common.scenario import default_scenario
+    sc = default_scenario()
+    r = sc.robots[0]
+    emu = RobotEmulator(r.path, r.speed_m_s, r.height_m, r.loop, sc.radio.config(), sc.room_(), sc.scene,
+                        r.clock_offset_s, r.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
+                        np.random.default_rng(seed))
+    return sc, emu
+
+
+def _views(sc):
+    from common.robot_model import AnchorView, CoefficientPulse
+    ps = load_pulse_set(4)
+    return [AnchorView(a.id, sc.anchor_enu(a), sc.anchor_enu(a),
+                       CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s), 1000 + a.pulse)
+            for a in sc.anchors]
+
+
+def test_a_capture_prepared_ahead_is_the_capture_the_epoch_would_take():
+    sc, a = _emulator(9)
+    _, b = _emulator(9)
+    views = _views(sc)
+    for k in range(3):                      # acquisition, then tracking
+        a.epoch(0.1 * k, views, False)
+        b.epoch(0.1 * k, views, False)
+    a.prepare(0.3, views, False)
+    ra, rb = a.epoch(0.3, views, False).result, b.epoch(0.3, views, False).result
+    assert np.array_equal(ra.toa_s, rb.toa_s) and np.array_equal(ra.fix.position_m, rb.fix.position_m)
+    # a capture prepared for other anchors is not used: the epoch synthesizes its own
+    a.prepare(0.4, views[:3], False)
+    ra = a.epoch(0.4, views, False).result
+    assert ra.toa_s.size == 4 and ra.fix is not None
