@@ -1,6 +1,6 @@
 """Victim localization on the default scenario, without the network.
 
-    python bench/victims.py --json out/victims.json [--loops N]
+    python bench/victims.py --json out/victims.json [--loops N] [--seeds 4 5 6 7 8]
 
 The robot emulator traverses the default scenario's path at 10 epochs per
 second of emulated time; every link's detection feeds the shadow-grid fusion
@@ -69,15 +69,43 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", type=Path)
     ap.add_argument("--loops", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--seeds", type=int, nargs="+", help="several runs; the JSON then holds one entry per seed")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario) if args.scenario else default_scenario()
-    emu = emulator_for(sc, args.seed)
+    if args.seeds:
+        runs = []
+        for seed in args.seeds:
+            r = run_once(sc, seed, args.loops)
+            runs.append({"seed": seed, **r})
+            print(f"seed {seed}: victim errors {np.round(r['errors_m'], 3).tolist()} m, false victims "
+                  f"{r['false_victims']}; after one loop {np.round(r['errors_after_one_loop_m'], 3).tolist()}")
+        ok = sum(max(r["errors_m"]) < 0.3 and r["false_victims"] == 0 for r in runs)
+        out = {"scenario": sc.site_id, "loops": args.loops, "runs": runs, "all_within_0_3_m_no_false": ok}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+        print(f"{ok} of {len(runs)} runs with every victim within 0.3 m and no false victim; wrote {args.json}")
+        return 0
+    out = run_once(sc, args.seed, args.loops)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=1))
+    errs, false = out["errors_m"], out["false_victims"]
+    print(f"victim errors {np.round(errs, 3).tolist()} m, false victims {false}, "
+          f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm), "
+          f"{out['epochs']} epochs in {out['wall_time_s']:.1f} s")
+    return 0
+
+
+def run_once(sc, seed: int, loops: float) -> dict:
+    """One traversal: the fusion's victims against the truth, and the error curve."""
+    emu = emulator_for(sc, seed)
     views = anchor_views(sc)
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
     r = sc.robots[0]
     pts = np.vstack([r.path, r.path[:1]]) if r.loop else np.asarray(r.path)
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
-    n_epochs = int(args.loops * length / r.speed_m_s * sc.timing.rate_hz)
+    n_epochs = int(loops * length / r.speed_m_s * sc.timing.rate_hz)
+    one_loop = int(length / r.speed_m_s * sc.timing.rate_hz)
+    after_one = None
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
     fix_err, curve, t0 = [], [], time.perf_counter()
     for e in range(n_epochs):
@@ -90,6 +118,8 @@ def main(argv=None) -> int:
         for i, ft in enumerate(res.features):
             if ft is not None:
                 grid.add(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t, ft.confidence))
+        if e + 1 == one_loop:
+            after_one = match(grid.victims(), truth)
         if (e + 1) % 20 == 0 or e == n_epochs - 1:
             errs, false = match(grid.victims(), truth)
             curve.append({"poses": e + 1, "errors_m": errs, "false_victims": false})
@@ -98,21 +128,17 @@ def main(argv=None) -> int:
     sys.stderr.write("\n")
     victims = grid.victims()
     errs, false = match(victims, truth)
-    out = {"scenario": sc.site_id, "epochs": n_epochs, "truth_m": [t.tolist() for t in truth],
-           "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
-                        "score": v.score} for v in victims],
-           "errors_m": errs, "false_victims": false,
-           "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_median_m": float(np.median(fix_err)),
-           "fix_error_p95_m": float(np.percentile(fix_err, 95)),
-           "error_vs_poses": curve, "wall_time_s": time.perf_counter() - t0,
-           "path_m": [path_position(r.path, e / sc.timing.rate_hz, r.speed_m_s, r.loop).tolist()
-                      for e in range(0, n_epochs, 10)]}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(out, indent=1))
-    print(f"victim errors {np.round(errs, 3).tolist()} m, false victims {false}, "
-          f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm), "
-          f"{n_epochs} epochs in {out['wall_time_s']:.1f} s")
-    return 0
+    return {"scenario": sc.site_id, "seed": seed, "epochs": n_epochs, "truth_m": [t.tolist() for t in truth],
+            "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
+                         "score": v.score} for v in victims],
+            "errors_m": errs, "false_victims": false,
+            "errors_after_one_loop_m": None if after_one is None else after_one[0],
+            "false_victims_after_one_loop": None if after_one is None else after_one[1],
+            "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_median_m": float(np.median(fix_err)),
+            "fix_error_p95_m": float(np.percentile(fix_err, 95)),
+            "error_vs_poses": curve, "wall_time_s": time.perf_counter() - t0,
+            "path_m": [path_position(r.path, e / sc.timing.rate_hz, r.speed_m_s, r.loop).tolist()
+                       for e in range(0, n_epochs, 10)]}
 
 
 if __name__ == "__main__":
