@@ -102,7 +102,9 @@ class State:
         return 0.0 if self.localizer is None else self.localizer.last_duration_s
 
     def start_localizer(self, lo, hi) -> None:
+        """A fresh worker (at start, or after one died): it reads every stored detection."""
         self.localizer = Localizer(self.store.path, lo, hi)
+        self._dirty = True
 
     def refresh(self) -> bool:
         """Ask for a localization pass if detections arrived since the last one."""
@@ -269,7 +271,6 @@ def main(argv: list[str] | None = None) -> int:
             if not state.localizer.alive():
                 log.error("the localization worker died; restarting it")
                 state.start_localizer((0, 0), sc.room.size_m[:2])
-                state._dirty = True
             # a pass starts at most every three times the last one took: a third of a core
             if time.monotonic() - last_refresh > max(3.0, 3 * state.last_duration_s) and state.refresh():
                 last_refresh = time.monotonic()

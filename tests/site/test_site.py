@@ -142,6 +142,12 @@ def test_membership_garbage_and_command_center_restart(router, client, procs, tm
     assert after["robots"][0]["fixes"] >= stored
     victims_after = query(client, "victims")
     assert victims_after is not None and (victims_after["victims"] or not victims_before["victims"])
+    # a localization worker that dies is replaced, and the command center goes on
+    workers = wait_for(lambda: _children(procs.items["cc2"].pid), 10)
+    for w in workers:
+        os.kill(w, signal.SIGKILL)
+    assert wait_for(lambda: set(_children(procs.items["cc2"].pid)) - set(workers), 15)
+    assert procs.items["cc2"].poll() is None and query(client, "robots") is not None
     # what the robot published while the command center was down is fetched from its history
     assert wait_for(lambda: len(sqlite3.connect(db).execute(
         "SELECT epoch FROM fixes WHERE epoch = ?", (epoch_down,)).fetchall()) == 1, 10)
