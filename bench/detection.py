@@ -135,6 +135,16 @@ def fit_params(rows) -> DetectorParams:
     return DetectorParams(w0=float(w[0]), w_att=float(w[1]), w_phase=float(w[2]), w_delay=float(w[3]))
 
 
+def calibrate(rows, p: DetectorParams, pfa: float = 0.05, min_snr_db: float = 10.0) -> DetectorParams:
+    """The same weights with ``w0`` moved so that a fraction ``pfa`` of the not-human
+    training trials from ``min_snr_db`` up score above 0 (a Neyman-Pearson
+    operating point; the ROC does not change, only where on it the rule sits)."""
+    keep = [r for r in rows if r["snr_db"] >= min_snr_db]
+    s, y = scores(keep, p)
+    thr = float(np.quantile(s[~y & np.isfinite(s)], 1 - pfa))
+    return replace(p, w0=p.w0 - thr)
+
+
 def scores(rows, p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
     s = np.array([-np.inf if r["att_db"] is None else
                   score(np.clip(r["att_db"], -30, 80), np.clip(r["phase_rad"], 0, 6), np.clip(r["delay_m"], -1, 5), p)
@@ -191,13 +201,15 @@ def main(argv=None) -> int:
     train = collect(rig, snrs, trials, args.seed, bar)
     test = collect(rig, snrs, trials, args.seed + 1, bar)
     fitted = fit_params(train)
+    calibrated = calibrate(train, fitted)
     out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
            "channel_model": cfg.channel_model, "image_order": cfg.image_order,
-           "fitted_params": fitted.__dict__, "default_params": DetectorParams().__dict__, "per_snr": {}}
+           "fitted_params": fitted.__dict__, "calibrated_pfa5_params": calibrated.__dict__,
+           "default_params": DetectorParams().__dict__, "per_snr": {}}
     for snr in snrs:
         rows = [r for r in test if r["snr_db"] == snr]
         entry = {}
-        for label, p in (("default", DetectorParams()), ("fitted", fitted)):
+        for label, p in (("default", DetectorParams()), ("fitted", fitted), ("calibrated_pfa5", calibrated)):
             s, y = scores(rows, p)
             entry[label] = roc(s, y)
             dec = s >= 0

@@ -36,16 +36,25 @@ __all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features
 class DetectorParams:
     """Decision rule ``score = w0 + w_att att_db + w_phase phase_rad + w_delay delay_m``.
 
-    The defaults are set by hand (a body: ~15 dB and tens of cm late; a wall: a
-    few dB and a few cm); ``bench/detection.py`` also fits the weights by logistic
-    regression and reports both rules (docs/detection.md).  The confidence is a
-    score, not a calibrated probability.
+    The default weights are the logistic regression of ``bench/detection.py``
+    (seed 11, its training half: 30 trials per case and SNR, 0-30 dB, in the
+    default room with CM1 diffuse multipath and first-order reflections), with
+    ``w0`` then moved so that 5 % of the not-human training trials from 10 dB up
+    score above 0 (the bench's ``calibrated_pfa5`` rule).  On the bench's test
+    half from 10 dB up it calls a brick wall a body in 2-8 of 30 trials, never a
+    door or a clear link, and finds 22-29 of 30 bodies (alone, behind the door,
+    behind the wall).
+    The phase weight comes out negative: in this room the anchors' own echoes
+    inside the window make a clear link's phase more irregular than a shadowed
+    one's (docs/detection.md).  The rule is fitted to emulated links: a team with
+    measured links should refit it (``bench/detection.py`` shows how).  The
+    confidence is a score, not a calibrated probability.
     """
 
-    w0: float = -4.0
-    w_att: float = 0.25
-    w_phase: float = 0.5
-    w_delay: float = 3.0
+    w0: float = -3.576
+    w_att: float = 0.412
+    w_phase: float = -1.407
+    w_delay: float = 1.103
     f_lo_hz: float = 3.5e9
     f_hi_hz: float = 10.0e9
     window_s: float = 1.6e-9

@@ -208,9 +208,8 @@ def test_default_site_finds_both_victims(tmp_path):
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
     # the victims themselves: issue 5's target, both within 0.3 m and no false victim.
-    # Not met reliably yet (docs/detection.md, docs/site.md): after one loop the door
-    # victim can be missing, after two a duplicate of it can stand 0.5 m away, so the
-    # outcome is reported as an expected failure until the localization is fixed.
+    # Met in some runs, not reliably (docs/detection.md: 3 of 7 seeds offline, worst
+    # 0.45 m), so a miss is reported as an expected failure until the fusion is fixed.
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
     errs = [min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for v in vic)
