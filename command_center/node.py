@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import threading
 import time
@@ -67,8 +68,8 @@ class State:
         if snap is not None:
             try:
                 self._victims = decode_map(snap)
-            except DecodeError:
-                pass
+            except DecodeError as exc:      # recomputed by the first localization pass
+                logging.getLogger("cc").warning("stored victims unreadable (%s); waiting for a pass", exc)
 
     def _fix(self, f: Fix) -> None:
         prev = self.robots.get(f.robot_id)

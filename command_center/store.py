@@ -57,9 +57,6 @@ class Store:
         row = self.db.execute("SELECT payload FROM victims_snapshot WHERE k = 0").fetchone()
         return None if row is None else bytes(row[0])
 
-    def detections(self):
-        return self.db.execute("SELECT payload FROM detections ORDER BY epoch, anchor_id").fetchall()
-
     def fixes(self):
         return self.db.execute("SELECT payload FROM fixes ORDER BY epoch").fetchall()
 

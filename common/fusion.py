@@ -146,15 +146,6 @@ class ShadowGrid:
         if pc > 0.5:
             self._blocked.append((w > 0.3, float(obs.t)))
 
-    def snapshot(self) -> "ShadowGrid":
-        """A copy that later :meth:`add` calls on this grid do not touch (for a worker thread)."""
-        other = ShadowGrid.__new__(ShadowGrid)
-        other.__dict__.update(self.__dict__)
-        other.logodds = self.logodds.copy()
-        other._blocked = list(self._blocked)
-        other._rows = list(self._rows)
-        return other
-
     def image(self, rows=None) -> np.ndarray:
         """The tomographic image: damped least squares ``min |W x - y|^2 + damp^2 |x|^2``.
 
