@@ -18,7 +18,7 @@ from .channel import (IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse
 from .pulse_design import PulseSet
 from .toa import ToaContext, matched_filter
 
-__all__ = ["RadioConfig", "AnchorPulse", "anchor_symbols", "build_link", "toa_context",
+__all__ = ["RadioConfig", "AnchorPulse", "RxSpectrum", "anchor_symbols", "build_link", "toa_context",
            "prefilter", "n0_for_snr", "frame"]
 
 
@@ -153,6 +153,23 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     return Link(pulse, paths, symbols, tx_offset_s, dd, dg)
 
 
+class RxSpectrum:
+    """Received pulse spectrum ``Psi(f) H_fe(f)`` at any frequencies, remembering the last grid
+    (the detector asks for the same band grid every epoch)."""
+
+    def __init__(self, pulse: Callable, fe):
+        self.pulse, self.fe = pulse, fe
+        self._last = (None, None)
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        key = (f.size, float(f[0]), float(f[-1])) if f.size else None
+        if key is not None and self._last[0] == key:
+            return self._last[1]
+        out = self.pulse(f) * self.fe.response(f)
+        self._last = (key, out)
+        return out
+
+
 def toa_context(pulse: Callable, symbols: np.ndarray, cfg: RadioConfig, duration_s: float,
                 prefiltered: bool = False, lead: int = 16, co_channel: Sequence[np.ndarray] = ()) -> ToaContext:
     """What the robot's receiver knows of an anchor's frames.
@@ -161,7 +178,7 @@ def toa_context(pulse: Callable, symbols: np.ndarray, cfg: RadioConfig, duration
     """
     tmpl = pulse_template(pulse, cfg.front_end, duration_s, lead)
     return ToaContext(cfg.fs_hz, cfg.samples_per_symbol, symbols, tmpl, lead, prefiltered,
-                      tuple(co_channel), {"pulse": pulse})
+                      tuple(co_channel), {"pulse": pulse, "rx_spectrum": RxSpectrum(pulse, cfg.front_end)})
 
 
 def prefilter(frame: np.ndarray, ctx: ToaContext) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 from .channel import C_M_S, Clock, Room
 from .detection import DetectorParams, LinkFeatures, features_from_stats, spectrum_stats, transfer_function
 from .position import Fix, GeometryError, gauss_newton, locate
-from .radio import RadioConfig, build_link, frame, n0_for_snr
+from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
 from .scene import Scene, link_response
 from .toa import ToaContext, ToaEstimator, context_response
 
@@ -182,37 +182,16 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     return EpochResult(fix, toas, feats, used)
 
 
-class _RxSpectrum:
-    """Received pulse spectrum ``Psi(f) H_fe(f)`` evaluated at any frequencies."""
-
-    def __init__(self, pulse, fe):
-        self.pulse, self.fe = pulse, fe
-        self._last = (None, None)
-
-    def __call__(self, f):
-        # the detector asks for the same band grid every epoch
-        key = (f.size, float(f[0]), float(f[-1])) if f.size else None
-        if key is not None and self._last[0] == key:
-            return self._last[1]
-        out = self.pulse(f) * self.fe.response(f)
-        self._last = (key, out)
-        return out
-
-
-_RX_SPECTRA: dict = {}
-
-
 def _rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
+    """``f -> Psi(f) H_fe(f)`` of the anchor's pulse as received (cached on the context by
+    :func:`common.radio.toa_context`; built here for a context made another way)."""
+    fn = ctx.params.get("rx_spectrum")
+    if fn is not None:
+        return fn
     pulse = ctx.params.get("pulse")
     if pulse is None:
         raise ValueError("the ToA context carries no pulse (params['pulse'])")
-    key = (id(ctx), id(pulse), cfg.front_end)
-    fn = _RX_SPECTRA.get(key)
-    if fn is None or fn.pulse is not pulse:
-        if len(_RX_SPECTRA) > 256:
-            _RX_SPECTRA.clear()
-        fn = _RX_SPECTRA[key] = _RxSpectrum(pulse, cfg.front_end)
-    return fn
+    return RxSpectrum(pulse, cfg.front_end)
 
 
 def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.ndarray, pulses: Sequence,
