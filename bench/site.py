@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sqlite3
 import subprocess
 import sys
@@ -69,6 +70,14 @@ def cpu_s(pid: int) -> float:
         return float("nan")
 
 
+def stored_fixes(db: Path) -> int:
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1) as con:
+            return int(con.execute("SELECT COUNT(*) FROM fixes").fetchone()[0])
+    except sqlite3.Error:
+        return 0
+
+
 def children_of(port: int) -> dict[str, int]:
     out = subprocess.run(["pgrep", "-af", f"127.0.0.1:{port}"], capture_output=True, text=True).stdout
     procs = {}
@@ -110,10 +119,16 @@ def run_one(n: int, duration: float, port: int) -> dict:
         scen = Path(td) / "site.toml"
         scen.write_text(scenario_text(n))
         db = Path(td) / "cc.sqlite"
-        cmd = [sys.executable, str(ROOT / "deploy/run_site.py"), str(scen), "--duration", str(duration + 8),
+        cmd = [sys.executable, str(ROOT / "deploy/run_site.py"), str(scen), "--duration", str(duration + 90),
                "--listen", f"tcp/127.0.0.1:{port}", "--db", str(db), "--logdir", str(Path(td) / "logs")]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=td)
-        time.sleep(6)                     # start-up and acquisition
+        # start-up and acquisition: the window opens once the robot fixes (16 anchor
+        # processes take several seconds to come up on two cores)
+        t_up = time.monotonic()
+        time.sleep(4)
+        while time.monotonic() - t_up < 60 and stored_fixes(db) < 20:
+            time.sleep(0.5)
+        time.sleep(1)
         pids = children_of(port)
         c0 = {k: cpu_s(p) for k, p in pids.items()}
         t0 = time.monotonic()
@@ -122,6 +137,7 @@ def run_one(n: int, duration: float, port: int) -> dict:
         c1 = {k: cpu_s(p) for k, p in pids.items()}
         wall = time.monotonic() - t0
         gps1 = gps_now_ns()
+        proc.send_signal(signal.SIGINT)           # the launcher's clean stop (Ctrl-C)
         out, _ = proc.communicate(timeout=120)
         # the measurement window only: start-up, acquisition and shutdown left out
         rows = sqlite3.connect(db).execute("SELECT epoch, t_tx_ns, stored_ns FROM fixes WHERE t_tx_ns >= ? AND "

@@ -31,6 +31,7 @@ from common.messages import Detection
 __all__ = ["Localizer", "victim_dicts"]
 
 log = logging.getLogger("cc.localizer")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def victim_dicts(grid: ShadowGrid) -> list[dict]:
@@ -87,7 +88,18 @@ class Localizer:
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker, args=(child, str(db_path), tuple(lo), tuple(hi), nice),
                                 daemon=True, name="cc-localizer")
-        self.proc.start()
+        # one BLAS/OpenMP thread in the worker (a spawned child takes the environment
+        # at start), so that its duty cycle is what bounds its share of the machine
+        saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+        os.environ.update({k: "1" for k in _THREAD_VARS})
+        try:
+            self.proc.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         child.close()
         self.busy = False
         self.last_duration_s = 0.0
