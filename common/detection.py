@@ -161,6 +161,4 @@ def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float, excess_del
     range (transmit amplitude over distance, same units as ``h``);
     ``excess_delay_m`` the measured ToA's lateness against that range.
     """
-    if expected_gain <= 0:
-        raise ValueError("expected_gain must be > 0")
     return features_from_stats(*spectrum_stats(f, h), expected_gain, excess_delay_m, params)

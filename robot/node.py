@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("up on site %s, %s mode; path of %d points", site, sc.timing.mode, len(spec.path))
         n_fix, last_report = 0, time.monotonic()
         prepared_epoch, last_epoch = None, -1
+        period_ns = int(round(1e9 / sc.timing.rate_hz))
         while not stop.is_set():
             item = inbox.get(0.02)
             while item is not None:
@@ -160,7 +161,6 @@ def main(argv: list[str] | None = None) -> int:
             for epoch in sorted(pending):
                 evs = pending[epoch]
                 usable = [a for a in table.usable() if a in evs]
-                period_ns = int(round(1e9 / sc.timing.rate_hz))
                 complete = set(table.usable()) <= set(evs)
                 overdue = now > epoch * period_ns + 0.6 * period_ns
                 if not (complete or overdue):
@@ -214,7 +214,6 @@ def main(argv: list[str] | None = None) -> int:
                           (gps_now_ns() - evs[usable[0]].t_tx_ns) / 1e6, 1e3 * (time.perf_counter() - t_proc))
             # idle: synthesize the next epoch's capture now (emulator time, not receiver latency)
             if t_start_ns is not None and not pending:
-                period_ns = int(round(1e9 / sc.timing.rate_hz))
                 # the epoch after the last one processed; one whose start has passed
                 # and whose transmissions are still in flight comes first
                 nxt = max(last_epoch + 1, gps_now_ns() // period_ns)

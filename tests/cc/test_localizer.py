@@ -1,7 +1,5 @@
 """The command center's localization worker: a real child process on a real SQLite file."""
 
-import time
-
 import numpy as np
 
 from command_center.localizer import Localizer
@@ -51,9 +49,7 @@ def test_worker_localizes_from_the_database_and_exits_with_its_parent(tmp_path):
     finally:
         # the parent's end of the pipe closing (as when the parent is SIGKILLed) ends the worker
         loc._conn.close()
-        t0 = time.monotonic()
-        while loc.proc.is_alive() and time.monotonic() - t0 < 10:
-            time.sleep(0.1)
+        loc.proc.join(timeout=10)
         alive = loc.proc.is_alive()
         if alive:
             loc.proc.kill()
