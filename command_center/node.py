@@ -262,6 +262,9 @@ def main(argv: list[str] | None = None) -> int:
             if rep.ok is not None:
                 inbox.callback("announce")(rep.ok)
         backfilled: set[str] = set()
+        # the history is fetched from the last epoch stored before the live stream began: live fixes
+        # that arrive before the fetch must not move its start past the gap
+        resume = store.last_epochs()
         n_msgs = 0
         last_refresh = time.monotonic()
         while not stop.is_set():
@@ -290,6 +293,10 @@ def main(argv: list[str] | None = None) -> int:
                         role, nid = parts[3], parts[4]
                         if role in alive:
                             (alive[role].discard if kind == zenoh.SampleKind.DELETE else alive[role].add)(nid)
+                        if role == "robot" and kind == zenoh.SampleKind.DELETE:
+                            # what it publishes while out of reach is fetched when it comes back
+                            resume[nid] = store.last_epoch(nid)
+                            backfilled.discard(nid)
                     n_msgs += 1
                 except (DecodeError, ValueError) as exc:
                     log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
@@ -297,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
             # fetch what each newly seen robot published while we were away
             for rid in sorted(alive["robot"] - backfilled):
                 backfilled.add(rid)
-                since = store.last_epoch(rid)
+                since = resume.pop(rid, -1)
                 got = 0
                 for rep in session.get(f"{keys.history(site, rid)}?since={since}", timeout=2.0):
                     if rep.ok is None:

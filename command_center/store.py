@@ -67,6 +67,11 @@ class Store:
         row = self.db.execute("SELECT MAX(epoch) FROM fixes WHERE robot_id = ?", (robot_id,)).fetchone()
         return -1 if row[0] is None else int(row[0])
 
+    def last_epochs(self) -> dict[str, int]:
+        """The newest stored fix epoch of every robot."""
+        rows = self.db.execute("SELECT robot_id, MAX(epoch) FROM fixes GROUP BY robot_id").fetchall()
+        return {str(r): int(e) for r, e in rows}
+
     def counts(self) -> tuple[int, int]:
         f = self.db.execute("SELECT COUNT(*) FROM fixes").fetchone()[0]
         d = self.db.execute("SELECT COUNT(*) FROM detections").fetchone()[0]
