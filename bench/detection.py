@@ -5,11 +5,16 @@
 Each trial places the robot on the floor of the 6 x 6 x 3 m room, picks one of
 the four corner anchors, and puts an obstruction on that link 0.4-1.2 m from
 the robot: nothing, a wood door (4.5 cm), a brick wall (25 cm), a standing
-human, a human behind the door, or a human behind the wall.  The robot
-receives all four anchors (the others clear), runs its epoch (ToA, fix, link
-transfer functions, features) on the received samples only, and the target
-link's features are scored.  Half of the trials (one seed) fit the logistic
-decision rule; the other half (another seed) measure it.
+human, a human behind the door, or a human behind the wall (a draw whose
+obstruction also crosses another link is redrawn).  The robot receives all
+four anchors (the others clear), runs its epoch (ToA, fix, link transfer
+functions, features) on the received samples only, and the target link's
+features are scored.  Half of the trials (one seed) fit the decision rule (a
+Gaussian per case, trials from --fit-min-snr up; the likelihood ratio of the
+human cases against the others; the offset for 1 % false alarms on those
+training trials); the other half (another seed) measure it.  A logistic
+regression on the same features is reported as a baseline.  ``--print-model``
+prints the fitted classes as the block that common/detection.py ships.
 
 Also: with five anchors and one link blocked by a body, the robot's position
 error against the same trials without the body.
@@ -32,11 +37,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 
 from common.channel import Clock, Room  # noqa: E402
-from common.detection import DetectorParams, score  # noqa: E402
+from common.detection import (FEATURE_HI, FEATURE_LO, DetectorParams, fit_classes,  # noqa: E402
+                              log_likelihood_ratio)
 from common.pulse_library import load_pulse_set  # noqa: E402
 from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context  # noqa: E402
 from common.receiver import process_epoch, simulate_epoch  # noqa: E402
-from common.scene import Body, Scene, Slab  # noqa: E402
+from common.scene import Body, Scene, Slab, link_response  # noqa: E402
 from common.toa import get_estimator  # noqa: E402
 
 ROOM = Room()
@@ -73,6 +79,21 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng) -> Scene:
     return Scene(slabs=tuple(slabs), bodies=tuple(bodies))
 
 
+def draw_trial(rng, case: str, anchors: np.ndarray, tries: int = 50):
+    """Robot position, target link and scene of one trial: the obstruction on the
+    target link and on no other (a wall beside a body can also cross a second
+    link; such draws are redrawn, the trial is about one obstructed link)."""
+    probe = np.linspace(3.5e9, 10e9, 8)
+    for _ in range(tries):
+        robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
+        k = int(rng.integers(0, len(anchors)))
+        scene = obstruction(case, robot, anchors[k], rng)
+        others = [link_response(probe, a, robot, scene) for j, a in enumerate(anchors) if j != k]
+        if all(h is None or np.mean(-20 * np.log10(np.abs(h))) < 3.0 for h in others):
+            return robot, k, scene
+    raise RuntimeError(f"no trial geometry with only the target link obstructed ({case})")
+
+
 class Rig:
     def __init__(self, cfg: RadioConfig, n_anchors: int):
         ps = load_pulse_set(max(n_anchors, 4))
@@ -97,9 +118,7 @@ def collect(rig: Rig, snrs, trials, seed, bar) -> list[dict]:
         for ci, case in enumerate(CASES):
             for t in range(trials):
                 rng = np.random.default_rng([seed, si, ci, t])
-                robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
-                k = int(rng.integers(0, 4))
-                scene = obstruction(case, robot, rig.anchors[k], rng)
+                robot, k, scene = draw_trial(rng, case, rig.anchors[:4])
                 res = rig.epoch(rng, robot, scene, snr, seed * 1000 + t)
                 ft = res.features[k]
                 err = float(np.linalg.norm(res.fix.position_m - robot)) if res.fix is not None else float("nan")
@@ -107,49 +126,76 @@ def collect(rig: Rig, snrs, trials, seed, bar) -> list[dict]:
                              "att_db": None if ft is None else ft.excess_att_db,
                              "phase_rad": None if ft is None else ft.phase_nl_rad,
                              "delay_m": None if ft is None else ft.excess_delay_m,
+                             "peak_db": None if ft is None else ft.peak_ratio_db,
                              "used": bool(res.used[k]), "pos_err_m": err})
                 bar.step(f"{case} @ {snr} dB")
     return rows
 
 
-FEATURES = ("att_db", "phase_rad", "delay_m")
+FEATURES = ("att_db", "phase_rad", "delay_m", "peak_db")      # common.detection.FEATURES, as rows name them
 
 
 def feature_matrix(rows) -> tuple[np.ndarray, np.ndarray]:
     keep = [r for r in rows if r["att_db"] is not None]
-    x = np.array([[r[k] for k in FEATURES] for r in keep])
+    x = np.array([[r[k] for k in FEATURES] for r in keep]).reshape(-1, len(FEATURES))
     return x, np.array([r["human"] for r in keep])
 
 
-def fit_params(rows) -> DetectorParams:
-    """Logistic regression of the three features (the decision rule's form)."""
-    x, y = feature_matrix(rows)
-    y = y.astype(float)
-    x = np.clip(x, [-30, 0, -1], [80, 6, 5])        # robust to a wild window
-
-    def loss(w):
-        s = np.clip(w[0] + x @ w[1:], -40, 40)
-        return np.mean(np.log1p(np.exp(s)) - y * s) + 1e-3 * np.sum(w[1:] ** 2)
-
-    w = minimize(loss, np.array([-3.0, 0.2, 0.5, 2.0]), method="BFGS").x
-    return DetectorParams(w0=float(w[0]), w_att=float(w[1]), w_phase=float(w[2]), w_delay=float(w[3]))
-
-
-def calibrate(rows, p: DetectorParams, pfa: float = 0.05, min_snr_db: float = 10.0) -> DetectorParams:
-    """The same weights with ``w0`` moved so that a fraction ``pfa`` of the not-human
-    training trials from ``min_snr_db`` up score above 0 (a Neyman-Pearson
-    operating point; the ROC does not change, only where on it the rule sits)."""
-    keep = [r for r in rows if r["snr_db"] >= min_snr_db]
-    s, y = scores(keep, p)
-    thr = float(np.quantile(s[~y & np.isfinite(s)], 1 - pfa))
-    return replace(p, w0=p.w0 - thr)
+def fit_params(rows, min_snr_db: float, pfa: float = 0.01) -> DetectorParams:
+    """The likelihood test: a Gaussian per case on the training rows from ``min_snr_db``
+    up, and the offset that puts a fraction ``pfa`` of their not-human rows above 0
+    (a Neyman-Pearson operating point; the ROC does not depend on it)."""
+    keep = [r for r in rows if r["snr_db"] >= min_snr_db and r["att_db"] is not None]
+    x, _ = feature_matrix(keep)
+    classes = fit_classes(x, [r["case"] for r in keep], HUMAN)
+    s, y = scores(keep, DetectorParams(classes=classes, offset=0.0))
+    return DetectorParams(classes=classes, offset=-float(np.quantile(s[~y], 1 - pfa)))
 
 
 def scores(rows, p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
-    s = np.array([-np.inf if r["att_db"] is None else
-                  score(np.clip(r["att_db"], -30, 80), np.clip(r["phase_rad"], 0, 6), np.clip(r["delay_m"], -1, 5), p)
-                  for r in rows])
+    s = np.full(len(rows), -np.inf)
+    have = [i for i, r in enumerate(rows) if r["att_db"] is not None]
+    if have:
+        x, _ = feature_matrix([rows[i] for i in have])
+        s[have] = log_likelihood_ratio(x, p.classes) + p.offset
     return s, np.array([r["human"] for r in rows])
+
+
+def logistic_baseline(rows, min_snr_db: float, features=FEATURES):
+    """Baseline: one linear boundary (logistic regression) on the same features."""
+    keep = [r for r in rows if r["snr_db"] >= min_snr_db and r["att_db"] is not None]
+    idx = [FEATURES.index(f) for f in features]
+    lo, hi = np.array(FEATURE_LO)[idx], np.array(FEATURE_HI)[idx]
+    x, y = feature_matrix(keep)
+    x, y = np.clip(x[:, idx], lo, hi), y.astype(float)
+    mu, sd = x.mean(0), x.std(0) + 1e-9
+
+    def loss(w):
+        s = np.clip(w[0] + ((x - mu) / sd) @ w[1:], -40, 40)
+        return np.mean(np.log1p(np.exp(s)) - y * s) + 1e-3 * np.sum(w[1:] ** 2)
+
+    w = minimize(loss, np.zeros(len(idx) + 1), method="BFGS").x
+
+    def score_rows(rs):
+        s = np.full(len(rs), -np.inf)
+        have = [i for i, r in enumerate(rs) if r["att_db"] is not None]
+        if have:
+            xr, _ = feature_matrix([rs[i] for i in have])
+            s[have] = w[0] + ((np.clip(xr[:, idx], lo, hi) - mu) / sd) @ w[1:]
+        return s, np.array([r["human"] for r in rs])
+    return {"features": list(features), "weights_standardized": w.tolist()}, score_rows
+
+
+def model_block(p: DetectorParams) -> str:
+    """The Python block of common/detection.py's default classes."""
+    lines = ["_DEFAULT_CLASSES = ("]
+    for c in p.classes:
+        cov = ", ".join("(" + ", ".join(f"{v:.6g}" for v in row) + ")" for row in c.cov)
+        lines.append(f"    GaussianClass({c.label!r}, {c.human}, ({', '.join(f'{v:.6g}' for v in c.mean)}),")
+        lines.append(f"                  ({cov})),")
+    lines.append(")")
+    lines.append(f"_DEFAULT_OFFSET = {p.offset:.6g}")
+    return "\n".join(lines)
 
 
 def roc(s, y) -> dict:
@@ -187,6 +233,11 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--trials", type=int, default=None, help="trials per case and SNR (default 30, quick 4)")
+    ap.add_argument("--fit-min-snr", type=float, default=10.0,
+                    help="the rule is fitted on training trials from this SNR up (default %(default)s dB)")
+    ap.add_argument("--print-model", action="store_true",
+                    help="print the fitted classes as common/detection.py's default block")
     ap.add_argument("--channel-model", default=RadioConfig().channel_model,
                     help="diffuse multipath: CM1, CM2, CM3 or none (default %(default)s)")
     ap.add_argument("--image-order", type=int, default=RadioConfig().image_order,
@@ -194,37 +245,51 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     snrs = [0, 10, 20] if args.quick else [0, 5, 10, 15, 20, 25, 30]
-    trials = 4 if args.quick else 30
+    trials = args.trials or (4 if args.quick else 30)
     cfg = replace(RadioConfig(), channel_model=args.channel_model, image_order=args.image_order)
     rig = Rig(cfg, 4)
     bar = Bar(2 * len(snrs) * len(CASES) * trials + (6 if args.quick else 40))
     train = collect(rig, snrs, trials, args.seed, bar)
     test = collect(rig, snrs, trials, args.seed + 1, bar)
-    fitted = fit_params(train)
-    calibrated = calibrate(train, fitted)
+    fitted = fit_params(train, args.fit_min_snr)
+    base_info, base_scores = logistic_baseline(train, args.fit_min_snr)
+    rules = {"default": (DetectorParams().classes and (lambda rs: scores(rs, DetectorParams()))),
+             "fitted": lambda rs: scores(rs, fitted), "logistic": base_scores}
+    rules = {k: v for k, v in rules.items() if v}
     out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
            "channel_model": cfg.channel_model, "image_order": cfg.image_order,
-           "fitted_params": fitted.__dict__, "calibrated_pfa5_params": calibrated.__dict__,
-           "default_params": DetectorParams().__dict__, "per_snr": {}}
+           "fit_min_snr_db": args.fit_min_snr,
+           "fitted_params": {"offset": fitted.offset, "classes": [c.__dict__ for c in fitted.classes]},
+           "logistic_baseline": base_info, "per_snr": {}}
     for snr in snrs:
         rows = [r for r in test if r["snr_db"] == snr]
         entry = {}
-        for label, p in (("default", DetectorParams()), ("fitted", fitted), ("calibrated_pfa5", calibrated)):
-            s, y = scores(rows, p)
+        for label, fn in rules.items():
+            s, y = fn(rows)
             entry[label] = roc(s, y)
             dec = s >= 0
             entry[label]["confusion"] = {c: {"declared_human": int(sum(d for d, r in zip(dec, rows) if r["case"] == c)),
                                              "trials": int(sum(1 for r in rows if r["case"] == c))} for c in CASES}
-        entry["features"] = {c: {"att_db_median": float(np.median([r["att_db"] for r in rows if r["case"] == c
-                                                                   and r["att_db"] is not None])),
-                                 "phase_rad_median": float(np.median([r["phase_rad"] for r in rows
-                                                                      if r["case"] == c and r["att_db"] is not None])),
-                                 "delay_m_median": float(np.median([r["delay_m"] for r in rows
-                                                                    if r["case"] == c and r["att_db"] is not None])),
-                                 "link_kept_rate": float(np.mean([r["used"] for r in rows if r["case"] == c])),
-                                 "pos_err_mean_m": float(np.nanmean([r["pos_err_m"] for r in rows if r["case"] == c]))}
-                             for c in CASES}
+        entry["features"] = {c: {f"{k}_median": float(np.median([r[k] for r in rows if r["case"] == c
+                                                                  and r["att_db"] is not None]))
+                                 for k in FEATURES} for c in CASES}
+        for c in CASES:
+            entry["features"][c]["link_kept_rate"] = float(np.mean([r["used"] for r in rows if r["case"] == c]))
+            entry["features"][c]["pos_err_mean_m"] = float(np.nanmean([r["pos_err_m"] for r in rows
+                                                                        if r["case"] == c]))
         out["per_snr"][str(snr)] = entry
+    # all test trials from the fitting SNR up at once: 4-5 times the not-human trials of one SNR,
+    # so the 1 % point of the ROC rests on more than one or two false alarms
+    pooled = [r for r in test if r["snr_db"] >= args.fit_min_snr]
+    out["pooled_from_fit_min_snr"] = {}
+    for label, fn in rules.items():
+        s, y = fn(pooled)
+        r = roc(s, y)
+        dec = s >= 0
+        r.pop("pfa"), r.pop("pd")
+        r.update({"n_human": int(y.sum()), "n_not_human": int((~y).sum()),
+                  "operating_point": {"pd": float(dec[y].mean()), "pfa": float(dec[~y].mean())}})
+        out["pooled_from_fit_min_snr"][label] = r
     out["rows"] = {"train": train, "test": test}     # every trial's features, for other decision rules
     out["one_of_five_blocked"] = blocked_fifth(args.seed, 6 if args.quick else 40, 20, bar, cfg)
     bar.close()
@@ -233,14 +298,21 @@ def main(argv=None) -> int:
     args.json.write_text(json.dumps(out, indent=1))
     for snr in snrs:
         e = out["per_snr"][str(snr)]
-        print(f"{snr:>3} dB  Pd@Pfa<=1%: default {e['default']['pd_at_pfa_1pct']:.2f} fitted "
-              f"{e['fitted']['pd_at_pfa_1pct']:.2f}  AUC {e['fitted']['auc']:.3f}  "
+        print(f"{snr:>3} dB  Pd@Pfa<=1%: " + " ".join(f"{k} {e[k]['pd_at_pfa_1pct']:.2f}" for k in rules)
+              + f"  AUC {e['fitted']['auc']:.3f}  "
               + " ".join(f"{c}:{e['features'][c]['att_db_median']:.0f}dB/{e['features'][c]['phase_rad_median']:.2f}"
-                         f"/{e['features'][c]['delay_m_median']:.2f}m"
+                         f"/{e['features'][c]['delay_m_median']:.2f}m/{e['features'][c]['peak_db_median']:.0f}dB"
                          for c in CASES))
+    for label, r in out["pooled_from_fit_min_snr"].items():
+        op = r["operating_point"]
+        print(f"pooled from {args.fit_min_snr:g} dB, {label}: Pd@Pfa<=1% {r['pd_at_pfa_1pct']:.3f} "
+              f"(AUC {r['auc']:.4f}; at its threshold Pd {op['pd']:.3f}, Pfa {op['pfa']:.3f}; "
+              f"{r['n_human']} human / {r['n_not_human']} not-human links)")
     b = out["one_of_five_blocked"]
     print(f"one of five blocked: mean error {b['mean_err_blocked_m'] * 1000:.2f} mm vs "
           f"{b['mean_err_clear_m'] * 1000:.2f} mm clear (ratio {b['ratio']:.2f})")
+    if args.print_model:
+        print(model_block(fitted))
     print(f"wrote {args.json}")
     return 0
 

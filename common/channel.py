@@ -91,12 +91,17 @@ class Room:
 
 @dataclass(frozen=True)
 class Path:
-    """One propagation path: delay (s), real amplitude gain, optional response ``H(f)``."""
+    """One propagation path: delay (s), real amplitude gain, optional response ``H(f)``.
+
+    ``via`` holds the points where a reflected path bounces (tx -> via... -> rx),
+    so that the scene can test each of its legs; empty for the direct path.
+    """
 
     delay_s: float
     gain: float
     response: Callable[[np.ndarray], np.ndarray] | None = None
     kind: str = "direct"
+    via: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -179,7 +184,7 @@ def image_paths(tx_m: np.ndarray, rx_m: np.ndarray, room: Room, order: int = 1,
             img = _mirror(tx, ax, plane)
             d = np.linalg.norm(rx - img)
             out.append(Path(d / C_M_S, room.reflection[names[ax, side]] * d ** (-path_loss_exponent / 2),
-                            None, f"reflection:{names[ax, side]}"))
+                            None, f"reflection:{names[ax, side]}", (_cross(img, rx, ax, plane),)))
     if order >= 2:
         for i, (ax1, s1, p1) in enumerate(surfaces):
             for ax2, s2, p2 in surfaces[i + 1:]:
@@ -188,9 +193,43 @@ def image_paths(tx_m: np.ndarray, rx_m: np.ndarray, room: Room, order: int = 1,
                 img = _mirror(_mirror(tx, ax1, p1), ax2, p2)
                 d = np.linalg.norm(rx - img)
                 g = room.reflection[names[ax1, s1]] * room.reflection[names[ax2, s2]]
+                # mirrors in perpendicular planes commute: one image, and the bounce
+                # order is whichever puts both points on the surfaces
+                via, kind = _two_bounces(tx, rx, (ax1, p1), (ax2, p2)), (names[ax1, s1], names[ax2, s2])
+                if via is None:
+                    via, kind = _two_bounces(tx, rx, (ax2, p2), (ax1, p1)), kind[::-1]
+                if via is None:          # grazing geometry: keep the path, bounce points approximate
+                    q2 = _cross(img, rx, ax2, p2)
+                    via = (_cross(_mirror(tx, ax1, p1), q2, ax1, p1), q2)
                 out.append(Path(d / C_M_S, g * d ** (-path_loss_exponent / 2), None,
-                                f"reflection:{names[ax1, s1]}+{names[ax2, s2]}"))
+                                f"reflection:{kind[0]}+{kind[1]}", via))
     return sorted(out, key=lambda p: p.delay_s)
+
+
+def _cross_t(a: np.ndarray, b: np.ndarray, axis: int, plane: float) -> float:
+    den = b[axis] - a[axis]
+    return 0.5 if abs(den) < 1e-12 else float((plane - a[axis]) / den)
+
+
+def _cross(a: np.ndarray, b: np.ndarray, axis: int, plane: float) -> np.ndarray:
+    """Where the segment a -> b meets the plane ``x[axis] = plane`` (a reflection point)."""
+    return a + (b - a) * float(np.clip(_cross_t(a, b, axis, plane), 0.0, 1.0))
+
+
+def _two_bounces(tx, rx, first, second) -> tuple | None:
+    """Bounce points of tx -> plane ``first`` -> plane ``second`` -> rx, or None if
+    that order does not hit both planes within the path's segments."""
+    (ax1, p1), (ax2, p2) = first, second
+    img1 = _mirror(tx, ax1, p1)
+    img = _mirror(img1, ax2, p2)
+    t2 = _cross_t(img, rx, ax2, p2)
+    if not 0.0 <= t2 <= 1.0:
+        return None
+    q2 = img + (rx - img) * t2
+    t1 = _cross_t(img1, q2, ax1, p1)
+    if not 0.0 <= t1 <= 1.0:
+        return None
+    return img1 + (q2 - img1) * t1, q2
 
 
 def diffuse_paths(rng: np.random.Generator, cm: CM, start_s: float, direct_energy: float,

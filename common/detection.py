@@ -15,9 +15,15 @@
    * ``excess_delay_m``: how much later than expected the receiver's ToA is
      (``c (toa - toa_expected)``).  A body hides the direct path and the ToA
      locks on a later one; a wall only delays it by ``(sqrt(eps) - 1) t``.
-3. **Decision.**  A logistic score ``w0 + w . features`` (weights in
-   :class:`DetectorParams`; ``bench/detection.py`` also fits them);
-   ``confidence`` is the logistic of that score.  ``human = confidence >= 0.5``.
+   * ``peak_ratio_db``: the strongest matched-filter envelope peak in the
+     30 ns after the first arrival, over the first arrival's own peak
+     (:func:`peak_ratio_db`; the "first path to strongest path" ratio of UWB
+     NLOS identification).  A slab leaves the first arrival the strongest; a
+     body leaves its diffraction weaker than the multipath that goes round it.
+3. **Decision.**  A likelihood-ratio test: a Gaussian over the four features
+   per obstruction class, fitted on emulated links (:class:`DetectorParams`,
+   ``bench/detection.py`` fits them); ``confidence`` is the logistic of the
+   log likelihood ratio plus an operating-point offset.  ``human = confidence >= 0.5``.
 
 Pure: numpy in, numpy out.
 """
@@ -25,36 +31,122 @@ Pure: numpy in, numpy out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-__all__ = ["LinkFeatures", "DetectorParams", "transfer_function", "link_features", "spectrum_stats",
-           "features_from_stats", "classify", "score"]
+__all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
+           "transfer_function", "link_features", "spectrum_stats", "peak_ratio_db", "features_from_stats",
+           "classify", "score"]
+
+
+#: The feature vector, in this order, and the range each is clipped to before it is
+#: scored (a wild window must not dominate a likelihood).
+FEATURES = ("excess_att_db", "phase_nl_rad", "excess_delay_m", "peak_ratio_db")
+FEATURE_LO = (-30.0, 0.0, -1.0, 0.0)
+FEATURE_HI = (80.0, 6.0, 5.0, 40.0)
+
+
+@dataclass(frozen=True)
+class GaussianClass:
+    """One obstruction class of the likelihood test: a Gaussian over :data:`FEATURES`."""
+
+    label: str
+    human: bool
+    mean: tuple[float, ...]
+    cov: tuple[tuple[float, ...], ...]
+
+
+#: Smallest standard deviation a class keeps per feature: what a site adds to the
+#: bench's ideal links (a fix a few centimetres off, a dB of antenna pattern), so a
+#: clear link whose reference fix is 3 cm off is not an outlier of its class.
+FEATURE_STD_FLOOR = (1.0, 0.1, 0.03, 1.0)
+
+
+def fit_classes(x: np.ndarray, labels, human_labels, reg: float = 0.05,
+                std_floor=FEATURE_STD_FLOOR) -> tuple[GaussianClass, ...]:
+    """A Gaussian per label from feature rows ``x`` (n, 4) and their ``labels``.
+
+    Each covariance is the sample covariance plus ``reg`` times its diagonal, with
+    each variance raised to at least ``std_floor ** 2``, so a tight class (a clear
+    link has no excess delay at all) still has a usable and tolerant inverse.
+    """
+    x = np.clip(np.asarray(x, float), FEATURE_LO, FEATURE_HI)
+    labels = np.asarray(labels)
+    out = []
+    for lab in dict.fromkeys(labels.tolist()):
+        xi = x[labels == lab]
+        if len(xi) < x.shape[1] + 2:
+            raise ValueError(f"class {lab!r} has {len(xi)} rows; need at least {x.shape[1] + 2}")
+        cov = np.cov(xi.T)
+        cov = cov + reg * np.diag(np.diag(cov))
+        cov = cov + np.diag(np.maximum(np.asarray(std_floor, float) ** 2 - np.diag(cov), 0.0))
+        out.append(GaussianClass(str(lab), lab in human_labels, tuple(map(float, xi.mean(0))),
+                                 tuple(tuple(map(float, r)) for r in cov)))
+    if not any(c.human for c in out) or all(c.human for c in out):
+        raise ValueError("the classes need both human and not-human labels")
+    return tuple(out)
+
+
+def log_likelihood_ratio(x: np.ndarray, classes: Sequence[GaussianClass]) -> np.ndarray:
+    """``log mean_h N(x; h) - log mean_n N(x; n)`` over the human classes ``h`` and the
+    not-human classes ``n`` (each group an equal-weight mixture); ``x`` is (n, 4)."""
+    x = np.clip(np.atleast_2d(np.asarray(x, float)), FEATURE_LO, FEATURE_HI)
+    ll, human = [], []
+    for c in classes:
+        cov = np.asarray(c.cov)
+        d = x - np.asarray(c.mean)
+        sol = np.linalg.solve(cov, d.T).T
+        ll.append(-0.5 * np.sum(d * sol, axis=1) - 0.5 * np.linalg.slogdet(cov)[1])
+        human.append(c.human)
+    ll, human = np.array(ll).T, np.array(human)
+
+    def lse(a):
+        m = a.max(axis=1, keepdims=True)
+        return m[:, 0] + np.log(np.mean(np.exp(a - m), axis=1))
+    return lse(ll[:, human]) - lse(ll[:, ~human])
+
+
+# Fitted by ``python bench/detection.py --seed 11`` on its training half from 10 dB up
+# (30 trials per case and SNR in the default room: CM1 diffuse multipath, first-order
+# reflections, every path tested against the scene); the bench prints this block.
+_DEFAULT_CLASSES = (
+    GaussianClass('none', False, (-0.921716, 0.836678, -6.29824e-06, 0.44158),
+                  ((1, -0.0986137, -5.60445e-06, -0.396327), (-0.0986137, 0.219765, -4.82718e-05, -0.0174531), (-5.60445e-06, -4.82718e-05, 0.0009, -3.90736e-05), (-0.396327, -0.0174531, -3.90736e-05, 1))),
+    GaussianClass('wood_door', False, (1.82853, 0.85234, 0.0229162, 0.36756),
+                  ((1.03073, -0.123336, 0.00125242, -0.374648), (-0.123336, 0.227225, 0.00022187, 0.00859366), (0.00125242, 0.00022187, 0.0009, -4.01436e-05), (-0.374648, 0.00859366, -4.01436e-05, 1))),
+    GaussianClass('brick_wall', False, (8.50864, 0.91566, 0.301855, 0.855451),
+                  ((2.94873, -0.0789763, 0.0926181, 0.573251), (-0.0789763, 0.232122, -0.00146542, 0.112008), (0.0926181, -0.00146542, 0.00482426, 0.0259665), (0.573251, 0.112008, 0.0259665, 1.4539))),
+    GaussianClass('human', True, (13.2413, 0.57399, 0.89507, 4.3389),
+                  ((15.6199, 0.810136, -1.20847, 10.3439), (0.810136, 0.32962, -0.148566, 0.736018), (-1.20847, -0.148566, 1.11851, -1.08024), (10.3439, 0.736018, -1.08024, 10.5371))),
+    GaussianClass('human_behind_door', True, (12.6634, 0.428901, 1.35087, 3.59961),
+                  ((18.4236, 0.67257, -1.637, 11.9506), (0.67257, 0.242267, -0.168675, 0.674473), (-1.637, -0.168675, 1.38452, -1.1898), (11.9506, 0.674473, -1.1898, 11.0188))),
+    GaussianClass('human_behind_wall', True, (12.6057, 0.295393, 2.13911, 2.83331),
+                  ((15.3434, 0.0487321, -0.674774, 9.49658), (0.0487321, 0.123369, 0.0464509, 0.139504), (-0.674774, 0.0464509, 1.2504, -0.616382), (9.49658, 0.139504, -0.616382, 9.01535))),
+)
+_DEFAULT_OFFSET = -1.37205
 
 
 @dataclass(frozen=True)
 class DetectorParams:
-    """Decision rule ``score = w0 + w_att att_db + w_phase phase_rad + w_delay delay_m``.
+    """Likelihood test ``score = log LR(features) + offset``; a body if ``score >= 0``.
 
-    The default weights are the logistic regression of ``bench/detection.py``
-    (seed 11, its training half: 30 trials per case and SNR, 0-30 dB, in the
-    default room with CM1 diffuse multipath and first-order reflections), with
-    ``w0`` then moved so that 5 % of the not-human training trials from 10 dB up
-    score above 0 (the bench's ``calibrated_pfa5`` rule).  On the bench's test
-    half from 10 dB up it calls a brick wall a body in 2-8 of 30 trials, never a
-    door or a clear link, and finds 22-29 of 30 bodies (alone, behind the door,
-    behind the wall).
-    The phase weight comes out negative: in this room the anchors' own echoes
-    inside the window make a clear link's phase more irregular than a shadowed
-    one's (docs/detection.md).  The rule is fitted to emulated links: a team with
-    measured links should refit it (``bench/detection.py`` shows how).  The
-    confidence is a score, not a calibrated probability.
+    ``log LR`` is :func:`log_likelihood_ratio` over ``classes``: one Gaussian per
+    obstruction seen in training (nothing, a wood door, a brick wall; a body
+    alone, behind the door, behind the wall), human classes against the others.
+    A Gaussian per class rather than one linear boundary, because the not-human
+    classes are tight clusters (a wall attenuates and delays the first arrival by
+    the same few dB and centimetres every time) while a body's shadow varies with
+    where it stands.  ``offset`` sets the operating point: the default puts 1 % of
+    the training half's not-human links from 10 dB up above 0 (Neyman-Pearson).
+    ``confidence`` is the logistic of the score: the posterior of a body under the
+    model with the offset as the prior log-odds, not a calibrated probability on
+    real links.  The classes are fitted to emulated links; a team with measured
+    links refits them the same way (``bench/detection.py``).
     """
 
-    w0: float = -3.576
-    w_att: float = 0.412
-    w_phase: float = -1.407
-    w_delay: float = 1.103
+    classes: tuple[GaussianClass, ...] = _DEFAULT_CLASSES
+    offset: float = _DEFAULT_OFFSET
     f_lo_hz: float = 3.5e9
     f_hi_hz: float = 10.0e9
     window_s: float = 1.6e-9
@@ -70,6 +162,7 @@ class LinkFeatures:
     excess_delay_m: float
     confidence: float
     human: bool
+    peak_ratio_db: float = 0.0
 
 
 def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectrum,
@@ -119,16 +212,18 @@ def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
 
 
 def score(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float,
-          params: DetectorParams = DetectorParams()) -> float:
-    """Logistic score (log-odds) of a body on the link."""
-    return (params.w0 + params.w_att * excess_att_db + params.w_phase * phase_nl_rad
-            + params.w_delay * excess_delay_m)
+          params: DetectorParams = DetectorParams(), peak_ratio_db: float = 0.0) -> float:
+    """Score (log-odds) of a body on the link: the log likelihood ratio plus the offset."""
+    if not params.classes:
+        raise ValueError("the detector has no classes (DetectorParams.classes)")
+    x = np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]])
+    return float(log_likelihood_ratio(x, params.classes)[0] + params.offset)
 
 
 def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float = 0.0,
-             params: DetectorParams = DetectorParams()) -> tuple[float, bool]:
-    """Posterior probability of a body on the link, and the decision."""
-    s = score(excess_att_db, phase_nl_rad, excess_delay_m, params)
+             params: DetectorParams = DetectorParams(), peak_ratio_db: float = 0.0) -> tuple[float, bool]:
+    """Confidence of a body on the link (logistic of the score), and the decision."""
+    s = score(excess_att_db, phase_nl_rad, excess_delay_m, params, peak_ratio_db)
     conf = float(1 / (1 + np.exp(-np.clip(s, -50, 50))))
     return conf, conf >= 0.5
 
@@ -143,22 +238,43 @@ def spectrum_stats(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:
     return float(np.mean(-20 * np.log10(mag))), _phase_residual(f, h)
 
 
+def peak_ratio_db(env: np.ndarray, fs_hz: float, lead: int, toa_s: float, span_s: float = 30e-9,
+                  first_s: float = 0.2e-9) -> float:
+    """Strongest envelope peak within ``span_s`` after the first arrival over the
+    first arrival's own peak (dB, >= 0).
+
+    ``env`` is the matched-filter envelope of the symbol response, its sample
+    ``n`` at time ``(n + lead) / fs``; the first arrival's peak is the maximum
+    within ``first_s`` of ``toa_s``.
+    """
+    n = int(round(toa_s * fs_hz)) - lead
+    w = int(round(first_s * fs_hz))
+    if n - w < 0 or n + w >= env.size:
+        raise ValueError("ToA too close to the edge of the symbol response for a peak ratio")
+    first = float(env[n - w:n + w + 1].max())
+    strongest = float(env[n - w:min(n + int(round(span_s * fs_hz)), env.size)].max())
+    return float(20 * np.log10(strongest / max(first, 1e-300)))
+
+
 def features_from_stats(att_raw_db: float, phase_nl_rad: float, expected_gain: float,
-                        excess_delay_m: float = 0.0, params: DetectorParams = DetectorParams()) -> LinkFeatures:
-    """Features and decision from :func:`spectrum_stats` and the expected free-space gain."""
+                        excess_delay_m: float = 0.0, params: DetectorParams = DetectorParams(),
+                        peak_db: float = 0.0) -> LinkFeatures:
+    """Features and decision from :func:`spectrum_stats`, the expected free-space gain,
+    the ToA's lateness and :func:`peak_ratio_db`."""
     if expected_gain <= 0:
         raise ValueError("expected_gain must be > 0")
     att = att_raw_db + 20 * float(np.log10(expected_gain))
-    conf, human = classify(att, phase_nl_rad, excess_delay_m, params)
-    return LinkFeatures(att, phase_nl_rad, excess_delay_m, conf, human)
+    conf, human = classify(att, phase_nl_rad, excess_delay_m, params, peak_db)
+    return LinkFeatures(att, phase_nl_rad, excess_delay_m, conf, human, peak_db)
 
 
 def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float, excess_delay_m: float = 0.0,
-                  params: DetectorParams = DetectorParams()) -> LinkFeatures:
+                  params: DetectorParams = DetectorParams(), peak_db: float = 0.0) -> LinkFeatures:
     """Features and decision for one link.
 
     ``expected_gain`` is the free-space amplitude expected at the estimated
     range (transmit amplitude over distance, same units as ``h``);
-    ``excess_delay_m`` the measured ToA's lateness against that range.
+    ``excess_delay_m`` the measured ToA's lateness against that range;
+    ``peak_db`` the link's :func:`peak_ratio_db`.
     """
-    return features_from_stats(*spectrum_stats(f, h), expected_gain, excess_delay_m, params)
+    return features_from_stats(*spectrum_stats(f, h), expected_gain, excess_delay_m, params, peak_db)

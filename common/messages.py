@@ -99,6 +99,7 @@ class Detection(_Msg):
     excess_delay_m: float
     confidence: float = Field(ge=0, le=1)
     human: bool
+    peak_ratio_db: float = 0.0        # added after schema 1 was published: optional
 
 
 class Truth(_Msg):

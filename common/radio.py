@@ -7,18 +7,19 @@ in, numpy out, randomness from an explicit ``rng``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
 
-from .channel import (IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
+from .channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
                       direct_path, image_paths, pulse_template, symbol_energy, synthesize_frame,
                       training_symbols)
 from .pulse_design import PulseSet
 from .toa import ToaContext, matched_filter
 
-__all__ = ["RadioConfig", "AnchorPulse", "RxSpectrum", "anchor_symbols", "build_link", "toa_context",
+__all__ = ["RadioConfig", "AnchorPulse", "RxSpectrum", "anchor_symbols", "build_link", "diffuse_scatterers",
+           "toa_context",
            "prefilter", "n0_for_snr", "frame"]
 
 
@@ -44,6 +45,10 @@ class RadioConfig:
         Amplitude ``d ** (-n / 2)`` on deterministic paths.
     channel_span_s : float
         Length of one received symbol waveform (covers the multipath tail).
+    diffuse_geometry_s : float
+        Diffuse rays that arrive within this time of the direct path get a
+        scatterer on their delay ellipsoid, so that the scene can shadow them
+        (0: no diffuse ray is ever obstructed).
     """
 
     fs_hz: float = 40e9
@@ -54,6 +59,7 @@ class RadioConfig:
     image_order: int = 1
     path_loss_exponent: float = 2.0
     channel_span_s: float = 200e-9
+    diffuse_geometry_s: float = 10e-9
     front_end: FrontEnd = field(default_factory=FrontEnd)
 
     def __post_init__(self) -> None:
@@ -125,32 +131,73 @@ def anchor_symbols(n_symbols: int, code_seed: int | None) -> np.ndarray:
 
 def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pulse: Callable,
                symbols: np.ndarray, cfg: RadioConfig, room: Room | None, tx_offset_s: float = 0.0,
-               extra_paths: Sequence[Path] = (), direct_response=None, gain_scale: float = 1.0,
+               extra_paths: Sequence[Path] = (), obstruction=None, gain_scale: float = 1.0,
                diffuse_rng: np.random.Generator | None = None) -> Link:
     """One anchor-to-robot link: direct path, reflections, diffuse multipath.
 
-    ``direct_response`` is the frequency response of what the direct path crosses
-    (materials, a body); the specular reflections share it, the diffuse rays do
-    not.  ``gain_scale`` multiplies every path (transmit amplitude).
-    The diffuse realization comes from ``diffuse_rng`` (default ``rng``).
+    ``obstruction(points)`` gives the frequency response of what the polyline
+    ``points`` (tx, bounce points..., rx) crosses (materials, bodies), or None if
+    it crosses nothing: the direct path and each specular reflection are tested
+    along their own legs.  The 802.15.4a diffuse rays have delays but no
+    directions; each ray within ``cfg.diffuse_geometry_s`` of the direct path is
+    given a scatterer drawn uniformly in direction on its delay ellipsoid (foci
+    tx and rx) inside the room, and is tested along tx -> scatterer -> rx (see
+    :func:`diffuse_scatterers`).  ``gain_scale`` multiplies every path (transmit
+    amplitude).  The diffuse realization comes from ``diffuse_rng`` (default
+    ``rng``); the scatterers are drawn after it from the same generator, and only
+    when ``obstruction`` is given (a run without a scene draws what it always did).
     """
-    d = direct_path(tx_m, rx_m, cfg.path_loss_exponent, direct_response)
+    tx = np.asarray(tx_m, float)
+    rx = np.asarray(rx_m, float)
+    d = direct_path(tx, rx, cfg.path_loss_exponent, None if obstruction is None else obstruction((tx, rx)))
     paths = [d]
     if room is not None and cfg.image_order > 0:
-        # specular paths follow nearly the direct route near the robot, where walls,
-        # doors and bodies stand: they share its obstruction (an approximation)
-        paths += [Path(p.delay_s, p.gain, direct_response, p.kind)
-                  for p in image_paths(tx_m, rx_m, room, cfg.image_order, cfg.path_loss_exponent)]
+        for p in image_paths(tx, rx, room, cfg.image_order, cfg.path_loss_exponent):
+            resp = None if obstruction is None else obstruction((tx, *p.via, rx))
+            paths.append(p if resp is None else replace(p, response=resp))
     paths += list(extra_paths)
     if gain_scale != 1.0:
-        paths = [Path(p.delay_s, p.gain * gain_scale, p.response, p.kind) for p in paths]
+        paths = [replace(p, gain=p.gain * gain_scale) for p in paths]
     if cfg.channel_model == "none":
         dd, dg = np.empty(0), np.empty(0)
     else:
-        dd, dg = diffuse_paths(diffuse_rng or rng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
+        drng = diffuse_rng or rng
+        dd, dg = diffuse_paths(drng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
                                (d.gain * gain_scale) ** 2, cfg.diffuse_to_direct_db,
                                cfg.channel_span_s * 0.75)
+        if obstruction is not None and room is not None and cfg.diffuse_geometry_s > 0:
+            early = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
+            shadowed = []
+            for j, q in zip(early, diffuse_scatterers(drng, tx, rx, dd[early] * C_M_S, room)):
+                resp = None if q is None else obstruction((tx, q, rx))
+                if resp is not None:
+                    paths.append(Path(float(dd[j]), float(dg[j]), resp, "diffuse", (q,)))
+                    shadowed.append(j)
+            dd, dg = np.delete(dd, shadowed), np.delete(dg, shadowed)
     return Link(pulse, paths, symbols, tx_offset_s, dd, dg)
+
+
+def diffuse_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, lengths_m: np.ndarray,
+                       room: Room, tries: int = 8) -> list[np.ndarray | None]:
+    """A scatterer for each diffuse ray of path length ``lengths_m``: a point of the
+    ellipsoid with foci ``tx`` and ``rx`` (every point of it gives that length),
+    in a uniformly drawn direction from its centre, redrawn up to ``tries`` times
+    until it falls inside the room (None if it never does).  Always draws
+    ``len(lengths_m) * tries`` directions."""
+    tx, rx = np.asarray(tx, float), np.asarray(rx, float)
+    u = rng.normal(size=(len(lengths_m), tries, 3))
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    d = float(np.linalg.norm(rx - tx))
+    e0 = (rx - tx) / d
+    e1 = np.cross(e0, [0.0, 0.0, 1.0] if abs(e0[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(e0, e1)
+    a = np.maximum(np.asarray(lengths_m, float), d) / 2
+    b = np.sqrt(np.maximum(a ** 2 - (d / 2) ** 2, 0.0))
+    pts = ((tx + rx) / 2 + a[:, None, None] * u[..., :1] * e0
+           + b[:, None, None] * (u[..., 1:2] * e1 + u[..., 2:3] * e2))
+    inside = room.contains(pts)
+    return [pts[i, int(np.argmax(inside[i]))] if inside[i].any() else None for i in range(len(lengths_m))]
 
 
 class RxSpectrum:

@@ -18,11 +18,12 @@ from typing import Sequence
 import numpy as np
 
 from .channel import C_M_S, Clock, Room
-from .detection import DetectorParams, LinkFeatures, features_from_stats, spectrum_stats, transfer_function
+from .detection import (DetectorParams, LinkFeatures, features_from_stats, peak_ratio_db, spectrum_stats,
+                        transfer_function)
 from .position import Fix, GeometryError, gauss_newton, locate
 from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
-from .scene import Scene, link_response
-from .toa import ToaContext, ToaEstimator, context_response
+from .scene import Scene, path_response
+from .toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
 
 __all__ = ["EpochResult", "process_epoch", "simulate_epoch"]
 
@@ -134,9 +135,11 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         try:
             if ys[i] is None:
                 raise ValueError("no symbol response")
-            f, h = transfer_function(ys[i], contexts[i].fs_hz, float(toas[i]),
-                                     _rx_pulse_spectrum_fn(contexts[i], cfg), detector)
-            stats.append(spectrum_stats(f, h))
+            ctx = contexts[i]
+            f, h = transfer_function(ys[i], ctx.fs_hz, float(toas[i]), _rx_pulse_spectrum_fn(ctx, cfg), detector)
+            z = ys[i] if ctx.prefiltered else matched_filter(ys[i], ctx.template)
+            stats.append((*spectrum_stats(f, h), peak_ratio_db(envelope(z), ctx.fs_hz, ctx.template_lead,
+                                                               float(toas[i]))))
         except ValueError:
             stats.append(None)
 
@@ -159,7 +162,8 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             toa_exp = (d_hat + ref.bias_m) / C_M_S + float(tx_times_s[i])
             expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
             lateness = float((toas[i] - toa_exp) * C_M_S)
-            out.append(features_from_stats(*stats[i], expected, lateness, detector))
+            att_raw, phase, peak = stats[i]
+            out.append(features_from_stats(att_raw, phase, expected, lateness, detector, peak))
         return full, out
 
     # drop the most obstructed link while obstructed links remain and enough are left
@@ -205,15 +209,15 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     without obstruction).  Returns (frames, true direct-path delays in s).
     """
     links = []
+    obstruction = None
+    if scene is not None and (scene.slabs or scene.bodies):
+        def obstruction(points):
+            resp = _SceneResponse(points, scene)
+            return resp if resp.active else None
     for i, a in enumerate(np.asarray(anchors_m, float)):
-        resp = None
-        if scene is not None and (scene.slabs or scene.bodies):
-            resp = _SceneResponse(a, robot_m, scene)
-            if not resp.active:
-                resp = None
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
-                                direct_response=resp, diffuse_rng=drng))
+                                obstruction=obstruction, diffuse_rng=drng))
     if n0 is None:
         if snr_db is None:
             raise ValueError("give snr_db or n0")
@@ -229,20 +233,20 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
 
 
 class _SceneResponse:
-    """Callable response of the scene on one link (what the direct path crosses)."""
+    """Callable response of the scene along one path (tx, bounce points..., rx)."""
 
-    def __init__(self, a, b, scene):
-        self.a, self.b, self.scene = np.asarray(a, float), np.asarray(b, float), scene
-        probe = link_response(np.array([6e9]), self.a, self.b, scene)
+    def __init__(self, points, scene):
+        self.points, self.scene = tuple(np.asarray(p, float) for p in points), scene
+        probe = path_response(np.array([6e9]), self.points, scene)
         self.active = probe is not None
         self._last = (None, None)
 
     def __call__(self, f):
-        # every specular path of the link asks for the same grid: compute it once
+        # the frame synthesis may ask twice for the same grid: compute it once
         key = (np.shape(f), float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        h = link_response(f, self.a, self.b, self.scene)
+        h = path_response(f, self.points, self.scene)
         h = np.ones(np.shape(f), complex) if h is None else h
         self._last = (key, h)
         return h

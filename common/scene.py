@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .body import POSTURES, BodyScreen, body_response
 from .materials import ITU_P2040, slab_transmission
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "crossed_slabs", "body_screen"]
+__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "crossed_slabs", "body_screen"]
 
 
 class _Model(BaseModel):
@@ -173,5 +173,16 @@ def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) 
         scr = body_screen(a, b, body)
         if scr is not None:
             r = body_response(f_hz, scr)
+            h = r if h is None else h * r
+    return h
+
+
+def path_response(f_hz: np.ndarray, points, scene: Scene) -> np.ndarray | None:
+    """Frequency response of what the polyline ``points`` (tx, bounce points..., rx)
+    crosses: the product of :func:`link_response` over its legs (None if nothing)."""
+    h = None
+    for a, b in zip(points[:-1], points[1:]):
+        r = link_response(f_hz, a, b, scene)
+        if r is not None:
             h = r if h is None else h * r
     return h

@@ -48,6 +48,7 @@ __all__ = [
     "symbol_response",
     "context_response",
     "matched_filter",
+    "envelope",
     "ESTIMATORS",
     "get_estimator",
     "register",
@@ -230,7 +231,8 @@ def matched_filter(y: np.ndarray, template: np.ndarray) -> np.ndarray:
     return z[: y.size - template.size + 1]
 
 
-def _envelope(z: np.ndarray) -> np.ndarray:
+def envelope(z: np.ndarray) -> np.ndarray:
+    """Magnitude of the analytic signal of ``z`` (Hilbert envelope)."""
     n = z.size
     spec = np.fft.fft(z)
     h = np.zeros(n)
@@ -353,7 +355,7 @@ class DtLeadingEdge(_AveragedMF):
         if ctx.prefiltered:
             n_c += ctx.template_lead
         z, lead, sigma = self._mf(frame, ctx, ctx.template.size, with_noise=True, response=response)
-        env = _envelope(z)
+        env = envelope(z)
         # search window: around the coarse estimate, and before the strongest
         # matched-filter peak (the direct path is never after it)
         c_idx = n_c - lead

@@ -60,6 +60,22 @@ def test_image_method_delays_and_gains():
     assert len(image_paths(tx, rx, room, order=2)) == 6 + 12
 
 
+@pytest.mark.parametrize("order", [1, 2])
+def test_reflection_points_lie_on_their_surfaces_and_unfold_to_the_image_distance(order):
+    room = Room()
+    tx, rx = np.array([0.1, 0.1, 2.9]), np.array([3.7, 2.2, 0.1])
+    for p in image_paths(tx, rx, room, order=order):
+        pts = [tx, *p.via, rx]
+        length = sum(np.linalg.norm(b - a) for a, b in zip(pts[:-1], pts[1:]))
+        assert length == pytest.approx(p.delay_s * C_M_S, abs=1e-9), p.kind
+        surfaces = p.kind.split(":")[1].split("+")
+        assert len(p.via) == len(surfaces)
+        for q, name in zip(p.via, surfaces):
+            ax, side = "xyz".index(name[0]), int(name[1])
+            assert q[ax] == pytest.approx((room.lo if side == 0 else room.hi)[ax], abs=1e-12)
+            assert room.contains(q, 1e-9)
+
+
 def test_diffuse_rays_are_seeded_normalized_and_late():
     cm = IEEE_802_15_4A["CM1"]
     a = diffuse_paths(np.random.default_rng(11), cm, 10e-9, 2.0, -3.0)
@@ -138,3 +154,18 @@ def test_factored_delay_sum_equals_the_direct_sum():
                  for p in paths)
     got = _delay_sum(link, f, 5e-9)
     assert np.max(np.abs(got - direct)) < 1e-10 * np.max(np.abs(direct))
+
+
+def test_diffuse_scatterers_lie_on_their_delay_ellipsoid_inside_the_room():
+    from common.radio import diffuse_scatterers
+    room = Room()
+    tx, rx = np.array([0.1, 0.1, 2.9]), np.array([3.7, 2.2, 0.1])
+    d = np.linalg.norm(rx - tx)
+    lengths = d + np.array([0.01, 0.3, 1.0, 3.0])
+    pts = diffuse_scatterers(np.random.default_rng(2), tx, rx, lengths, room)
+    for q, length in zip(pts, lengths):
+        assert q is not None and room.contains(q)
+        assert np.linalg.norm(q - tx) + np.linalg.norm(q - rx) == pytest.approx(length, abs=1e-9)
+    # an ellipsoid that lies wholly outside the room has no scatterer
+    far = diffuse_scatterers(np.random.default_rng(2), tx, rx, np.array([d + 200.0]), room)
+    assert far == [None]

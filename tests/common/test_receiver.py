@@ -6,9 +6,9 @@ import pytest
 from common.channel import C_M_S, Clock, Room
 from common.position import GeometryError, locate
 from common.pulse_library import load_pulse_set
-from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context
+from common.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link, toa_context
 from common.receiver import process_epoch, simulate_epoch
-from common.scene import Body, Scene, link_response
+from common.scene import Body, Scene, link_response, path_response
 from common.toa import ToaEstimate, get_estimator
 
 ROOM = Room()
@@ -51,6 +51,22 @@ def test_only_the_blocked_link_is_obstructed_in_the_scene():
         assert link_response(np.array([6e9]), ANCHORS[0], robot, scene) is not None
         for k in range(1, 5):
             assert link_response(np.array([6e9]), ANCHORS[k], robot, scene) is None, k
+
+
+def test_each_specular_path_meets_the_scene_along_its_own_legs(rig):
+    # a body 0.8 m from the robot on the link to anchor 0: the direct path, the floor
+    # bounce next to the robot and the echoes off the walls beside the anchor cross it;
+    # the bounces off the far walls reach the robot from elsewhere and do not
+    pulses, codes, _ = rig
+    scene = body_on_link(0)
+    link = build_link(np.random.default_rng(1), ANCHORS[0], ROBOT, pulses[0], codes[0], CFG, ROOM,
+                      obstruction=lambda pts: path_response(np.array([6e9]), pts, scene))
+    hit = {p.kind: p.response is not None for p in link.paths}
+    assert hit["direct"] and hit["reflection:z0"]
+    assert hit["reflection:x0"] and hit["reflection:y0"] and hit["reflection:z1"]
+    assert not hit["reflection:x1"] and not hit["reflection:y1"]
+    shadow = {p.kind: abs(p.response[0]) for p in link.paths if p.response is not None}
+    assert shadow["direct"] < 0.3 and shadow["reflection:z0"] < 0.3
 
 
 def test_a_body_on_one_of_five_links_does_not_pull_the_fix(rig):

@@ -1,0 +1,139 @@
+"""Link detection on synthesized links: the transfer-function estimate, the features and the likelihood test."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from common.channel import Clock, Room
+from common.detection import (DetectorParams, GaussianClass, classify, fit_classes, log_likelihood_ratio,
+                              peak_ratio_db)
+from common.materials import slab_transmission
+from common.pulse_library import load_pulse_set
+from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context
+from common.receiver import process_epoch, simulate_epoch
+from common.scene import Body, Scene, Slab
+from common.toa import get_estimator
+
+ROOM = Room()
+H = 0.1
+ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
+ROBOT = np.array([3.4, 2.6, H])
+FREE = replace(RadioConfig(), channel_model="none", image_order=0)
+
+
+def rig(cfg):
+    ps = load_pulse_set(4)
+    pulses = [AnchorPulse(ps, i) for i in range(4)]
+    codes = [anchor_symbols(cfg.n_symbols, 1000 + i) for i in range(4)]
+    return pulses, codes, [toa_context(p, c, cfg, ps.basis.duration_s) for p, c in zip(pulses, codes)]
+
+
+def run(cfg, scene, seed=0, room=None, snr_db=None):
+    pulses, codes, ctx = rig(cfg)
+    rng = np.random.default_rng(seed)
+    frames, _ = simulate_epoch(rng, ROBOT, ANCHORS, pulses, codes, cfg, room, scene, Clock(3e-9, 0.0),
+                               snr_db=snr_db, n0=None if snr_db is not None else 0.0, diffuse_seed=seed)
+    return process_epoch(frames, ctx, ANCHORS, np.zeros(4), get_estimator("dt_leading_edge"), cfg, H,
+                         (ROOM.lo, ROOM.hi))
+
+
+def slab_across(k: int, material: str, thickness: float, r: float = 0.8) -> Scene:
+    u = (ANCHORS[k, :2] - ROBOT[:2]) / np.linalg.norm(ANCHORS[k, :2] - ROBOT[:2])
+    n = np.array([-u[1], u[0]])
+    at = ROBOT[:2] + r * u
+    return Scene(slabs=(Slab(material=material, p0=tuple(at - 0.6 * n), p1=tuple(at + 0.6 * n),
+                             thickness=thickness, height=2.8),))
+
+
+def test_clear_free_space_link_has_no_excess_attenuation_linear_phase_and_no_stronger_peak():
+    res = run(FREE, None)
+    for ft in res.features:
+        assert abs(ft.excess_att_db) < 0.5
+        assert ft.phase_nl_rad < 0.05
+        assert abs(ft.excess_delay_m) < 0.003
+        assert ft.peak_ratio_db == pytest.approx(0.0, abs=0.1)
+        assert not ft.human
+
+
+def test_a_slab_on_a_free_space_link_shows_its_loss_and_its_delay():
+    # a 25 cm brick wall across link 0: the estimate recovers the ITU-R P.2040 loss
+    # over the detector band and the slab's excess delay; the other links stay clear
+    res = run(FREE, slab_across(0, "brick", 0.25))
+    ft = res.features[0]
+    p = DetectorParams()
+    f = np.linspace(p.f_lo_hz, p.f_hi_hz, 400)
+    u = ANCHORS[0] - ROBOT
+    # the link is slanted: the chord through the slab is longer than its thickness
+    cos_t = np.linalg.norm(u[:2]) / np.linalg.norm(u)
+    loss = np.mean(-20 * np.log10(np.abs(slab_transmission(f, "brick", 0.25, path_factor=1 / cos_t))))
+    assert ft.excess_att_db == pytest.approx(loss, abs=1.0)
+    eps = 3.91
+    # the delay through the slab, against the air it replaces, seen along the slanted chord
+    chord = 0.25 / cos_t
+    assert 0.5 * (np.sqrt(eps) - 1) * chord < ft.excess_delay_m < 1.5 * (np.sqrt(eps) - 1) * chord
+    assert all(abs(f_.excess_att_db) < 0.5 for f_ in res.features[1:])
+
+
+def test_peak_ratio_of_a_weak_first_arrival():
+    fs, lead = 40e9, 16
+    env = np.zeros(4000)
+    env[1000 - lead] = 0.1          # first arrival at 25 ns
+    env[1400 - lead] = 1.0          # a ten times stronger echo 10 ns later
+    assert peak_ratio_db(env, fs, lead, 1000 / fs) == pytest.approx(20.0, abs=1e-9)
+    assert peak_ratio_db(env, fs, lead, 1400 / fs) == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError):
+        peak_ratio_db(env, fs, lead, 1 / fs)
+
+
+def test_likelihood_ratio_known_answers():
+    eye = tuple(tuple(float(i == j) for j in range(4)) for i in range(4))
+    a = GaussianClass("clear", False, (0.0, 0.0, 0.0, 0.0), eye)
+    b = GaussianClass("body", True, (4.0, 0.0, 0.0, 0.0), eye)
+    x = np.array([[2.0, 0, 0, 0], [4.0, 0, 0, 0], [0.0, 0, 0, 0]])
+    # equal covariances: log LR = (mu_b - mu_a) . (x - mid), zero half way
+    assert log_likelihood_ratio(x, (a, b)) == pytest.approx([0.0, 8.0, -8.0])
+    conf, human = classify(4.0, 0.0, 0.0, DetectorParams(classes=(a, b), offset=0.0), 0.0)
+    assert human and conf == pytest.approx(1 / (1 + np.exp(-8.0)))
+    # the offset moves the operating point, not the ranking
+    assert not classify(4.0, 0.0, 0.0, DetectorParams(classes=(a, b), offset=-9.0), 0.0)[1]
+
+
+def test_fitted_classes_recover_means_and_keep_the_variance_floor():
+    rng = np.random.default_rng(4)
+    x = np.r_[rng.normal([0, 0.8, 0, 2.0], [1, 0.2, 1e-4, 0.5], (200, 4)),
+              rng.normal([14, 0.3, 1.0, 5], [4, 0.2, 1.0, 3], (200, 4))]
+    labels = ["clear"] * 200 + ["body"] * 200
+    classes = fit_classes(x, labels, {"body"})
+    clear, body = classes
+    assert not clear.human and body.human
+    assert clear.mean == pytest.approx([0, 0.8, 0, 2.0], abs=0.2)
+    assert body.mean[0] == pytest.approx(14, abs=1.0)
+    assert clear.cov[2][2] >= 0.03 ** 2            # the floor, not the 1e-4 m spread
+    with pytest.raises(ValueError):
+        fit_classes(x[:200], labels[:200], {"body"})
+
+
+@pytest.mark.parametrize("case", ["clear", "wood_door", "body"])
+def test_default_detector_on_room_links(case):
+    # the default room (CM1 diffuse multipath, reflections) at 20 dB, seeds fixed:
+    # a body 0.8 m from the robot on link 0 is found, a door or nothing is not
+    cfg = RadioConfig()
+    u = (ANCHORS[0, :2] - ROBOT[:2]) / np.linalg.norm(ANCHORS[0, :2] - ROBOT[:2])
+    at = ROBOT[:2] + 0.8 * u
+    scene = {"clear": None, "wood_door": slab_across(0, "wood", 0.045),
+             "body": Scene(bodies=(Body(id="v", position=tuple(at), posture="standing",
+                                        heading_deg=float(np.degrees(np.arctan2(u[0], -u[1])))),))}[case]
+    calls = [run(cfg, scene, seed, ROOM, 20.0).features[0].human for seed in range(8)]
+    if case == "body":
+        assert sum(calls) >= 7, calls
+    else:
+        assert not any(calls), calls
+
+
+def test_expected_arrival_is_not_moved_by_a_slab_on_another_link():
+    # the features of link 0 are judged against the fix of the other links: a wall on
+    # link 2 must not make link 0 look late
+    res = run(FREE, slab_across(2, "brick", 0.25))
+    assert abs(res.features[0].excess_delay_m) < 0.01
+    assert res.features[2].excess_delay_m > 0.1
