@@ -4,7 +4,8 @@
 
 Each trial places the robot on the floor of the 6 x 6 x 3 m room, picks one of
 the four corner anchors, and puts an obstruction on that link 0.4-1.2 m from
-the robot: nothing, a wood door (4.5 cm), a brick wall (25 cm), a standing
+the robot: nothing, a wood door (4.5 cm), a brick wall (25 cm) (each at up to
+30 degrees from normal incidence, ``--max-yaw-deg``), a standing
 human, a human behind the door, or a human behind the wall (a draw whose
 obstruction also crosses another link is redrawn).  The robot receives all
 four anchors (the others clear), runs its epoch (ToA, fix, link transfer
@@ -53,7 +54,7 @@ CASES = ["none", "wood_door", "brick_wall", "human", "human_behind_door", "human
 HUMAN = {"human", "human_behind_door", "human_behind_wall"}
 
 
-def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng) -> Scene:
+def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_deg: float = 60.0) -> Scene:
     """The scene of one trial: the obstruction on the robot->anchor link."""
     if case == "none":
         return Scene()
@@ -68,8 +69,12 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng) -> Scene:
         at = robot[:2] + u * (r - (0.3 if case.startswith("human") else 0.0))
         wood = "door" in case
         w = 0.45 if wood else 0.6
+        # the slab meets the link at up to max_yaw_deg from normal incidence (a site's
+        # walls stand at every angle to its links; at 60 degrees the chord is 2 t)
+        yaw = np.radians(rng.uniform(-max_yaw_deg, max_yaw_deg))
+        along = np.cos(yaw) * n + np.sin(yaw) * u
         slabs.append(Slab(kind="door" if wood else "wall", material="wood" if wood else "brick",
-                          p0=tuple(at - n * w), p1=tuple(at + n * w), thickness=0.045 if wood else 0.25,
+                          p0=tuple(at - along * w), p1=tuple(at + along * w), thickness=0.045 if wood else 0.25,
                           height=2.1 if wood else 2.8))
     if case in HUMAN:
         at = robot[:2] + u * r + n * rng.uniform(-0.08, 0.08)
@@ -79,7 +84,7 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng) -> Scene:
     return Scene(slabs=tuple(slabs), bodies=tuple(bodies))
 
 
-def draw_trial(rng, case: str, anchors: np.ndarray, tries: int = 50):
+def draw_trial(rng, case: str, anchors: np.ndarray, max_yaw_deg: float = 60.0, tries: int = 50):
     """Robot position, target link and scene of one trial: the obstruction on the
     target link and on no other (a wall beside a body can also cross a second
     link; such draws are redrawn, the trial is about one obstructed link)."""
@@ -87,7 +92,7 @@ def draw_trial(rng, case: str, anchors: np.ndarray, tries: int = 50):
     for _ in range(tries):
         robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
         k = int(rng.integers(0, len(anchors)))
-        scene = obstruction(case, robot, anchors[k], rng)
+        scene = obstruction(case, robot, anchors[k], rng, max_yaw_deg)
         others = [link_response(probe, a, robot, scene) for j, a in enumerate(anchors) if j != k]
         if all(h is None or np.mean(-20 * np.log10(np.abs(h))) < 3.0 for h in others):
             return robot, k, scene
@@ -112,13 +117,13 @@ class Rig:
                              self.cfg, H, BOUNDS)
 
 
-def collect(rig: Rig, snrs, trials, seed, bar) -> list[dict]:
+def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0) -> list[dict]:
     rows = []
     for si, snr in enumerate(snrs):
         for ci, case in enumerate(CASES):
             for t in range(trials):
                 rng = np.random.default_rng([seed, si, ci, t])
-                robot, k, scene = draw_trial(rng, case, rig.anchors[:4])
+                robot, k, scene = draw_trial(rng, case, rig.anchors[:4], max_yaw_deg)
                 res = rig.epoch(rng, robot, scene, snr, seed * 1000 + t)
                 ft = res.features[k]
                 err = float(np.linalg.norm(res.fix.position_m - robot)) if res.fix is not None else float("nan")
@@ -236,6 +241,9 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=None, help="trials per case and SNR (default 30, quick 4)")
     ap.add_argument("--fit-min-snr", type=float, default=10.0,
                     help="the rule is fitted on training trials from this SNR up (default %(default)s dB)")
+    ap.add_argument("--max-yaw-deg", type=float, default=30.0,
+                    help="walls and doors meet the link at up to this angle from normal incidence "
+                         "(default %(default)s; 0 for normal incidence only)")
     ap.add_argument("--print-model", action="store_true",
                     help="print the fitted classes as common/detection.py's default block")
     ap.add_argument("--channel-model", default=RadioConfig().channel_model,
@@ -249,8 +257,8 @@ def main(argv=None) -> int:
     cfg = replace(RadioConfig(), channel_model=args.channel_model, image_order=args.image_order)
     rig = Rig(cfg, 4)
     bar = Bar(2 * len(snrs) * len(CASES) * trials + (6 if args.quick else 40))
-    train = collect(rig, snrs, trials, args.seed, bar)
-    test = collect(rig, snrs, trials, args.seed + 1, bar)
+    train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg)
+    test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg)
     fitted = fit_params(train, args.fit_min_snr)
     base_info, base_scores = logistic_baseline(train, args.fit_min_snr)
     rules = {"default": (DetectorParams().classes and (lambda rs: scores(rs, DetectorParams()))),
@@ -258,7 +266,7 @@ def main(argv=None) -> int:
     rules = {k: v for k, v in rules.items() if v}
     out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
            "channel_model": cfg.channel_model, "image_order": cfg.image_order,
-           "fit_min_snr_db": args.fit_min_snr,
+           "fit_min_snr_db": args.fit_min_snr, "max_yaw_deg": args.max_yaw_deg,
            "fitted_params": {"offset": fitted.offset, "classes": [c.__dict__ for c in fitted.classes]},
            "logistic_baseline": base_info, "per_snr": {}}
     for snr in snrs:

@@ -25,6 +25,7 @@ from common.fusion import LinkObservation, ShadowGrid  # noqa: E402
 from common.pulse_library import load_pulse_set  # noqa: E402
 from common.robot_model import AnchorView, CoefficientPulse, RobotEmulator, path_position  # noqa: E402
 from common.scenario import default_scenario, load_scenario  # noqa: E402
+from common.scene import Scene, link_response  # noqa: E402
 
 
 def emulator_for(sc, seed):
@@ -42,6 +43,21 @@ def anchor_views(sc):
         pulse = CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s)
         out.append(AnchorView(a.id, enu, enu, pulse, 1000 + a.pulse))
     return out
+
+
+def link_truth(anchor, robot, scene) -> str:
+    """What really stands on a link: "body" (a body shadows it by 3 dB or more),
+    "slab" (a wall or door, 1 dB or more, and no body) or "clear"."""
+    f = np.linspace(3.5e9, 10e9, 8)
+
+    def loss(part):
+        h = link_response(f, anchor, robot, part)
+        return 0.0 if h is None else float(np.mean(-20 * np.log10(np.abs(h))))
+    if scene.bodies and loss(Scene(bodies=scene.bodies)) >= 3.0:
+        return "body"
+    if scene.slabs and loss(Scene(slabs=scene.slabs)) >= 1.0:
+        return "slab"
+    return "clear"
 
 
 def match(victims, truth):
@@ -89,6 +105,9 @@ def main(argv=None) -> int:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
     errs, false = out["errors_m"], out["false_victims"]
+    det = out["detector_on_path"]
+    print("detector along the path: " + ", ".join(f"{k} links called human {v['declared_human']}/{v['links']}"
+                                                  for k, v in det.items()))
     print(f"victim errors {np.round(errs, 3).tolist()} m, false victims {false}, "
           f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm), "
           f"{out['epochs']} epochs in {out['wall_time_s']:.1f} s")
@@ -108,6 +127,7 @@ def run_once(sc, seed: int, loops: float) -> dict:
     after_one = None
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
     fix_err, curve, t0 = [], [], time.perf_counter()
+    calls = {k: [0, 0] for k in ("body", "slab", "clear")}      # links of each truth: [declared human, all]
     for e in range(n_epochs):
         t = e / sc.timing.rate_hz
         out = emu.epoch(t, views, sc.timing.mode == "simultaneous")
@@ -118,6 +138,9 @@ def run_once(sc, seed: int, loops: float) -> dict:
         for i, ft in enumerate(res.features):
             if ft is not None:
                 grid.add(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t, ft.confidence))
+                c = calls[link_truth(views[i].enu_m, out.truth_m, sc.scene)]
+                c[0] += int(ft.human)
+                c[1] += 1
         if e + 1 == one_loop:
             after_one = match(grid.victims(), truth)
         if (e + 1) % 20 == 0 or e == n_epochs - 1:
@@ -132,6 +155,7 @@ def run_once(sc, seed: int, loops: float) -> dict:
             "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
                          "score": v.score} for v in victims],
             "errors_m": errs, "false_victims": false,
+            "detector_on_path": {k: {"declared_human": v[0], "links": v[1]} for k, v in calls.items()},
             "errors_after_one_loop_m": None if after_one is None else after_one[0],
             "false_victims_after_one_loop": None if after_one is None else after_one[1],
             "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_median_m": float(np.median(fix_err)),

@@ -63,25 +63,40 @@ class GaussianClass:
 FEATURE_STD_FLOOR = (1.0, 0.1, 0.03, 1.0)
 
 
+#: chi-square (4 degrees of freedom) 99 % quantile: rows beyond it are trimmed from a class's fit
+_TRIM_M2 = 13.2767
+
+
 def fit_classes(x: np.ndarray, labels, human_labels, reg: float = 0.05,
-                std_floor=FEATURE_STD_FLOOR) -> tuple[GaussianClass, ...]:
+                std_floor=FEATURE_STD_FLOOR, trim_rounds: int = 3) -> tuple[GaussianClass, ...]:
     """A Gaussian per label from feature rows ``x`` (n, 4) and their ``labels``.
 
     Each covariance is the sample covariance plus ``reg`` times its diagonal, with
     each variance raised to at least ``std_floor ** 2``, so a tight class (a clear
     link has no excess delay at all) still has a usable and tolerant inverse.
+    The fit is robust: ``trim_rounds`` times, the rows whose Mahalanobis distance
+    exceeds the chi-square 99 % quantile are left out and the class refitted (one
+    wall trial whose reference fix went wrong would otherwise widen the wall
+    class over the bodies; without trimming the bench's Pd at 1 % false alarms
+    moved between 0.88 and 0.98 with the training draw).
     """
     x = np.clip(np.asarray(x, float), FEATURE_LO, FEATURE_HI)
     labels = np.asarray(labels)
+    floor = np.asarray(std_floor, float) ** 2
     out = []
     for lab in dict.fromkeys(labels.tolist()):
         xi = x[labels == lab]
-        if len(xi) < x.shape[1] + 2:
-            raise ValueError(f"class {lab!r} has {len(xi)} rows; need at least {x.shape[1] + 2}")
-        cov = np.cov(xi.T)
-        cov = cov + reg * np.diag(np.diag(cov))
-        cov = cov + np.diag(np.maximum(np.asarray(std_floor, float) ** 2 - np.diag(cov), 0.0))
-        out.append(GaussianClass(str(lab), lab in human_labels, tuple(map(float, xi.mean(0))),
+        keep = np.ones(len(xi), bool)
+        for _ in range(trim_rounds + 1):
+            if keep.sum() < x.shape[1] + 2:
+                raise ValueError(f"class {lab!r} has {int(keep.sum())} usable rows; need at least {x.shape[1] + 2}")
+            mean = xi[keep].mean(axis=0)
+            cov = np.cov(xi[keep].T)
+            cov = cov + reg * np.diag(np.diag(cov))
+            cov = cov + np.diag(np.maximum(floor - np.diag(cov), 0.0))
+            d = xi - mean
+            keep = np.sum(d * np.linalg.solve(cov, d.T).T, axis=1) <= _TRIM_M2
+        out.append(GaussianClass(str(lab), lab in human_labels, tuple(map(float, mean)),
                                  tuple(tuple(map(float, r)) for r in cov)))
     if not any(c.human for c in out) or all(c.human for c in out):
         raise ValueError("the classes need both human and not-human labels")
@@ -111,20 +126,20 @@ def log_likelihood_ratio(x: np.ndarray, classes: Sequence[GaussianClass]) -> np.
 # (30 trials per case and SNR in the default room: CM1 diffuse multipath, first-order
 # reflections, every path tested against the scene); the bench prints this block.
 _DEFAULT_CLASSES = (
-    GaussianClass('none', False, (-0.921716, 0.836678, -6.29824e-06, 0.44158),
-                  ((1, -0.0986137, -5.60445e-06, -0.396327), (-0.0986137, 0.219765, -4.82718e-05, -0.0174531), (-5.60445e-06, -4.82718e-05, 0.0009, -3.90736e-05), (-0.396327, -0.0174531, -3.90736e-05, 1))),
-    GaussianClass('wood_door', False, (1.82853, 0.85234, 0.0229162, 0.36756),
-                  ((1.03073, -0.123336, 0.00125242, -0.374648), (-0.123336, 0.227225, 0.00022187, 0.00859366), (0.00125242, 0.00022187, 0.0009, -4.01436e-05), (-0.374648, 0.00859366, -4.01436e-05, 1))),
-    GaussianClass('brick_wall', False, (8.50864, 0.91566, 0.301855, 0.855451),
-                  ((2.94873, -0.0789763, 0.0926181, 0.573251), (-0.0789763, 0.232122, -0.00146542, 0.112008), (0.0926181, -0.00146542, 0.00482426, 0.0259665), (0.573251, 0.112008, 0.0259665, 1.4539))),
-    GaussianClass('human', True, (13.2413, 0.57399, 0.89507, 4.3389),
-                  ((15.6199, 0.810136, -1.20847, 10.3439), (0.810136, 0.32962, -0.148566, 0.736018), (-1.20847, -0.148566, 1.11851, -1.08024), (10.3439, 0.736018, -1.08024, 10.5371))),
-    GaussianClass('human_behind_door', True, (12.6634, 0.428901, 1.35087, 3.59961),
-                  ((18.4236, 0.67257, -1.637, 11.9506), (0.67257, 0.242267, -0.168675, 0.674473), (-1.637, -0.168675, 1.38452, -1.1898), (11.9506, 0.674473, -1.1898, 11.0188))),
-    GaussianClass('human_behind_wall', True, (12.6057, 0.295393, 2.13911, 2.83331),
-                  ((15.3434, 0.0487321, -0.674774, 9.49658), (0.0487321, 0.123369, 0.0464509, 0.139504), (-0.674774, 0.0464509, 1.2504, -0.616382), (9.49658, 0.139504, -0.616382, 9.01535))),
+    GaussianClass('none', False, (-0.900052, 0.839454, -6.44727e-06, 0.421672),
+                  ((1, -0.108362, -5.15477e-06, -0.333876), (-0.108362, 0.220028, -4.85355e-05, -0.00922499), (-5.15477e-06, -4.85355e-05, 0.0009, -3.97856e-05), (-0.333876, -0.00922499, -3.97856e-05, 1))),
+    GaussianClass('wood_door', False, (1.98429, 0.851169, 0.023677, 0.278862),
+                  ((1, -0.168246, 0.00108074, -0.181748), (-0.168246, 0.229136, 0.000466542, 0.0173777), (0.00108074, 0.000466542, 0.0009, 6.83087e-05), (-0.181748, 0.0173777, 6.83087e-05, 1))),
+    GaussianClass('brick_wall', False, (8.75252, 0.907548, 0.313119, 0.822194),
+                  ((1.85973, -0.130203, 0.0345946, 0.354038), (-0.130203, 0.219987, -0.000393431, 0.0490393), (0.0345946, -0.000393431, 0.00122024, 0.0105838), (0.354038, 0.0490393, 0.0105838, 1.23004))),
+    GaussianClass('human', True, (13.2442, 0.551875, 0.839731, 4.41544),
+                  ((15.963, 0.79979, -1.16065, 10.5386), (0.79979, 0.285924, -0.148208, 0.756433), (-1.16065, -0.148208, 0.934557, -0.842757), (10.5386, 0.756433, -0.842757, 10.4369))),
+    GaussianClass('human_behind_door', True, (12.7834, 0.483743, 1.37472, 3.56908),
+                  ((17.8383, 0.789738, -1.52088, 11.6432), (0.789738, 0.289532, -0.138292, 0.612823), (-1.52088, -0.138292, 1.31343, -1.00799), (11.6432, 0.612823, -1.00799, 10.3925))),
+    GaussianClass('human_behind_wall', True, (12.4397, 0.2205, 2.04639, 2.6568),
+                  ((12.9616, 0.0824384, -0.864596, 7.90454), (0.0824384, 0.0246927, 0.00612639, 0.0525583), (-0.864596, 0.00612639, 1.16566, -0.675702), (7.90454, 0.0525583, -0.675702, 7.75207))),
 )
-_DEFAULT_OFFSET = -1.37205
+_DEFAULT_OFFSET = -13.3035
 
 
 @dataclass(frozen=True)
