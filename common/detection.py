@@ -122,9 +122,10 @@ def log_likelihood_ratio(x: np.ndarray, classes: Sequence[GaussianClass]) -> np.
     return lse(ll[:, human]) - lse(ll[:, ~human])
 
 
-# Fitted by ``python bench/detection.py --seed 11`` on its training half from 10 dB up
-# (30 trials per case and SNR in the default room: CM1 diffuse multipath, first-order
-# reflections, every path tested against the scene); the bench prints this block.
+# Fitted by ``python bench/detection.py --seed 11 --print-model`` on its training half from
+# 10 dB up (30 trials per case and SNR in the default room: CM1 diffuse multipath,
+# first-order reflections, every path tested against the scene, walls and doors at up
+# to 30 degrees from normal incidence); the bench prints this block.
 _DEFAULT_CLASSES = (
     GaussianClass('none', False, (-0.900052, 0.839454, -6.44727e-06, 0.421672),
                   ((1, -0.108362, -5.15477e-06, -0.333876), (-0.108362, 0.220028, -4.85355e-05, -0.00922499), (-5.15477e-06, -4.85355e-05, 0.0009, -3.97856e-05), (-0.333876, -0.00922499, -3.97856e-05, 1))),
@@ -150,14 +151,15 @@ class DetectorParams:
     obstruction seen in training (nothing, a wood door, a brick wall; a body
     alone, behind the door, behind the wall), human classes against the others.
     A Gaussian per class rather than one linear boundary, because the not-human
-    classes are tight clusters (a wall attenuates and delays the first arrival by
-    the same few dB and centimetres every time) while a body's shadow varies with
-    where it stands.  ``offset`` sets the operating point: the default puts 1 % of
-    the training half's not-human links from 10 dB up above 0 (Neyman-Pearson).
-    ``confidence`` is the logistic of the score: the posterior of a body under the
-    model with the offset as the prior log-odds, not a calibrated probability on
-    real links.  The classes are fitted to emulated links; a team with measured
-    links refits them the same way (``bench/detection.py``).
+    classes are tight, correlated clusters (a wall attenuates and delays the first
+    arrival in proportion to its chord) while a body's shadow varies with where it
+    stands: on the bench a logistic regression on the same four features finds
+    0.84 of the bodies at 1 % false alarms, this test 0.98 (docs/detection.md).
+    ``offset`` sets the operating point: the default puts 1 % of the training
+    half's not-human links from 10 dB up above 0 (Neyman-Pearson).
+    ``confidence`` is the logistic of the score, a monotone score in [0, 1], not
+    a calibrated probability.  The classes are fitted to emulated links; a team
+    with measured links refits them the same way (``bench/detection.py``).
     """
 
     classes: tuple[GaussianClass, ...] = _DEFAULT_CLASSES

@@ -246,7 +246,29 @@ class _SceneResponse:
         key = (np.shape(f), float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        h = path_response(f, self.points, self.scene)
+        h = _smooth_response(lambda g: path_response(g, self.points, self.scene), np.asarray(f, float))
         h = np.ones(np.shape(f), complex) if h is None else h
         self._last = (key, h)
         return h
+
+
+def _smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 4):
+    """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
+    uniform grid: evaluated on every ``step``-th bin of ``[lo_hz, hi_hz]`` and
+    interpolated in magnitude and unwrapped phase; outside that band (where the
+    front end has cut the signal by 20-50 dB) the edge values are held.  A short
+    or non-uniform grid is evaluated directly."""
+    if f.ndim != 1 or f.size < 64 * step:
+        return fn(f)
+    idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
+    if idx.size < 8 * step:
+        return fn(f)
+    sub = idx[::step]
+    if sub[-1] != idx[-1]:
+        sub = np.r_[sub, idx[-1]]
+    hs = fn(f[sub])
+    if hs is None:
+        return None
+    mag = np.interp(f, f[sub], np.abs(hs))
+    phase = np.interp(f, f[sub], np.unwrap(np.angle(hs)))
+    return mag * np.exp(1j * phase)

@@ -14,6 +14,7 @@ Coordinates are site-local ENU metres.  Pure: no file is read here (see
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -115,7 +116,10 @@ def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab
     return out
 
 
-def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = 0.3) -> BodyScreen | None:
+_BODY_MARGIN_M = 0.3
+
+
+def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = _BODY_MARGIN_M) -> BodyScreen | None:
     """The body as a screen across the link a->b, or None if it is out of the way.
 
     The screen sits at the body's centre, perpendicular to the link; its edges
@@ -138,11 +142,15 @@ def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = 0.3)
     if not (0.05 < s < dist - 0.05):
         return None
     # screen basis: x horizontal and perpendicular to the link, y completes it
-    ex = np.cross(u, [0.0, 0.0, 1.0])
-    if np.linalg.norm(ex) < 1e-6:
+    # (ex = u x z, ey = ex x u, written out: this runs for every path of every link)
+    hn = float(np.hypot(u[0], u[1]))
+    if hn < 1e-6:
         return None                       # vertical link: no body model
-    ex /= np.linalg.norm(ex)
-    ey = np.cross(ex, u)
+    ex = np.array([u[1] / hn, -u[0] / hn, 0.0])
+    # the body's centre is farther from the link, across it, than the body is wide
+    if abs(float((centre[:2] - a[:2]) @ ex[:2])) > np.hypot(*along) + np.hypot(*across) + margin_m:
+        return None
+    ey = np.array([ex[1] * u[2], -ex[0] * u[2], ex[0] * u[1] - ex[1] * u[0]])
     los = a + s * u                       # where the LOS crosses the body's axis
     rel = centre - los
     half_x = abs(along @ ex[:2]) + abs(across @ ex[:2])
@@ -162,15 +170,42 @@ def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = 0.3)
     return BodyScreen(s, dist - s, x_lo, x_hi, y_lo, y_hi, chord, max(depth, 0.05), sides)
 
 
-def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray | None:
-    """Frequency response of what the direct path a->b crosses (None if nothing)."""
-    h = None
-    for slab, chord in crossed_slabs(a, b, scene):
-        factor = chord / slab.thickness
-        t = slab_transmission(f_hz, slab.material, slab.thickness, path_factor=factor)
-        h = t if h is None else h * t
+@lru_cache(maxsize=32)
+def _footprints(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Floor boxes (lo, hi), shape (n, 2) each, of the slabs then the bodies, grown by
+    what :func:`body_screen` and the slab test can still reach: a segment whose own
+    floor box misses an object's box cannot cross it."""
+    lo, hi = [], []
+    for sl in scene.slabs:
+        p = np.array([sl.p0, sl.p1], float)
+        lo.append(p.min(axis=0) - sl.thickness)
+        hi.append(p.max(axis=0) + sl.thickness)
     for body in scene.bodies:
-        scr = body_screen(a, b, body)
+        centre, along, across, _ = body.box()
+        r = np.hypot(*along) + np.hypot(*across) + _BODY_MARGIN_M
+        lo.append(centre[:2] - r)
+        hi.append(centre[:2] + r)
+    return np.array(lo).reshape(-1, 2), np.array(hi).reshape(-1, 2)
+
+
+def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray | None:
+    """Frequency response of what the segment a->b crosses (None if nothing)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    lo, hi = _footprints(scene)
+    near = np.all((np.minimum(a[:2], b[:2]) <= hi) & (np.maximum(a[:2], b[:2]) >= lo), axis=1)
+    if not near.any():
+        return None
+    n_slabs = len(scene.slabs)
+    h = None
+    for i in np.flatnonzero(near[:n_slabs]):
+        slab = scene.slabs[i]
+        chord = _segment_slab_chord(a, b, slab)
+        if chord is None or chord <= 0:
+            continue
+        t = slab_transmission(f_hz, slab.material, slab.thickness, path_factor=chord / slab.thickness)
+        h = t if h is None else h * t
+    for i in np.flatnonzero(near[n_slabs:]):
+        scr = body_screen(a, b, scene.bodies[i], _BODY_MARGIN_M)
         if scr is not None:
             r = body_response(f_hz, scr)
             h = r if h is None else h * r

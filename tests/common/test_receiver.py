@@ -8,7 +8,7 @@ from common.position import GeometryError, locate
 from common.pulse_library import load_pulse_set
 from common.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link, toa_context
 from common.receiver import process_epoch, simulate_epoch
-from common.scene import Body, Scene, link_response, path_response
+from common.scene import Body, Scene, Slab, link_response, path_response
 from common.toa import ToaEstimate, get_estimator
 
 ROOM = Room()
@@ -139,3 +139,17 @@ def test_a_capture_prepared_ahead_is_the_capture_the_epoch_would_take():
     a.prepare(0.4, views[:3], False)
     ra = a.epoch(0.4, views, False).result
     assert ra.toa_s.size == 4 and ra.fix is not None
+
+
+def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones():
+    from common.receiver import _smooth_response
+    scene = Scene(slabs=(Slab(material="brick", p0=(2.3, 3.0), p1=(2.3, 4.4), thickness=0.25),),
+                  bodies=body_on_link(0).bodies)
+    f = np.fft.rfftfreq(8192, 1 / 40e9)
+    for pts in ((ANCHORS[0], ROBOT), (ANCHORS[0], np.array([1.9, 3.5, 0.0]), ROBOT)):
+        exact = path_response(f, pts, scene)
+        assert exact is not None
+        approx = _smooth_response(lambda g: path_response(g, pts, scene), f)
+        band = (f >= 3.1e9) & (f <= 10.6e9)
+        err = np.abs(approx[band] - exact[band]) / np.abs(exact[band]).max()
+        assert err.max() < 5e-3
