@@ -31,13 +31,14 @@ Pure: numpy in, numpy out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
            "transfer_function", "link_features", "spectrum_stats", "peak_ratio_db", "features_from_stats",
-           "classify", "score"]
+           "classify", "classify_many", "score"]
 
 
 #: The feature vector, in this order, and the range each is clipped to before it is
@@ -103,18 +104,21 @@ def fit_classes(x: np.ndarray, labels, human_labels, reg: float = 0.05,
     return tuple(out)
 
 
+@lru_cache(maxsize=8)
+def _prepared(classes: tuple[GaussianClass, ...]):
+    """Means, inverse covariances, log normalizers and labels of the classes (once per set)."""
+    covs = np.array([c.cov for c in classes], float)
+    return (np.array([c.mean for c in classes], float), np.linalg.inv(covs),
+            -0.5 * np.linalg.slogdet(covs)[1], np.array([c.human for c in classes]))
+
+
 def log_likelihood_ratio(x: np.ndarray, classes: Sequence[GaussianClass]) -> np.ndarray:
     """``log mean_h N(x; h) - log mean_n N(x; n)`` over the human classes ``h`` and the
     not-human classes ``n`` (each group an equal-weight mixture); ``x`` is (n, 4)."""
     x = np.clip(np.atleast_2d(np.asarray(x, float)), FEATURE_LO, FEATURE_HI)
-    ll, human = [], []
-    for c in classes:
-        cov = np.asarray(c.cov)
-        d = x - np.asarray(c.mean)
-        sol = np.linalg.solve(cov, d.T).T
-        ll.append(-0.5 * np.sum(d * sol, axis=1) - 0.5 * np.linalg.slogdet(cov)[1])
-        human.append(c.human)
-    ll, human = np.array(ll).T, np.array(human)
+    means, precisions, norms, human = _prepared(tuple(classes))
+    d = x[:, None, :] - means[None]                                   # (n, k, 4)
+    ll = -0.5 * np.einsum("nki,kij,nkj->nk", d, precisions, d) + norms[None]
 
     def lse(a):
         m = a.max(axis=1, keepdims=True)
@@ -235,6 +239,15 @@ def score(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float,
         raise ValueError("the detector has no classes (DetectorParams.classes)")
     x = np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]])
     return float(log_likelihood_ratio(x, params.classes)[0] + params.offset)
+
+
+def classify_many(x: np.ndarray, params: DetectorParams = DetectorParams()) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`classify` of many links at once: ``x`` is (n, 4) in :data:`FEATURES` order."""
+    if not params.classes:
+        raise ValueError("the detector has no classes (DetectorParams.classes)")
+    s = log_likelihood_ratio(x, params.classes) + params.offset
+    conf = 1 / (1 + np.exp(-np.clip(s, -50, 50)))
+    return conf, conf >= 0.5
 
 
 def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float = 0.0,

@@ -13,16 +13,17 @@ robot at a true pose receives through the scene.  Pure: numpy in, numpy out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
 
 from .channel import C_M_S, Clock, Room
-from .detection import (DetectorParams, LinkFeatures, features_from_stats, peak_ratio_db, spectrum_stats,
+from .detection import (DetectorParams, LinkFeatures, classify_many, peak_ratio_db, spectrum_stats,
                         transfer_function)
 from .position import Fix, GeometryError, gauss_newton, locate
 from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
-from .scene import Scene, path_response
+from .scene import Scene, crossings_response, path_crossings
 from .toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
 
 __all__ = ["EpochResult", "process_epoch", "simulate_epoch"]
@@ -163,7 +164,14 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
             lateness = float((toas[i] - toa_exp) * C_M_S)
             att_raw, phase, peak = stats[i]
-            out.append(features_from_stats(att_raw, phase, expected, lateness, detector, peak))
+            out.append((att_raw + 20 * float(np.log10(expected)), phase, lateness, peak))
+        # every link of the round scored at once (one likelihood evaluation, not n)
+        rows = [i for i in range(n) if out[i] is not None]
+        if rows:
+            conf, human = classify_many(np.array([out[i] for i in rows]), detector)
+            for j, i in enumerate(rows):
+                att, phase, lateness, peak = out[i]
+                out[i] = LinkFeatures(att, phase, lateness, float(conf[j]), bool(human[j]), peak)
         return full, out
 
     # drop the most obstructed link while obstructed links remain and enough are left
@@ -237,8 +245,8 @@ class _SceneResponse:
 
     def __init__(self, points, scene):
         self.points, self.scene = tuple(np.asarray(p, float) for p in points), scene
-        probe = path_response(np.array([6e9]), self.points, scene)
-        self.active = probe is not None
+        self.crossings = path_crossings(self.points, scene)
+        self.active = bool(self.crossings)
         self._last = (None, None)
 
     def __call__(self, f):
@@ -246,29 +254,45 @@ class _SceneResponse:
         key = (np.shape(f), float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        h = _smooth_response(lambda g: path_response(g, self.points, self.scene), np.asarray(f, float))
+        h = _smooth_response(lambda g: crossings_response(g, self.crossings), np.asarray(f, float))
         h = np.ones(np.shape(f), complex) if h is None else h
         self._last = (key, h)
         return h
 
 
-def _smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 4):
+def _smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
     """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
-    uniform grid: evaluated on every ``step``-th bin of ``[lo_hz, hi_hz]`` and
-    interpolated in magnitude and unwrapped phase; outside that band (where the
-    front end has cut the signal by 20-50 dB) the edge values are held.  A short
-    or non-uniform grid is evaluated directly."""
+    uniform grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
+    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
+    that band (where the front end has cut the signal by 20-50 dB) the edge values
+    are held.  A short grid is evaluated directly."""
     if f.ndim != 1 or f.size < 64 * step:
         return fn(f)
     idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
-    if idx.size < 8 * step:
+    n_sub = -(-(idx[-1] - idx[0]) // step) + 1 if idx.size else 0
+    if n_sub < 8 or idx[0] + (n_sub - 1) * step >= f.size:
         return fn(f)
-    sub = idx[::step]
-    if sub[-1] != idx[-1]:
-        sub = np.r_[sub, idx[-1]]
+    sub = idx[0] + step * np.arange(n_sub)
     hs = fn(f[sub])
     if hs is None:
         return None
-    mag = np.interp(f, f[sub], np.abs(hs))
-    phase = np.interp(f, f[sub], np.unwrap(np.angle(hs)))
-    return mag * np.exp(1j * phase)
+    y = np.vstack([np.abs(hs), np.unwrap(np.angle(hs))])
+    # uniform Catmull-Rom: every coarse interval holds ``step`` fine bins at the same
+    # fractions t, so the spline is one small product with precomputed weights
+    ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
+    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2, n_sub - 1, 4)
+    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(2, -1), y[:, -1:]], axis=1)
+    val = val[:, :idx.size]
+    out = np.empty(f.size, complex)
+    out[idx[0]:idx[-1] + 1] = val[0] * np.exp(1j * val[1])
+    out[:idx[0]] = out[idx[0]]
+    out[idx[-1] + 1:] = out[idx[-1]]
+    return out
+
+
+@lru_cache(maxsize=4)
+def _catmull_rom_weights(step: int) -> np.ndarray:
+    """(4, step) weights of p0..p3 at t = 0, 1/step, ..., (step - 1)/step."""
+    t = np.arange(step) / step
+    return 0.5 * np.array([-t + 2 * t ** 2 - t ** 3, 2 - 5 * t ** 2 + 3 * t ** 3,
+                           t + 4 * t ** 2 - 3 * t ** 3, -t ** 2 + t ** 3])

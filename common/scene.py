@@ -23,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .body import POSTURES, BodyScreen, body_response
 from .materials import ITU_P2040, slab_transmission
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "crossed_slabs", "body_screen"]
+__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "crossings_response",
+           "crossed_slabs", "body_screen"]
 
 
 class _Model(BaseModel):
@@ -188,36 +189,52 @@ def _footprints(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lo).reshape(-1, 2), np.array(hi).reshape(-1, 2)
 
 
-def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray | None:
-    """Frequency response of what the segment a->b crosses (None if nothing)."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
+def _crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list:
+    """What the segment a->b meets: ``(slab, chord)`` and ``(body, screen)`` pairs."""
     lo, hi = _footprints(scene)
     near = np.all((np.minimum(a[:2], b[:2]) <= hi) & (np.maximum(a[:2], b[:2]) >= lo), axis=1)
     if not near.any():
-        return None
+        return []
     n_slabs = len(scene.slabs)
-    h = None
+    out = []
     for i in np.flatnonzero(near[:n_slabs]):
-        slab = scene.slabs[i]
-        chord = _segment_slab_chord(a, b, slab)
-        if chord is None or chord <= 0:
-            continue
-        t = slab_transmission(f_hz, slab.material, slab.thickness, path_factor=chord / slab.thickness)
-        h = t if h is None else h * t
+        chord = _segment_slab_chord(a, b, scene.slabs[i])
+        if chord is not None and chord > 0:
+            out.append((scene.slabs[i], chord))
     for i in np.flatnonzero(near[n_slabs:]):
         scr = body_screen(a, b, scene.bodies[i], _BODY_MARGIN_M)
         if scr is not None:
-            r = body_response(f_hz, scr)
-            h = r if h is None else h * r
+            out.append((scene.bodies[i], scr))
+    return out
+
+
+def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray | None:
+    """Frequency response of what the segment a->b crosses (None if nothing)."""
+    return crossings_response(f_hz, _crossings(np.asarray(a, float), np.asarray(b, float), scene))
+
+
+def path_crossings(points, scene: Scene) -> list:
+    """What every leg of the polyline meets (see :func:`crossings_response`); empty if nothing."""
+    pts = [np.asarray(p, float) for p in points]
+    return [c for a, b in zip(pts[:-1], pts[1:]) for c in _crossings(a, b, scene)]
+
+
+def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:
+    """Product of the responses of what a path crosses (None if it crosses nothing)."""
+    h = None
+    for obj, what in crossings:
+        if isinstance(obj, Slab):
+            r = slab_transmission(f_hz, obj.material, obj.thickness, path_factor=what / obj.thickness)
+        else:
+            r = body_response(f_hz, what)
+        h = r if h is None else h * r
     return h
+
+
+
 
 
 def path_response(f_hz: np.ndarray, points, scene: Scene) -> np.ndarray | None:
     """Frequency response of what the polyline ``points`` (tx, bounce points..., rx)
     crosses: the product of :func:`link_response` over its legs (None if nothing)."""
-    h = None
-    for a, b in zip(points[:-1], points[1:]):
-        r = link_response(f_hz, a, b, scene)
-        if r is not None:
-            h = r if h is None else h * r
-    return h
+    return crossings_response(f_hz, path_crossings(points, scene))
