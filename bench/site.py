@@ -153,7 +153,9 @@ def run_one(n: int, duration: float, port: int) -> dict:
             "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
             "latency_ms_p90": float(np.percentile(lat, 90)) if lat.size else None,
             "cpu_fraction_per_process": cpu, "robot_cpu_fraction": robot_cpu,
-            "robot_keeps_up": bool(span and len(rows) / span > 0.95),
+            # keeping up: nearly every epoch fixed, and fixed within one epoch period
+            # (a robot that falls behind still fixes every epoch, later and later)
+            "robot_keeps_up": bool(span and len(rows) / span > 0.95 and lat.size and np.median(lat) < 100.0),
             "launcher_tail": out.strip().splitlines()[-3:]}
 
 

@@ -95,8 +95,9 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         if known_height_m is not None:
             p0[2] = known_height_m
         tries = [lambda: solve(mask),
+                 # a micrometre is plenty for a reference fix (ranges are good to mm)
                  lambda: gauss_newton(anchors[mask], rho[mask], p0, start.bias_m, range_sigma_m,
-                                      known_height=known_height_m is not None)]
+                                      known_height=known_height_m is not None, tol_m=1e-6)]
         for attempt in (tries[::-1] if warm_first else tries):
             try:
                 return attempt()
