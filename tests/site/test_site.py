@@ -207,9 +207,10 @@ def test_default_site_finds_both_victims(tmp_path):
     # no node outlived the launcher
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
-    # the victims themselves: issue 5's target, both within 0.3 m and no false victim.
-    # Met in some runs, not reliably (docs/detection.md: 3 of 7 seeds offline, worst
-    # 0.45 m), so a miss is reported as an expected failure until the fusion is fixed.
+    # the victims themselves: the target, both within 0.3 m and no false victim.
+    # Met in some runs, not reliably (docs/detection.md: 1 of 4 seeds offline after two
+    # loops, the wall victim 0.27-0.34 m off), so a miss is reported as an expected
+    # failure until the detector and the fusion are good enough (issue 4).
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
     errs = [min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for v in vic)
@@ -219,4 +220,4 @@ def test_default_site_finds_both_victims(tmp_path):
     for v in vic:
         assert min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for t in truth) < 1.0, v
     if not (len(vic) == 2 and max(errs) < 0.3):
-        pytest.xfail(f"victim target not met (issue 5 open): {len(vic)} victims, errors {errs}")
+        pytest.xfail(f"victim target not met (issue 4 open): {len(vic)} victims, errors {errs}")
