@@ -38,7 +38,7 @@ import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
            "transfer_function", "link_features", "spectrum_stats", "peak_ratio_db", "features_from_stats",
-           "classify", "classify_many", "score"]
+           "classify", "classify_many", "score", "scores"]
 
 
 #: The feature vector, in this order, and the range each is clipped to before it is
@@ -232,30 +232,30 @@ def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
     return float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
 
 
+def scores(x: np.ndarray, params: DetectorParams = DetectorParams()) -> np.ndarray:
+    """Scores (log-odds) of a body on many links: ``x`` is (n, 4) in :data:`FEATURES` order."""
+    if not params.classes:
+        raise ValueError("the detector has no classes (DetectorParams.classes)")
+    return log_likelihood_ratio(x, params.classes) + params.offset
+
+
 def score(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float,
           params: DetectorParams = DetectorParams(), peak_ratio_db: float = 0.0) -> float:
     """Score (log-odds) of a body on the link: the log likelihood ratio plus the offset."""
-    if not params.classes:
-        raise ValueError("the detector has no classes (DetectorParams.classes)")
-    x = np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]])
-    return float(log_likelihood_ratio(x, params.classes)[0] + params.offset)
+    return float(scores(np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]]), params)[0])
 
 
 def classify_many(x: np.ndarray, params: DetectorParams = DetectorParams()) -> tuple[np.ndarray, np.ndarray]:
     """:func:`classify` of many links at once: ``x`` is (n, 4) in :data:`FEATURES` order."""
-    if not params.classes:
-        raise ValueError("the detector has no classes (DetectorParams.classes)")
-    s = log_likelihood_ratio(x, params.classes) + params.offset
-    conf = 1 / (1 + np.exp(-np.clip(s, -50, 50)))
+    conf = 1 / (1 + np.exp(-np.clip(scores(x, params), -50, 50)))
     return conf, conf >= 0.5
 
 
 def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float = 0.0,
              params: DetectorParams = DetectorParams(), peak_ratio_db: float = 0.0) -> tuple[float, bool]:
     """Confidence of a body on the link (logistic of the score), and the decision."""
-    s = score(excess_att_db, phase_nl_rad, excess_delay_m, params, peak_ratio_db)
-    conf = float(1 / (1 + np.exp(-np.clip(s, -50, 50))))
-    return conf, conf >= 0.5
+    conf, human = classify_many(np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]]), params)
+    return float(conf[0]), bool(human[0])
 
 
 def spectrum_stats(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:

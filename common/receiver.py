@@ -245,8 +245,7 @@ class _SceneResponse:
     """Callable response of the scene along one path (tx, bounce points..., rx)."""
 
     def __init__(self, points, scene):
-        self.points, self.scene = tuple(np.asarray(p, float) for p in points), scene
-        self.crossings = path_crossings(self.points, scene)
+        self.crossings = path_crossings(points, scene)
         self.active = bool(self.crossings)
         self._last = (None, None)
 
