@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
-           "transfer_function", "link_features", "spectrum_stats", "peak_ratio_db", "features_from_stats",
+           "transfer_function", "link_features", "spectrum_stats", "peak_ratio_db", "excess_attenuation_db", "features_from_stats",
            "classify", "classify_many", "score", "scores"]
 
 
@@ -286,14 +286,20 @@ def peak_ratio_db(env: np.ndarray, fs_hz: float, lead: int, toa_s: float, span_s
     return float(20 * np.log10(strongest / max(first, 1e-300)))
 
 
+def excess_attenuation_db(att_raw_db: float, expected_gain: float) -> float:
+    """Excess attenuation from :func:`spectrum_stats`'s raw figure and the free-space
+    amplitude expected at the estimated range."""
+    if expected_gain <= 0:
+        raise ValueError("expected_gain must be > 0")
+    return att_raw_db + 20 * float(np.log10(expected_gain))
+
+
 def features_from_stats(att_raw_db: float, phase_nl_rad: float, expected_gain: float,
                         excess_delay_m: float = 0.0, params: DetectorParams = DetectorParams(),
                         peak_db: float = 0.0) -> LinkFeatures:
     """Features and decision from :func:`spectrum_stats`, the expected free-space gain,
     the ToA's lateness and :func:`peak_ratio_db`."""
-    if expected_gain <= 0:
-        raise ValueError("expected_gain must be > 0")
-    att = att_raw_db + 20 * float(np.log10(expected_gain))
+    att = excess_attenuation_db(att_raw_db, expected_gain)
     conf, human = classify(att, phase_nl_rad, excess_delay_m, params, peak_db)
     return LinkFeatures(att, phase_nl_rad, excess_delay_m, conf, human, peak_db)
 

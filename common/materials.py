@@ -16,7 +16,6 @@ delay ``tau`` is ``exp(-j w tau)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -69,20 +68,10 @@ def cole_cole(tissue: str, f_hz: np.ndarray) -> np.ndarray:
 
 
 def permittivity(material: str, f_hz: np.ndarray) -> np.ndarray:
-    """Permittivity of a building material (ITU-R P.2040) or a tissue (Cole-Cole), by name.
-
-    Remembered per (material, grid): a synthesis asks for the same grid for every
-    path of every link.  The result is read-only."""
-    f = np.ascontiguousarray(f_hz, dtype=float)
-    return _permittivity_on(material, f.tobytes(), f.shape)
-
-
-@lru_cache(maxsize=64)
-def _permittivity_on(material: str, f_bytes: bytes, shape: tuple) -> np.ndarray:
-    f = np.frombuffer(f_bytes, dtype=float).reshape(shape)
-    eps = cole_cole(material, f) if material in TISSUES else itu_permittivity(material, f)
-    eps.setflags(write=False)
-    return eps
+    """Permittivity of a building material (ITU-R P.2040) or a tissue (Cole-Cole), by name."""
+    if material in TISSUES:
+        return cole_cole(material, f_hz)
+    return itu_permittivity(material, f_hz)
 
 
 @dataclass(frozen=True)

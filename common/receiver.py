@@ -19,8 +19,8 @@ from typing import Sequence
 import numpy as np
 
 from .channel import C_M_S, Clock, Room
-from .detection import (DetectorParams, LinkFeatures, classify_many, peak_ratio_db, spectrum_stats,
-                        transfer_function)
+from .detection import (DetectorParams, LinkFeatures, classify_many, excess_attenuation_db, peak_ratio_db,
+                        spectrum_stats, transfer_function)
 from .position import Fix, GeometryError, gauss_newton, locate
 from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
 from .scene import Scene, crossings_response, path_crossings
@@ -165,7 +165,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
             lateness = float((toas[i] - toa_exp) * C_M_S)
             att_raw, phase, peak = stats[i]
-            out.append((att_raw + 20 * float(np.log10(expected)), phase, lateness, peak))
+            out.append((excess_attenuation_db(att_raw, expected), phase, lateness, peak))
         # every link of the round scored at once (one likelihood evaluation, not n)
         rows = [i for i in range(n) if out[i] is not None]
         if rows:

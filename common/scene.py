@@ -109,12 +109,8 @@ def _segment_slab_chord(a: np.ndarray, b: np.ndarray, slab: Slab) -> float | Non
 
 def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, float]]:
     """Slabs the segment from ``a`` to ``b`` crosses, with the chord length in each."""
-    out = []
-    for s in scene.slabs:
-        chord = _segment_slab_chord(np.asarray(a, float), np.asarray(b, float), s)
-        if chord is not None and chord > 0:
-            out.append((s, chord))
-    return out
+    return [(obj, chord) for obj, chord in _crossings(np.asarray(a, float), np.asarray(b, float), scene)
+            if isinstance(obj, Slab)]
 
 
 _BODY_MARGIN_M = 0.3
