@@ -16,6 +16,7 @@ delay ``tau`` is ``exp(-j w tau)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -55,16 +56,26 @@ def itu_permittivity(material: str, f_hz: np.ndarray) -> np.ndarray:
 
 
 def cole_cole(tissue: str, f_hz: np.ndarray) -> np.ndarray:
-    """Complex relative permittivity of a tissue (Gabriel 1996 Cole-Cole)."""
-    try:
-        eps_inf, sigma_i, poles = TISSUES[tissue]
-    except KeyError:
-        raise ValueError(f"unknown tissue {tissue!r}; choose one of {sorted(TISSUES)}") from None
-    w = 2 * np.pi * np.maximum(np.asarray(f_hz, float), 1e3)
+    """Complex relative permittivity of a tissue (Gabriel 1996 Cole-Cole).
+
+    The last few grids asked for are remembered (a body's shadow asks for skin and
+    muscle on the same grid for every path that meets it); results are read-only."""
+    if tissue not in TISSUES:
+        raise ValueError(f"unknown tissue {tissue!r}; choose one of {sorted(TISSUES)}")
+    f = np.ascontiguousarray(f_hz, float)
+    return _cole_cole(tissue, f.shape, f.tobytes())
+
+
+@lru_cache(maxsize=8)
+def _cole_cole(tissue: str, shape: tuple, raw: bytes) -> np.ndarray:
+    eps_inf, sigma_i, poles = TISSUES[tissue]
+    w = 2 * np.pi * np.maximum(np.frombuffer(raw).reshape(shape), 1e3)
     eps = np.full(w.shape, eps_inf, complex)
     for d_eps, tau, alpha in poles:
         eps += d_eps / (1 + (1j * w * tau) ** (1 - alpha))
-    return eps + sigma_i / (1j * w * EPS0)
+    eps += sigma_i / (1j * w * EPS0)
+    eps.setflags(write=False)
+    return eps
 
 
 def permittivity(material: str, f_hz: np.ndarray) -> np.ndarray:

@@ -135,10 +135,10 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
                diffuse_rng: np.random.Generator | None = None) -> Link:
     """One anchor-to-robot link: direct path, reflections, diffuse multipath.
 
-    ``obstruction(points)`` gives the frequency response of what the polyline
-    ``points`` (tx, bounce points..., rx) crosses (materials, bodies), or None if
-    it crosses nothing: the direct path and each specular reflection are tested
-    along their own legs.  The 802.15.4a diffuse rays have delays but no
+    ``obstruction(polylines)`` gives, for each polyline (tx, bounce points..., rx),
+    the frequency response of what it crosses (materials, bodies), or None if it
+    crosses nothing: the direct path and each specular reflection are tested
+    along their own legs, all in one call.  The 802.15.4a diffuse rays have delays but no
     directions; each ray within ``cfg.diffuse_geometry_s`` of the direct path is
     given a scatterer drawn uniformly in direction on its delay ellipsoid (foci
     tx and rx) inside the room, and is tested along tx -> scatterer -> rx (see
@@ -149,15 +149,15 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     """
     tx = np.asarray(tx_m, float)
     rx = np.asarray(rx_m, float)
-    d = direct_path(tx, rx, cfg.path_loss_exponent, None if obstruction is None else obstruction((tx, rx)))
+    d = direct_path(tx, rx, cfg.path_loss_exponent)
     paths = [d]
     if room is not None and cfg.image_order > 0:
-        for p in image_paths(tx, rx, room, cfg.image_order, cfg.path_loss_exponent):
-            resp = None if obstruction is None else obstruction((tx, *p.via, rx))
-            paths.append(p if resp is None else replace(p, response=resp))
+        paths += image_paths(tx, rx, room, cfg.image_order, cfg.path_loss_exponent)
+    n_specular = len(paths)
     paths += list(extra_paths)
     if gain_scale != 1.0:
         paths = [replace(p, gain=p.gain * gain_scale) for p in paths]
+    polylines = [(tx, *p.via, rx) for p in paths[:n_specular]]
     if cfg.channel_model == "none":
         dd, dg = np.empty(0), np.empty(0)
     else:
@@ -165,15 +165,23 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
         dd, dg = diffuse_paths(drng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
                                (d.gain * gain_scale) ** 2, cfg.diffuse_to_direct_db,
                                cfg.channel_span_s * 0.75)
-        if obstruction is not None and room is not None and cfg.diffuse_geometry_s > 0:
-            early = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
-            shadowed = []
-            for j, q in zip(early, diffuse_scatterers(drng, tx, rx, dd[early] * C_M_S, room)):
-                resp = None if q is None else obstruction((tx, q, rx))
-                if resp is not None:
-                    paths.append(Path(float(dd[j]), float(dg[j]), resp, "diffuse", (q,)))
-                    shadowed.append(j)
-            dd, dg = np.delete(dd, shadowed), np.delete(dg, shadowed)
+    early = []                                   # (index in dd, scatterer) of the diffuse rays tested
+    if obstruction is not None and room is not None and cfg.diffuse_geometry_s > 0 and dd.size:
+        near = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
+        early = [(j, q) for j, q in zip(near, diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, room))
+                 if q is not None]
+        polylines += [(tx, q, rx) for _, q in early]
+    if obstruction is not None:
+        responses = obstruction(polylines)       # one call: the scene tests all legs at once
+        for k, resp in enumerate(responses[:n_specular]):
+            if resp is not None:
+                paths[k] = replace(paths[k], response=resp)
+        shadowed = []
+        for (j, q), resp in zip(early, responses[n_specular:]):
+            if resp is not None:
+                paths.append(Path(float(dd[j]), float(dg[j]), resp, "diffuse", (q,)))
+                shadowed.append(j)
+        dd, dg = np.delete(dd, shadowed), np.delete(dg, shadowed)
     return Link(pulse, paths, symbols, tx_offset_s, dd, dg)
 
 

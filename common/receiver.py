@@ -23,7 +23,7 @@ from .detection import (DetectorParams, LinkFeatures, classify_many, excess_atte
                         spectrum_stats, transfer_function)
 from .position import Fix, GeometryError, gauss_newton, locate
 from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
-from .scene import Scene, crossings_response, path_crossings
+from .scene import Scene, crossings_response, paths_crossings
 from .toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
 
 __all__ = ["EpochResult", "process_epoch", "simulate_epoch"]
@@ -220,9 +220,8 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     links = []
     obstruction = None
     if scene is not None and (scene.slabs or scene.bodies):
-        def obstruction(points):
-            resp = _SceneResponse(points, scene)
-            return resp if resp.active else None
+        def obstruction(polylines):
+            return _scene_responses(polylines, scene)
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
@@ -241,23 +240,49 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     return frames, np.array([lk.paths[0].delay_s for lk in links])
 
 
-class _SceneResponse:
-    """Callable response of the scene along one path (tx, bounce points..., rx)."""
+def _scene_responses(polylines, scene: Scene) -> list:
+    """Response callable of the scene along each polyline (None where it crosses nothing).
+    The responses of one link's paths are evaluated together (:class:`_BatchResponse`)."""
+    crossings = paths_crossings(polylines, scene)
+    active = [k for k, c in enumerate(crossings) if c]
+    out = [None] * len(polylines)
+    if active:
+        batch = _BatchResponse([crossings[k] for k in active])
+        for row, k in enumerate(active):
+            out[k] = _Row(batch, row)
+    return out
 
-    def __init__(self, points, scene):
-        self.crossings = path_crossings(points, scene)
-        self.active = bool(self.crossings)
+
+class _BatchResponse:
+    """The scene's responses of several paths, ``f -> (n_paths, n_f)``, computed once per grid
+    (every path of a link asks for the same synthesis grid)."""
+
+    def __init__(self, crossings: list):
+        self.crossings = crossings
         self._last = (None, None)
 
-    def __call__(self, f):
-        # the frame synthesis may ask twice for the same grid: compute it once
-        key = (np.shape(f), float(f.flat[0]), float(f.flat[-1]))
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        f = np.asarray(f, float)
+        key = (f.shape, float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        h = _smooth_response(lambda g: crossings_response(g, self.crossings), np.asarray(f, float))
-        h = np.ones(np.shape(f), complex) if h is None else h
+        h = _smooth_response(lambda g: np.stack([crossings_response(g, c) for c in self.crossings]), f)
         self._last = (key, h)
         return h
+
+
+class _Row:
+    """One path's response out of a :class:`_BatchResponse`."""
+
+    def __init__(self, batch: _BatchResponse, row: int):
+        self.batch, self.row = batch, row
+
+    @property
+    def crossings(self) -> list:
+        return self.batch.crossings[self.row]
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        return self.batch(f)[self.row]
 
 
 def _smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
@@ -265,7 +290,8 @@ def _smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.
     uniform grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
     and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
     that band (where the front end has cut the signal by 20-50 dB) the edge values
-    are held.  A short grid is evaluated directly."""
+    are held.  A short grid is evaluated directly.  ``fn`` may return several
+    responses, shape (..., n_f)."""
     if f.ndim != 1 or f.size < 64 * step:
         return fn(f)
     idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
@@ -276,18 +302,21 @@ def _smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.
     hs = fn(f[sub])
     if hs is None:
         return None
-    y = np.vstack([np.abs(hs), np.unwrap(np.angle(hs))])
+    lead = hs.shape[:-1]
+    hs = hs.reshape(-1, n_sub)
+    y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
     # uniform Catmull-Rom: every coarse interval holds ``step`` fine bins at the same
     # fractions t, so the spline is one small product with precomputed weights
     ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
-    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2, n_sub - 1, 4)
-    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(2, -1), y[:, -1:]], axis=1)
+    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2 m, n_sub - 1, 4)
+    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), -1), y[:, -1:]], axis=1)
     val = val[:, :idx.size]
-    out = np.empty(f.size, complex)
-    out[idx[0]:idx[-1] + 1] = val[0] * np.exp(1j * val[1])
-    out[:idx[0]] = out[idx[0]]
-    out[idx[-1] + 1:] = out[idx[-1]]
-    return out
+    m = len(hs)
+    out = np.empty((m, f.size), complex)
+    out[:, idx[0]:idx[-1] + 1] = val[:m] * np.exp(1j * val[m:])
+    out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
+    out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
+    return out.reshape(*lead, f.size)
 
 
 @lru_cache(maxsize=4)

@@ -23,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .body import POSTURES, BodyScreen, body_response
 from .materials import ITU_P2040, slab_transmission
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "crossings_response",
+__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "paths_crossings", "segment_crossings",
+           "crossings_response",
            "crossed_slabs", "body_screen"]
 
 
@@ -79,32 +80,6 @@ class Scene(_Model):
 
     slabs: tuple[Slab, ...] = ()
     bodies: tuple[Body, ...] = ()
-
-
-def _segment_slab_chord(a: np.ndarray, b: np.ndarray, slab: Slab) -> float | None:
-    """Path length of segment a->b inside the slab, or None if it misses."""
-    p0, p1 = np.asarray(slab.p0, float), np.asarray(slab.p1, float)
-    t_dir = p1 - p0
-    length = np.linalg.norm(t_dir)
-    t_dir = t_dir / length
-    n = np.array([-t_dir[1], t_dir[0]])
-    da, db = float((a[:2] - p0) @ n), float((b[:2] - p0) @ n)
-    half = slab.thickness / 2
-    # parameter range where the segment is inside the slab's thickness
-    if abs(db - da) < 1e-12:
-        if abs(da) > half:
-            return None
-        s0, s1 = 0.0, 1.0
-    else:
-        s0, s1 = sorted(((-half - da) / (db - da), (half - da) / (db - da)))
-        s0, s1 = max(s0, 0.0), min(s1, 1.0)
-        if s1 <= s0:
-            return None
-    mid = a + (b - a) * (s0 + s1) / 2
-    along = float((mid[:2] - p0) @ t_dir)
-    if not (0 <= along <= length and slab.z0 <= mid[2] <= slab.z0 + slab.height):
-        return None
-    return float(np.linalg.norm(b - a) * (s1 - s0))
 
 
 def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, float]]:
@@ -185,23 +160,100 @@ def _footprints(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lo).reshape(-1, 2), np.array(hi).reshape(-1, 2)
 
 
+@lru_cache(maxsize=32)
+def _slab_arrays(scene: Scene) -> tuple[np.ndarray, ...]:
+    """The slabs as arrays: start (n, 2), unit direction (n, 2), unit normal (n, 2),
+    length, half thickness, bottom and top (n,) each."""
+    if not scene.slabs:
+        return tuple(np.empty((0, 2)) for _ in range(3)) + tuple(np.empty(0) for _ in range(4))
+    p0 = np.array([sl.p0 for sl in scene.slabs], float)
+    d = np.array([sl.p1 for sl in scene.slabs], float) - p0
+    length = np.linalg.norm(d, axis=1)
+    d /= length[:, None]
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    half = np.array([sl.thickness / 2 for sl in scene.slabs])
+    z0 = np.array([sl.z0 for sl in scene.slabs])
+    z1 = z0 + np.array([sl.height for sl in scene.slabs])
+    return p0, d, n, length, half, z0, z1
+
+
+def _slab_chords(a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray:
+    """Chord of each segment ``a[i] -> b[i]`` (shape (s, 3) each) in each slab, shape (s, n);
+    0 where it misses: the segment's parameter range inside the slab's thickness, kept if
+    its midpoint lies within the slab's length and height."""
+    p0, t_dir, nrm, length, half, z0, z1 = _slab_arrays(scene)
+    da = np.einsum("snk,nk->sn", a[:, None, :2] - p0, nrm)
+    db = np.einsum("snk,nk->sn", b[:, None, :2] - p0, nrm)
+    den = db - da
+    flat = np.abs(den) < 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo, hi = (-half - da) / den, (half - da) / den
+    s0 = np.where(flat, 0.0, np.maximum(np.minimum(lo, hi), 0.0))
+    s1 = np.where(flat, 1.0, np.minimum(np.maximum(lo, hi), 1.0))
+    ok = np.where(flat, np.abs(da) <= half, s1 > s0)
+    mid = a[:, None, :] + (b - a)[:, None, :] * ((s0 + s1) / 2)[..., None]       # (s, n, 3)
+    along = np.einsum("snk,nk->sn", mid[..., :2] - p0, t_dir)
+    ok &= (along >= 0) & (along <= length) & (mid[..., 2] >= z0) & (mid[..., 2] <= z1)
+    chord = np.linalg.norm(b - a, axis=1)[:, None] * (s1 - s0)
+    return np.where(ok & (chord > 0), chord, 0.0)
+
+
+def segment_crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[list]:
+    """What each segment ``a[i] -> b[i]`` (shape (s, 3) each) meets: per segment a list of
+    ``(slab, chord)`` then ``(body, screen)`` pairs, in scene order."""
+    a = np.asarray(a, float).reshape(-1, 3)
+    b = np.asarray(b, float).reshape(-1, 3)
+    out = [[] for _ in range(len(a))]
+    if not len(a):
+        return out
+    lo, hi = _footprints(scene)
+    near = np.all((np.minimum(a[:, None, :2], b[:, None, :2]) <= hi)
+                  & (np.maximum(a[:, None, :2], b[:, None, :2]) >= lo), axis=2)     # (s, n_slabs + n_bodies)
+    n_slabs = len(scene.slabs)
+    if n_slabs and near[:, :n_slabs].any():
+        rows = np.flatnonzero(near[:, :n_slabs].any(axis=1))
+        chords = _slab_chords(a[rows], b[rows], scene)
+        for r, i in zip(*np.nonzero(chords)):
+            out[rows[r]].append((scene.slabs[i], float(chords[r, i])))
+    pairs = np.nonzero(near[:, n_slabs:])
+    if pairs[0].size:
+        pairs = _body_candidates(a, b, scene, *pairs)
+    for s, i in zip(*pairs):
+        scr = body_screen(a[s], b[s], scene.bodies[i], _BODY_MARGIN_M)
+        if scr is not None:
+            out[s].append((scene.bodies[i], scr))
+    return out
+
+
+def _body_candidates(a: np.ndarray, b: np.ndarray, scene: Scene, seg: np.ndarray, body: np.ndarray):
+    """The (segment, body) pairs that pass :func:`body_screen`'s first tests, all at once: the
+    segment passes the body's vertical axis between its ends and within the body's reach."""
+    centre, reach = _body_axes(scene)
+    u = (b - a)[seg, :2]
+    horiz = np.einsum("sk,sk->s", u, u)
+    rel = centre[body] - a[seg, :2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("sk,sk->s", rel, u) / horiz
+        across = np.abs(rel[:, 0] * u[:, 1] - rel[:, 1] * u[:, 0]) / np.sqrt(horiz)
+    dist = np.linalg.norm(b[seg] - a[seg], axis=1)
+    ok = (horiz > 1e-12) & (t * dist > 0.05) & (t * dist < dist - 0.05) & (across <= reach[body] + 1e-9)
+    return seg[ok], body[ok]
+
+
+@lru_cache(maxsize=32)
+def _body_axes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Floor position of each body's axis (n, 2), and how far across a link it can reach (n,)."""
+    centre, reach = [], []
+    for body in scene.bodies:
+        c, along, across, _ = body.box()
+        centre.append(c[:2])
+        reach.append(np.hypot(*along) + np.hypot(*across) + _BODY_MARGIN_M)
+    return np.array(centre).reshape(-1, 2), np.array(reach)
+
+
 def _crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list:
     """What the segment a->b meets: ``(slab, chord)`` and ``(body, screen)`` pairs."""
-    lo, hi = _footprints(scene)
-    near = np.all((np.minimum(a[:2], b[:2]) <= hi) & (np.maximum(a[:2], b[:2]) >= lo), axis=1)
-    if not near.any():
-        return []
-    n_slabs = len(scene.slabs)
-    out = []
-    for i in np.flatnonzero(near[:n_slabs]):
-        chord = _segment_slab_chord(a, b, scene.slabs[i])
-        if chord is not None and chord > 0:
-            out.append((scene.slabs[i], chord))
-    for i in np.flatnonzero(near[n_slabs:]):
-        scr = body_screen(a, b, scene.bodies[i], _BODY_MARGIN_M)
-        if scr is not None:
-            out.append((scene.bodies[i], scr))
-    return out
+    return segment_crossings(a[None], b[None], scene)[0]
 
 
 def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray | None:
@@ -211,8 +263,23 @@ def link_response(f_hz: np.ndarray, a: np.ndarray, b: np.ndarray, scene: Scene) 
 
 def path_crossings(points, scene: Scene) -> list:
     """What every leg of the polyline meets (see :func:`crossings_response`); empty if nothing."""
-    pts = [np.asarray(p, float) for p in points]
-    return [c for a, b in zip(pts[:-1], pts[1:]) for c in _crossings(a, b, scene)]
+    return paths_crossings([points], scene)[0]
+
+
+def paths_crossings(polylines, scene: Scene) -> list[list]:
+    """:func:`path_crossings` of many polylines, with one vectorized test of all their legs."""
+    legs_a, legs_b, owner = [], [], []
+    for k, points in enumerate(polylines):
+        pts = np.asarray(points, float).reshape(-1, 3)
+        legs_a.append(pts[:-1])
+        legs_b.append(pts[1:])
+        owner += [k] * (len(pts) - 1)
+    out = [[] for _ in polylines]
+    if not owner:
+        return out
+    for k, hits in zip(owner, segment_crossings(np.concatenate(legs_a), np.concatenate(legs_b), scene)):
+        out[k] += hits
+    return out
 
 
 def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:

@@ -5,7 +5,7 @@ import pytest
 
 from common.body import BodyScreen, body_response, fresnel_aperture
 from common.materials import Layer, cole_cole, itu_permittivity, slab_transmission, stack_transmission
-from common.scene import Body, Scene, Slab, crossed_slabs, link_response
+from common.scene import Body, Scene, Slab, crossed_slabs, link_response, paths_crossings, segment_crossings
 
 F = np.linspace(3.1e9, 10.6e9, 301)
 C = 299_792_458.0
@@ -69,3 +69,30 @@ def test_scene_crossings():
     assert crossed_slabs(np.array([0.5, 5.0, 0.1]), np.array([1.5, 5.0, 0.1]), sc) == []
     with pytest.raises(ValueError, match="unknown material"):
         Slab(material="cheese", p0=(0, 0), p1=(1, 0), thickness=0.1)
+
+
+def test_segment_crossings_batch_known_answers():
+    # one wall along y at x = 2 (0.2 m thick, 0..4 m long, 2.5 m high), a standing body at (4, 1)
+    wall = Slab(material="brick", p0=(2.0, 0.0), p1=(2.0, 4.0), thickness=0.2)
+    body = Body(id="v", position=(4.0, 1.0), posture="standing")
+    sc = Scene(slabs=(wall,), bodies=(body,))
+    theta = np.deg2rad([0.0, 30.0, 60.0])
+    a = np.array([[2 - 1.5 * np.cos(t), 2 - 1.5 * np.sin(t), 1.0] for t in theta]
+                 + [[1.0, 5.0, 1.0],                 # past the wall's end
+                    [1.0, 2.0, 3.0],                 # over its top
+                    [2.05, 0.5, 1.0],                # inside it, running along it
+                    [0.5, 1.0, 1.0]])                # through the wall and the body
+    b = np.array([[2 + 1.5 * np.cos(t), 2 + 1.5 * np.sin(t), 1.0] for t in theta]
+                 + [[3.0, 5.0, 1.0], [3.0, 2.0, 3.0], [2.05, 3.5, 1.0], [5.5, 1.0, 1.0]])
+    hits = segment_crossings(a, b, sc)
+    for t, h in zip(theta, hits[:3]):                       # slanted chord t / cos(theta), no body
+        (obj, chord), = h
+        assert obj is wall and chord == pytest.approx(0.2 / np.cos(t))
+    assert hits[3] == [] and hits[4] == []
+    (obj, chord), = hits[5]
+    assert chord == pytest.approx(3.0)
+    assert [type(o).__name__ for o, _ in hits[6]] == ["Slab", "Body"]
+    assert hits[6][1][1].chord_m > 0                        # the line of sight goes through the torso
+    # a polyline's legs are tested together and its hits kept in leg order
+    (first, _), (second, _) = paths_crossings([(a[6], np.array([3.0, 1.0, 1.0]), b[6])], sc)[0]
+    assert first is wall and second is body

@@ -60,7 +60,7 @@ def test_each_specular_path_meets_the_scene_along_its_own_legs(rig):
     pulses, codes, _ = rig
     scene = body_on_link(0)
     link = build_link(np.random.default_rng(1), ANCHORS[0], ROBOT, pulses[0], codes[0], CFG, ROOM,
-                      obstruction=lambda pts: path_response(np.array([6e9]), pts, scene))
+                      obstruction=lambda lines: [path_response(np.array([6e9]), pts, scene) for pts in lines])
     hit = {p.kind: p.response is not None for p in link.paths}
     assert hit["direct"] and hit["reflection:z0"]
     assert hit["reflection:x0"] and hit["reflection:y0"] and hit["reflection:z1"]
