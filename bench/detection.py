@@ -130,7 +130,8 @@ def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0) -> lis
                 rows.append({"snr_db": snr, "case": case, "human": case in HUMAN,
                              "att_db": None if ft is None else ft.excess_att_db,
                              "phase_rad": None if ft is None else ft.phase_nl_rad,
-                             "delay_m": None if ft is None else ft.excess_delay_m,
+                             # None also when the robot could not observe it (NaN)
+                             "delay_m": None if ft is None or np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
                              "peak_db": None if ft is None else ft.peak_ratio_db,
                              "used": bool(res.used[k]), "pos_err_m": err})
                 bar.step(f"{case} @ {snr} dB")
@@ -142,8 +143,8 @@ FEATURES = ("att_db", "phase_rad", "delay_m", "peak_db")      # common.detection
 
 def feature_matrix(rows) -> tuple[np.ndarray, np.ndarray]:
     keep = [r for r in rows if r["att_db"] is not None]
-    x = np.array([[r[k] for k in FEATURES] for r in keep]).reshape(-1, len(FEATURES))
-    return x, np.array([r["human"] for r in keep])
+    x = np.array([[np.nan if r[k] is None else r[k] for k in FEATURES] for r in keep], float)
+    return x.reshape(-1, len(FEATURES)), np.array([r["human"] for r in keep])
 
 
 def fit_params(rows, min_snr_db: float, pfa: float = 0.01) -> DetectorParams:
@@ -172,7 +173,7 @@ def logistic_baseline(rows, min_snr_db: float, features=FEATURES):
     idx = [FEATURES.index(f) for f in features]
     lo, hi = np.array(FEATURE_LO)[idx], np.array(FEATURE_HI)[idx]
     x, y = feature_matrix(keep)
-    x, y = np.clip(x[:, idx], lo, hi), y.astype(float)
+    x, y = np.nan_to_num(np.clip(x[:, idx], lo, hi)), y.astype(float)      # an unobserved delay reads 0
     mu, sd = x.mean(0), x.std(0) + 1e-9
 
     def loss(w):
@@ -186,7 +187,7 @@ def logistic_baseline(rows, min_snr_db: float, features=FEATURES):
         have = [i for i, r in enumerate(rs) if r["att_db"] is not None]
         if have:
             xr, _ = feature_matrix([rs[i] for i in have])
-            s[have] = w[0] + ((np.clip(xr[:, idx], lo, hi) - mu) / sd) @ w[1:]
+            s[have] = w[0] + ((np.nan_to_num(np.clip(xr[:, idx], lo, hi)) - mu) / sd) @ w[1:]
         return s, np.array([r["human"] for r in rs])
     return {"features": list(features), "weights_standardized": w.tolist()}, score_rows
 

@@ -72,7 +72,8 @@ def fit_classes(x: np.ndarray, labels, human_labels, reg: float = 0.05,
                 std_floor=FEATURE_STD_FLOOR, trim_rounds: int = 3) -> tuple[GaussianClass, ...]:
     """A Gaussian per label from feature rows ``x`` (n, 4) and their ``labels``.
 
-    Each covariance is the sample covariance plus ``reg`` times its diagonal, with
+    Rows with a NaN (an unobserved feature) are left out.  Each covariance is the
+    sample covariance plus ``reg`` times its diagonal, with
     each variance raised to at least ``std_floor ** 2``, so a tight class (a clear
     link has no excess delay at all) still has a usable and tolerant inverse.
     The fit is robust: ``trim_rounds`` times, the rows whose Mahalanobis distance
@@ -83,6 +84,8 @@ def fit_classes(x: np.ndarray, labels, human_labels, reg: float = 0.05,
     """
     x = np.clip(np.asarray(x, float), FEATURE_LO, FEATURE_HI)
     labels = np.asarray(labels)
+    whole = ~np.isnan(x).any(axis=1)          # a row with an unobserved feature is left out
+    x, labels = x[whole], labels[whole]
     floor = np.asarray(std_floor, float) ** 2
     out = []
     for lab in dict.fromkeys(labels.tolist()):
@@ -104,26 +107,41 @@ def fit_classes(x: np.ndarray, labels, human_labels, reg: float = 0.05,
     return tuple(out)
 
 
-@lru_cache(maxsize=8)
-def _prepared(classes: tuple[GaussianClass, ...]):
-    """Means, inverse covariances, log normalizers and labels of the classes (once per set)."""
-    covs = np.array([c.cov for c in classes], float)
-    return (np.array([c.mean for c in classes], float), np.linalg.inv(covs),
+@lru_cache(maxsize=32)
+def _prepared(classes: tuple[GaussianClass, ...], observed: tuple[bool, ...] | None = None):
+    """Means, inverse covariances, log normalizers and labels of the classes (once per set),
+    over the ``observed`` features only (a Gaussian's marginal: drop the others' rows and columns)."""
+    keep = np.ones(len(FEATURES), bool) if observed is None else np.asarray(observed, bool)
+    covs = np.array([c.cov for c in classes], float)[:, keep][:, :, keep]
+    return (np.array([c.mean for c in classes], float)[:, keep], np.linalg.inv(covs),
             -0.5 * np.linalg.slogdet(covs)[1], np.array([c.human for c in classes]))
 
 
 def log_likelihood_ratio(x: np.ndarray, classes: Sequence[GaussianClass]) -> np.ndarray:
     """``log mean_h N(x; h) - log mean_n N(x; n)`` over the human classes ``h`` and the
-    not-human classes ``n`` (each group an equal-weight mixture); ``x`` is (n, 4)."""
-    x = np.clip(np.atleast_2d(np.asarray(x, float)), FEATURE_LO, FEATURE_HI)
-    means, precisions, norms, human = _prepared(tuple(classes))
-    d = x[:, None, :] - means[None]                                   # (n, k, 4)
-    ll = -0.5 * np.einsum("nki,kij,nkj->nk", d, precisions, d) + norms[None]
+    not-human classes ``n`` (each group an equal-weight mixture); ``x`` is (n, 4).
 
-    def lse(a):
-        m = a.max(axis=1, keepdims=True)
-        return m[:, 0] + np.log(np.mean(np.exp(a - m), axis=1))
-    return lse(ll[:, human]) - lse(ll[:, ~human])
+    A NaN feature is one the receiver could not observe (the excess delay of a link
+    whose reference fix has no link to spare); its row is scored on the marginal of
+    the features it has."""
+    x = np.clip(np.atleast_2d(np.asarray(x, float)), FEATURE_LO, FEATURE_HI)
+    seen = ~np.isnan(x)
+    out = np.full(len(x), np.nan)
+    for pattern in {tuple(r) for r in seen.tolist()}:
+        rows = np.flatnonzero((seen == pattern).all(axis=1))
+        if not any(pattern):
+            out[rows] = 0.0                   # nothing observed: no evidence either way
+            continue
+        means, precisions, norms, human = _prepared(tuple(classes), pattern)
+        d = x[rows][:, np.asarray(pattern)][:, None, :] - means[None]          # (n, k, m)
+        ll = -0.5 * np.einsum("nki,kij,nkj->nk", d, precisions, d) + norms[None]
+        out[rows] = _log_mean_exp(ll[:, human]) - _log_mean_exp(ll[:, ~human])
+    return out
+
+
+def _log_mean_exp(a: np.ndarray) -> np.ndarray:
+    m = a.max(axis=1, keepdims=True)
+    return m[:, 0] + np.log(np.mean(np.exp(a - m), axis=1))
 
 
 # Fitted by ``python bench/detection.py --seed 11 --print-model`` on its training half from
@@ -180,7 +198,7 @@ class LinkFeatures:
 
     excess_att_db: float
     phase_nl_rad: float
-    excess_delay_m: float
+    excess_delay_m: float       # NaN when not observed (no reference fix without the link)
     confidence: float
     human: bool
     peak_ratio_db: float = 0.0

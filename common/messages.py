@@ -96,7 +96,7 @@ class Detection(_Msg):
     robot_cov_m2: Mat3
     excess_att_db: float
     phase_nl_rad: float
-    excess_delay_m: float
+    excess_delay_m: float | None        # None: not observed (the fix had no link to spare)
     confidence: float = Field(ge=0, le=1)
     human: bool
     peak_ratio_db: float = 0.0        # added after schema 1 was published: optional

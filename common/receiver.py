@@ -156,14 +156,18 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             ref = full
             others = used.copy()
             others[i] = False
+            # the link's lateness needs a reference fix without it; a used link with
+            # no link to spare fits the fix exactly, so its lateness is not observed
+            independent = not used[i]
             if used[i] and others.sum() >= need:
                 ref = solve_from(others, full, warm_first=True)
+                independent = True
             d_hat = float(np.linalg.norm(anchors[i] - ref.position_m))
             # where the direct path should be, from the other links; the window holds
             # the first arrival the receiver saw, judged against free space there
             toa_exp = (d_hat + ref.bias_m) / C_M_S + float(tx_times_s[i])
             expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
-            lateness = float((toas[i] - toa_exp) * C_M_S)
+            lateness = float((toas[i] - toa_exp) * C_M_S) if independent else float("nan")
             att_raw, phase, peak = stats[i]
             out.append((excess_attenuation_db(att_raw, expected), phase, lateness, peak))
         # every link of the round scored at once (one likelihood evaluation, not n)

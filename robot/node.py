@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                                     anchor_enu_m=tuple(float(x) for x in v.enu_m),
                                     robot_enu_m=tuple(float(x) for x in enu), robot_cov_m2=cov,
                                     excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
-                                    excess_delay_m=ft.excess_delay_m, peak_ratio_db=ft.peak_ratio_db,
+                                    excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m, peak_ratio_db=ft.peak_ratio_db,
                                     confidence=ft.confidence, human=ft.human)
                     dp = encode(det)
                     pub_det.put(dp)

@@ -132,8 +132,58 @@ def test_default_detector_on_room_links(case):
 
 
 def test_expected_arrival_is_not_moved_by_a_slab_on_another_link():
-    # the features of link 0 are judged against the fix of the other links: a wall on
-    # link 2 must not make link 0 look late
+    # the wall's link is judged against the fix of the others and found late; once it
+    # is left out, the three links left fit exactly: link 0's lateness is then not
+    # observed (NaN), rather than read as on time against a fix made with it, and
+    # link 0 is not called a body
     res = run(FREE, slab_across(2, "brick", 0.25))
-    assert abs(res.features[0].excess_delay_m) < 0.01
-    assert res.features[2].excess_delay_m > 0.1
+    assert not res.used[2] and res.features[2].excess_delay_m > 0.1
+    assert np.isnan(res.features[0].excess_delay_m) and not res.features[0].human
+    assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.01
+
+
+def test_unobserved_feature_is_scored_on_the_marginal():
+    # correlated classes: the marginal over the three observed features drops the
+    # delay's row and column, so the score is that of 3-D Gaussians, not of delay = 0
+    cov = np.eye(4)
+    cov[0, 2] = cov[2, 0] = 0.5
+    a = GaussianClass("wall", False, (8.0, 0.2, 0.3, 1.0), tuple(map(tuple, cov)))
+    b = GaussianClass("body", True, (12.0, 0.6, 1.5, 4.0), tuple(map(tuple, 4 * np.eye(4))))
+    x = np.array([[8.0, 0.2, np.nan, 1.0], [8.0, 0.2, 0.0, 1.0]])
+    llr = log_likelihood_ratio(x, (a, b))
+
+    def logpdf(v, mean, c):
+        d = v - mean
+        return -0.5 * d @ np.linalg.solve(c, d) - 0.5 * np.linalg.slogdet(c)[1]
+    keep = [0, 1, 3]
+    want = (logpdf(x[0, keep], np.array(b.mean)[keep], (4 * np.eye(4))[np.ix_(keep, keep)])
+            - logpdf(x[0, keep], np.array(a.mean)[keep], cov[np.ix_(keep, keep)]))
+    assert llr[0] == pytest.approx(want)
+    assert llr[0] < 0 and np.isfinite(llr[1])
+    # a fit leaves rows with an unobserved feature out
+    rng = np.random.default_rng(5)
+    rows = rng.normal(size=(40, 4))
+    rows[:5, 2] = np.nan
+    (c,) = fit_classes(np.r_[rows, rows + 5], ["n"] * 40 + ["h"] * 40, {"h"})[:1]
+    assert np.all(np.isfinite(c.mean))
+
+
+def test_lateness_is_unobserved_when_the_fix_has_no_link_to_spare():
+    # known height, three anchors: the fix fits every link exactly, so no link can be
+    # judged against a fix without it; its lateness is NaN and it is still scored
+    res = run(FREE, None)
+    three = run_anchors([0, 1, 2])
+    assert three.fix is not None
+    for ft in three.features:
+        assert np.isnan(ft.excess_delay_m) and not ft.human
+    assert all(np.isfinite(ft.excess_delay_m) for ft in res.features)
+
+
+def run_anchors(keep):
+    """One free-space epoch with only the anchors ``keep``."""
+    pulses, codes, ctx = rig(FREE)
+    rng = np.random.default_rng(0)
+    frames, _ = simulate_epoch(rng, ROBOT, ANCHORS[keep], [pulses[i] for i in keep], [codes[i] for i in keep],
+                               FREE, None, None, Clock(3e-9, 0.0), n0=0.0, diffuse_seed=0)
+    return process_epoch(frames, [ctx[i] for i in keep], ANCHORS[keep], np.zeros(len(keep)),
+                         get_estimator("dt_leading_edge"), FREE, H, (ROOM.lo, ROOM.hi))
