@@ -216,12 +216,14 @@ class ShadowGrid:
         cells = self._cells.reshape(-1, 2)
         strong = (self.logodds > p.threshold).ravel()
         found = []
+        smooth = None                                  # the image of the active links (redone when they change)
         for _ in range(20):
             if (blocked & active).sum() < p.min_detections:
                 break
-            x = lsmr(W[active], y[active], damp=p.damp, atol=1e-5, btol=1e-5, maxiter=400)[0]
-            img = ndimage.gaussian_filter(np.maximum(x, 0).reshape(self.logodds.shape), 1.5)
-            img = np.where(strong.reshape(img.shape), img, 0.0)     # only where the evidence is strong
+            if smooth is None:
+                x = lsmr(W[active], y[active], damp=p.damp, atol=1e-5, btol=1e-5, maxiter=400)[0]
+                smooth = ndimage.gaussian_filter(np.maximum(x, 0).reshape(self.logodds.shape), 1.5)
+            img = np.where(strong.reshape(smooth.shape), smooth, 0.0)     # only where the evidence is strong
             k = int(np.argmax(img))
             peak = img.flat[k]
             if peak <= 0:
@@ -237,8 +239,12 @@ class ShadowGrid:
             over[passes.indices[passes.indptr[ci]:passes.indptr[ci + 1]]] = True
             claim = over & blocked & active
             if claim.sum() < p.min_detections:
-                break
+                # too few links for a victim: this blob is set aside and the search goes
+                # on (a weak remnant beside a found victim must not hide a victim elsewhere)
+                strong &= ~region.ravel()
+                continue
             active &= ~claim
+            smooth = None
             if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
                 continue                                # the same victim again
             found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),

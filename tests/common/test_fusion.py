@@ -55,3 +55,24 @@ def test_victim_seen_from_one_side_only_and_no_false_victims():
     best = found[0]
     assert np.hypot(*(best.enu_m[:2] - (3.0, 2.0))) < 0.6     # elongated along the view: wider bound
     assert run([], lawnmower(), seed=2) == []
+
+
+def test_false_alarms_beside_a_victim_do_not_hide_another_victim():
+    # a wall beside victim A makes the detector flag half of the links that pass near
+    # two points of it (0.5 m from A): the weak blobs they leave once A has claimed its
+    # links must not stop the search before victim B, elsewhere, is found
+    truth, decoys = [(1.2, 4.7), (4.6, 1.4)], [(1.55, 4.3), (0.8, 4.35)]
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        grid = ShadowGrid((0, 0), (6, 6), FusionParams())
+        for t, p in enumerate(lawnmower()):
+            robot = np.array([*p, 0.1])
+            for a in ANCHORS:
+                hit = any(seg_dist_to_column(a, robot, np.asarray(v)) < 0.22 for v in truth)
+                decoy = any(seg_dist_to_column(a, robot, np.asarray(v)) < 0.15 for v in decoys)
+                prob = 0.97 if hit else (0.9 if decoy and rng.random() < 0.5 else 0.03)
+                grid.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), prob))
+        found = grid.victims()
+        assert len(found) == 2, (seed, [f.enu_m for f in found])
+        for v in truth:
+            assert min(np.hypot(*(f.enu_m[:2] - v)) for f in found) < 0.3, seed
