@@ -279,8 +279,9 @@ def main(argv=None) -> int:
             dec = s >= 0
             entry[label]["confusion"] = {c: {"declared_human": int(sum(d for d, r in zip(dec, rows) if r["case"] == c)),
                                              "trials": int(sum(1 for r in rows if r["case"] == c))} for c in CASES}
+        # medians of what was observed (an unobserved delay is None)
         entry["features"] = {c: {f"{k}_median": float(np.median([r[k] for r in rows if r["case"] == c
-                                                                  and r["att_db"] is not None]))
+                                                                  and r[k] is not None] or [np.nan]))
                                  for k in FEATURES} for c in CASES}
         for c in CASES:
             entry["features"][c]["link_kept_rate"] = float(np.mean([r["used"] for r in rows if r["case"] == c]))
