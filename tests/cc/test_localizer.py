@@ -23,7 +23,8 @@ def fill(store: Store, seed: int = 3) -> int:
                 conf = 1 - conf
             d = Detection(robot_id="R1", t=float(epoch), epoch=epoch, anchor_id=f"A{k + 1}",
                           anchor_enu_m=tuple(a), robot_enu_m=tuple(robot), robot_cov_m2=tuple(map(tuple, np.eye(3) * 1e-6)),
-                          excess_att_db=20.0 if hit else 0.0, phase_nl_rad=0.5, excess_delay_m=0.3 if hit else 0.0,
+                          excess_att_db=20.0 if hit else 0.0, phase_nl_rad=0.5,
+                          excess_delay_m=0.3 if hit else (None if k == 3 else 0.0),    # None: not observed
                           confidence=conf, human=conf > 0.5)
             n += store.add_detection("R1", epoch, f"A{k + 1}", float(epoch), encode(d))
     return n

@@ -1,0 +1,29 @@
+"""Wire messages: an unobserved feature travels as null, a NaN is refused with its field named."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.codec import DecodeError, decode, encode
+from common.messages import Detection
+
+
+def detection(**kw):
+    base = dict(robot_id="R1", t=1.0, epoch=3, anchor_id="A2", anchor_enu_m=(5.9, 0.1, 2.9),
+                robot_enu_m=(1.0, 1.0, 0.1), robot_cov_m2=tuple(map(tuple, np.eye(3) * 1e-6)),
+                excess_att_db=8.0, phase_nl_rad=0.2, excess_delay_m=None, confidence=0.1, human=False)
+    return Detection(**{**base, **kw})
+
+
+def test_unobserved_delay_round_trips_as_null():
+    d = detection()
+    back = decode(encode(d), Detection)
+    assert back == d and back.excess_delay_m is None
+    assert decode(encode(detection(excess_delay_m=0.31)), Detection).excess_delay_m == pytest.approx(0.31)
+
+
+def test_nan_delay_is_a_clear_error():
+    raw = msgpack.unpackb(encode(detection()), raw=False)
+    raw["excess_delay_m"] = float("nan")
+    with pytest.raises(DecodeError, match="excess_delay_m"):
+        decode(msgpack.packb(raw), Detection)
