@@ -208,8 +208,8 @@ def test_default_site_finds_both_victims(tmp_path):
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
     # the victims themselves: the target, both within 0.3 m and no false victim.
-    # Met in some runs, not reliably (docs/detection.md: 1 of 4 seeds offline after two
-    # loops, the wall victim 0.27-0.34 m off), so a miss is reported as an expected
+    # Met in most runs, not all (docs/detection.md: 5 of 6 seeds offline after two
+    # loops, the door victim up to 0.36 m off), so a miss is reported as an expected
     # failure until the detector and the fusion are good enough (issue 4).
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
