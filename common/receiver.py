@@ -281,10 +281,6 @@ class _Row:
     def __init__(self, batch: _BatchResponse, row: int):
         self.batch, self.row = batch, row
 
-    @property
-    def crossings(self) -> list:
-        return self.batch.crossings[self.row]
-
     def __call__(self, f: np.ndarray) -> np.ndarray:
         return self.batch(f)[self.row]
 
