@@ -176,7 +176,7 @@ class DetectorParams:
     classes are tight, correlated clusters (a wall attenuates and delays the first
     arrival in proportion to its chord) while a body's shadow varies with where it
     stands: on the bench a logistic regression on the same four features finds
-    0.84 of the bodies at 1 % false alarms, this test 0.98 (docs/detection.md).
+    0.83 of the bodies at 1 % false alarms, this test 0.98 (docs/detection.md).
     ``offset`` sets the operating point: the default puts 1 % of the training
     half's not-human links from 10 dB up above 0 (Neyman-Pearson).
     ``confidence`` is the logistic of the score, a monotone score in [0, 1], not
