@@ -158,13 +158,17 @@ def fit_params(rows, min_snr_db: float, pfa: float = 0.01) -> DetectorParams:
     return DetectorParams(classes=classes, offset=-float(np.quantile(s[~y], 1 - pfa)))
 
 
-def scores(rows, p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
+def score_rows(rows, fn) -> tuple[np.ndarray, np.ndarray]:
+    """``fn(feature matrix)`` for the rows with features, -inf for the others; and the truth."""
     s = np.full(len(rows), -np.inf)
     have = [i for i, r in enumerate(rows) if r["att_db"] is not None]
     if have:
-        x, _ = feature_matrix([rows[i] for i in have])
-        s[have] = log_likelihood_ratio(x, p.classes) + p.offset
+        s[have] = fn(feature_matrix([rows[i] for i in have])[0])
     return s, np.array([r["human"] for r in rows])
+
+
+def scores(rows, p: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
+    return score_rows(rows, lambda x: log_likelihood_ratio(x, p.classes) + p.offset)
 
 
 def logistic_baseline(rows, min_snr_db: float, features=FEATURES):
@@ -182,14 +186,9 @@ def logistic_baseline(rows, min_snr_db: float, features=FEATURES):
 
     w = minimize(loss, np.zeros(len(idx) + 1), method="BFGS").x
 
-    def score_rows(rs):
-        s = np.full(len(rs), -np.inf)
-        have = [i for i, r in enumerate(rs) if r["att_db"] is not None]
-        if have:
-            xr, _ = feature_matrix([rs[i] for i in have])
-            s[have] = w[0] + ((np.nan_to_num(np.clip(xr[:, idx], lo, hi)) - mu) / sd) @ w[1:]
-        return s, np.array([r["human"] for r in rs])
-    return {"features": list(features), "weights_standardized": w.tolist()}, score_rows
+    def baseline_scores(rs):
+        return score_rows(rs, lambda xr: w[0] + ((np.nan_to_num(np.clip(xr[:, idx], lo, hi)) - mu) / sd) @ w[1:])
+    return {"features": list(features), "weights_standardized": w.tolist()}, baseline_scores
 
 
 def model_block(p: DetectorParams) -> str:
@@ -262,9 +261,8 @@ def main(argv=None) -> int:
     test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg)
     fitted = fit_params(train, args.fit_min_snr)
     base_info, base_scores = logistic_baseline(train, args.fit_min_snr)
-    rules = {"default": (DetectorParams().classes and (lambda rs: scores(rs, DetectorParams()))),
+    rules = {"default": lambda rs: scores(rs, DetectorParams()),
              "fitted": lambda rs: scores(rs, fitted), "logistic": base_scores}
-    rules = {k: v for k, v in rules.items() if v}
     out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
            "channel_model": cfg.channel_model, "image_order": cfg.image_order,
            "fit_min_snr_db": args.fit_min_snr, "max_yaw_deg": args.max_yaw_deg,

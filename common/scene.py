@@ -23,9 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .body import POSTURES, BodyScreen, body_response
 from .materials import ITU_P2040, slab_transmission
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "paths_crossings", "segment_crossings",
-           "crossings_response",
-           "crossed_slabs", "body_screen"]
+__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "paths_crossings",
+           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen"]
 
 
 class _Model(BaseModel):
@@ -147,25 +146,17 @@ def _footprints(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """Floor boxes (lo, hi), shape (n, 2) each, of the slabs then the bodies, grown by
     what :func:`body_screen` and the slab test can still reach: a segment whose own
     floor box misses an object's box cannot cross it."""
-    lo, hi = [], []
-    for sl in scene.slabs:
-        p = np.array([sl.p0, sl.p1], float)
-        lo.append(p.min(axis=0) - sl.thickness)
-        hi.append(p.max(axis=0) + sl.thickness)
-    for body in scene.bodies:
-        centre, along, across, _ = body.box()
-        r = np.hypot(*along) + np.hypot(*across) + _BODY_MARGIN_M
-        lo.append(centre[:2] - r)
-        hi.append(centre[:2] + r)
-    return np.array(lo).reshape(-1, 2), np.array(hi).reshape(-1, 2)
+    p = np.array([[sl.p0, sl.p1] for sl in scene.slabs], float).reshape(-1, 2, 2)
+    t = np.array([sl.thickness for sl in scene.slabs], float)[:, None]
+    centre, reach = _body_axes(scene)
+    return (np.concatenate([p.min(axis=1) - t, centre - reach[:, None]]),
+            np.concatenate([p.max(axis=1) + t, centre + reach[:, None]]))
 
 
 @lru_cache(maxsize=32)
 def _slab_arrays(scene: Scene) -> tuple[np.ndarray, ...]:
     """The slabs as arrays: start (n, 2), unit direction (n, 2), unit normal (n, 2),
-    length, half thickness, bottom and top (n,) each."""
-    if not scene.slabs:
-        return tuple(np.empty((0, 2)) for _ in range(3)) + tuple(np.empty(0) for _ in range(4))
+    length, half thickness, bottom and top (n,) each (the scene has slabs)."""
     p0 = np.array([sl.p0 for sl in scene.slabs], float)
     d = np.array([sl.p1 for sl in scene.slabs], float) - p0
     length = np.linalg.norm(d, axis=1)
@@ -248,7 +239,7 @@ def _body_axes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         c, along, across, _ = body.box()
         centre.append(c[:2])
         reach.append(np.hypot(*along) + np.hypot(*across) + _BODY_MARGIN_M)
-    return np.array(centre).reshape(-1, 2), np.array(reach)
+    return np.array(centre, float).reshape(-1, 2), np.array(reach, float)
 
 
 def _crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list:
