@@ -68,9 +68,15 @@ class FusionParams:
     p_clip: float = 0.995
     samples: int = 64
     shadow_range_m: float = 0.0      # > 0 favours shadows cast near the robot (off: walls then pull victims)
-    method: str = "tomography"
-    damp: float = 0.3
-    image_threshold: float = 0.35
+    method: str = "pursuit"          # or "tomography" (the damped least-squares image; docs/detection.md)
+    local_radius_m: float = 0.25     # pursuit: the peak's refinement window
+    local_fraction: float = 0.7      # pursuit: cells above this fraction of the peak refine it
+    damp: float = 0.3                # tomography only
+    image_threshold: float = 0.35    # tomography only
+
+    def __post_init__(self) -> None:
+        if self.method not in ("pursuit", "tomography"):
+            raise ValueError(f"unknown fusion method {self.method!r}; choose 'pursuit' or 'tomography'")
 
 
 @dataclass
@@ -97,8 +103,8 @@ class ShadowGrid:
         self.ys = np.arange(self.lo_m[1] + c / 2, self.hi_m[1], c)
         self.logodds = np.zeros((self.xs.size, self.ys.size))
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
-        self._blocked: list[tuple[np.ndarray, float]] = []       # (cell mask, t)
-        self._rows: list[tuple[np.ndarray, np.ndarray, float]] = []   # sparse footprints and targets
+        # per link: footprint cells and weights, tomography target, time, log-odds
+        self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
 
     def _footprint(self, obs: LinkObservation) -> np.ndarray:
         """Weights in [0, 1] of the cells whose body column the link passes near."""
@@ -138,80 +144,100 @@ class ShadowGrid:
         """Fold one link's evidence into the image."""
         pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
         w = self._footprint(obs)
-        self.logodds += w * np.log(pc / (1 - pc))
+        lg = float(np.log(pc / (1 - pc)))
+        self.logodds += w * lg
         flat = w.ravel()
         nz = np.flatnonzero(flat)
         if nz.size:
-            self._rows.append((nz, flat[nz], 2 * pc - 1, float(obs.t)))
-        if pc > 0.5:
-            self._blocked.append((w > 0.3, float(obs.t)))
-
-    def image(self, rows=None) -> np.ndarray:
-        """The tomographic image: damped least squares ``min |W x - y|^2 + damp^2 |x|^2``.
-
-        ``y = 2 p - 1`` per link (+1 blocked, -1 clear); back-projection alone
-        (the log-odds image) blurs a victim along the fan of links that saw it,
-        and the inversion undoes most of that blur.  Negative cells are clipped.
-        """
-        rows = self._rows if rows is None else rows
-        if not rows:
-            return np.zeros(self.logodds.shape)
-        idx = np.concatenate([r[0] for r in rows])
-        val = np.concatenate([r[1] for r in rows])
-        ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
-        W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
-        y = np.array([r[2] for r in rows])
-        x = lsmr(W, y, damp=self.params.damp, atol=1e-5, btol=1e-5, maxiter=400)[0]
-        return np.maximum(x, 0).reshape(self.logodds.shape)
+            self._rows.append((nz, flat[nz], 2 * pc - 1, float(obs.t), lg))
 
     def victims(self) -> list[Victim]:
         """Current victim estimates, strongest first."""
-        p = self.params
-        if p.method == "tomography":
-            return self._victims_by_explaining_away()
-        # plain back-projection ("backprojection" method)
-        mask = self.logodds > p.threshold
-        weights = self.logodds
-        labels, n = ndimage.label(mask)
-        out = []
-        for k in range(1, n + 1):
-            region = labels == k
-            w = np.where(region, weights, 0.0)
-            wsum = w.sum()
-            support = [t for m, t in self._blocked if (m & region).any()]
-            if len(support) < p.min_detections:
-                continue
-            cx = float((w * self._cells[..., 0]).sum() / wsum)
-            cy = float((w * self._cells[..., 1]).sum() / wsum)
-            var = float((w * ((self._cells[..., 0] - cx) ** 2 + (self._cells[..., 1] - cy) ** 2)).sum() / wsum)
-            out.append(Victim(0, np.array([cx, cy, 0.0]), float(np.sqrt(var / 2 + (p.cell_m ** 2) / 12)),
-                              len(support), min(support), max(support), float(weights[region].max())))
-        out.sort(key=lambda v: -v.score)
-        # shadows of two victims cross in weaker ghost regions (as in any tomography)
-        if out:
-            out = [v for v in out if v.score >= p.relative * out[0].score]
-        return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
-                for i, v in enumerate(out)]
-
-    def _victims_by_explaining_away(self) -> list[Victim]:
-        """Strongest victim first; its blocked links are then explained and removed.
-
-        Two victims' shadows cross in ghost spots that no victim occupies: once
-        the real victims have claimed the links through them, a ghost keeps too
-        little support to stand (a CLEAN-like pursuit over the tomographic image).
-        """
-        p = self.params
         if not self._rows:
             return []
+        found = (self._victims_by_evidence_pursuit() if self.params.method == "pursuit"
+                 else self._victims_by_explaining_away())
+        if found:
+            top = found[0].score
+            found = [v for v in found if v.score >= self.params.relative * top]
+        return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
+                for i, v in enumerate(found)]
+
+    def _system(self):
+        """Footprint matrix ``W`` (links x cells), per-link targets, log-odds and times."""
         rows = self._rows
         idx = np.concatenate([r[0] for r in rows])
         val = np.concatenate([r[1] for r in rows])
         ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
         W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
         y = np.array([r[2] for r in rows])
-        t = np.array([r[3] for r in rows])
+        return W, y, np.array([r[4] for r in rows]), np.array([r[3] for r in rows])
+
+    def _claims(self, passes, cell: int, eligible: np.ndarray) -> np.ndarray:
+        """The eligible links that pass over ``cell``."""
+        over = np.zeros(eligible.size, bool)
+        over[passes.indices[passes.indptr[cell]:passes.indptr[cell + 1]]] = True
+        return over & eligible
+
+    def _victims_by_evidence_pursuit(self) -> list[Victim]:
+        """Peaks of the evidence image, strongest first, each explaining its blocked links.
+
+        The log-odds image of the links not yet explained is recomputed after each
+        victim; its peak is where the most blocked links cross and the fewest clear
+        links pass.  The victim's position is the evidence-weighted centroid of the
+        cells within ``local_radius_m`` of the peak that hold at least
+        ``local_fraction`` of it (a refinement of the peak below the grid step);
+        its sigma is the spread of the whole connected region above that level, so
+        an elongated shadow (a victim seen from one side) reports its elongation.
+        A peak that too few blocked links support is set aside with its
+        neighbourhood and the search goes on.
+        """
+        p = self.params
+        W, y, lg, t = self._system()
+        passes = (W > 0.2).tocsc()
+        blocked = y > 0
+        active = np.ones(y.size, bool)
+        cells = self._cells.reshape(-1, 2)
+        allowed = np.ones(len(cells), bool)
+        found: list[Victim] = []
+        for _ in range(20):
+            if (blocked & active).sum() < p.min_detections:
+                break
+            img = W.T @ np.where(active, lg, 0.0)
+            k = int(np.argmax(np.where(allowed, img, -np.inf)))
+            peak = float(img[k])
+            if not allowed[k] or peak <= p.threshold:
+                break
+            claim = self._claims(passes, k, blocked & active)
+            dist = np.hypot(*(cells - cells[k]).T)
+            if claim.sum() < p.min_detections:
+                allowed &= dist > 2 * p.radius_m
+                continue
+            level = p.local_fraction * peak
+            w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
+            c = (w[:, None] * cells).sum(axis=0) / w.sum()
+            labels, _ = ndimage.label((img > level).reshape(self.logodds.shape))
+            region = (labels == labels.flat[k]).ravel()
+            wr = np.where(region, img - level, 0.0)
+            var = float((wr * ((cells - c) ** 2).sum(axis=1)).sum() / wr.sum())
+            active &= ~claim
+            if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
+                continue                                # the same victim again
+            found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
+                                int(claim.sum()), float(t[claim].min()), float(t[claim].max()), peak))
+        return found
+
+    def _victims_by_explaining_away(self) -> list[Victim]:
+        """The ``"tomography"`` method: the same pursuit over the damped least-squares image.
+
+        Kept for comparison (docs/detection.md): the inversion favours the cells
+        where a fan of blocked links converges, so it pulls a victim seen mostly
+        from one side along that fan.
+        """
+        p = self.params
+        W, y, _, t = self._system()
         passes = (W > 0.2).tocsc()                     # which links pass over which cell
-        active = np.ones(len(rows), bool)
+        active = np.ones(y.size, bool)
         blocked = y > 0
         cells = self._cells.reshape(-1, 2)
         strong = (self.logodds > p.threshold).ravel()
@@ -234,10 +260,7 @@ class ShadowGrid:
             c = (w[:, None] * cells).sum(axis=0) / w.sum()
             var = float((w * ((cells - c) ** 2).sum(axis=1)).sum() / w.sum())
             # the blocked links that pass over the victim's cell claim it
-            ci = int(np.argmin(((cells - c) ** 2).sum(axis=1)))
-            over = np.zeros(len(rows), bool)
-            over[passes.indices[passes.indptr[ci]:passes.indptr[ci + 1]]] = True
-            claim = over & blocked & active
+            claim = self._claims(passes, int(np.argmin(((cells - c) ** 2).sum(axis=1))), blocked & active)
             if claim.sum() < p.min_detections:
                 # too few links for a victim: this blob is set aside and the search goes
                 # on (a weak remnant beside a found victim must not hide a victim elsewhere)
@@ -249,8 +272,4 @@ class ShadowGrid:
                 continue                                # the same victim again
             found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
                                 int(claim.sum()), float(t[claim].min()), float(t[claim].max()), float(peak)))
-        if found:
-            top = found[0].score
-            found = [v for v in found if v.score >= p.relative * top]
-        return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
-                for i, v in enumerate(found)]
+        return found

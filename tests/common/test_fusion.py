@@ -76,3 +76,18 @@ def test_false_alarms_beside_a_victim_do_not_hide_another_victim():
         assert len(found) == 2, (seed, [f.enu_m for f in found])
         for v in truth:
             assert min(np.hypot(*(f.enu_m[:2] - v)) for f in found) < 0.3, seed
+
+
+def test_victim_seen_by_converging_fans_is_placed_where_they_cross():
+    # the default site's door corner: the robot drives past the victim on two sides,
+    # so one fan of blocked links converges on the south-east anchor and another
+    # runs north-east; the victim is where the fans cross, not where one converges
+    # (the least-squares image, method "tomography", put it 0.16-0.28 m off here)
+    corners = np.array([[1.0, 1.0], [4.0, 0.45], [4.8, 0.35], [4.0, 0.7], [4.2, 1.8], [3.0, 3.0]])
+    path = [a + (b - a) * i / n for a, b in zip(corners[:-1], corners[1:])
+            for n in [int(np.linalg.norm(b - a) / 0.04)] for i in range(n)]
+    victim = (4.9, 1.1)
+    for seed in range(4):
+        found = run([victim], path, seed=seed)
+        assert len(found) == 1, (seed, [f.enu_m for f in found])
+        assert np.hypot(*(found[0].enu_m[:2] - victim)) < 0.12, (seed, found[0].enu_m)
