@@ -1,24 +1,37 @@
-"""Victim localization from link detections: shadow tomography on a floor grid.
+"""Victim localization from link detections: a shadow-evidence image on a floor grid.
 
 Each detection is a link (anchor position, robot position estimate with its
 covariance, time, and the detector's probability ``p`` that a body is on it).
-Following radio tomographic imaging (Wilson & Patwari 2010), every link casts
+As in radio tomographic imaging (Wilson & Patwari 2010), every link casts
 evidence on the floor cells whose body column (a vertical segment from the
-floor to ``body_height_m``) comes within ``radius_m`` of the link:
+floor to ``body_height_m``) comes within ``radius_m`` (plus the robot's
+position sigma) of the link, weighted down linearly with the distance:
 
 * a blocked link (``p > 0.5``) adds ``logit(p)`` to those cells: a victim is
   somewhere on it;
 * a clear link adds ``logit(p)`` too, which is negative: nobody is there.
 
-The grid holds a log-odds image; victims are the connected regions above
-``threshold`` that enough blocked links support, and whose peak reaches
-``relative`` times the strongest one (the crossings of two victims' shadows
-leave weaker ghosts).  Each victim gets the
-evidence-weighted centroid, a sigma from the spread of its region, the number
-of blocked links through it, and the first and last times it was seen.  Clear
-links are what separates two victims close together and what trims the long
-shadow a single viewing direction leaves.  See docs/detection.md for the
-choice against least-squares intersection.
+The sum is a log-odds image (back-projection).  Victims come out of it by an
+explaining-away pursuit (method ``"pursuit"``, the default): the image's peak,
+where the most blocked links cross and the fewest clear links pass, is a
+victim if at least ``min_detections`` blocked links pass over it; the blocked
+links that pass near it are then explained and taken out, the image is
+recomputed from the others, and the search goes on.  The ghosts where two
+victims' shadows cross lose their support once the real victims have claimed
+their links.  Each victim gets the peak refined to the evidence-weighted
+centroid of its neighbourhood, a sigma from the spread of the region around
+it, the number of blocked links it explains, and the first and last times it
+was seen.  Clear links are what separates two victims close together and what
+trims the long shadow a single viewing direction leaves.  A victim whose peak
+is under ``relative`` times the strongest one is dropped (a last guard against
+remnants; a victim seen by fewer links than another scores lower, so the
+guard is kept loose).
+
+Method ``"tomography"`` runs the same pursuit over the damped least-squares
+image (regularized RTI) instead; it is kept for comparison: the inversion
+favours the cells where a fan of blocked links converges and pulls a victim
+seen mostly from one side along that fan.  docs/detection.md gives the
+figures and the choice against least-squares intersection.
 
 Pure: numpy in, numpy out.
 """
@@ -32,7 +45,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.linalg import lsmr
 
-__all__ = ["LinkObservation", "Victim", "FusionParams", "ShadowGrid"]
+__all__ = ["FusionParams", "LinkObservation", "ShadowGrid", "Victim"]
 
 
 @dataclass(frozen=True)
@@ -63,8 +76,10 @@ class FusionParams:
     radius_m: float = 0.25
     body_height_m: float = 1.75
     threshold: float = 10.0
-    relative: float = 0.4
+    relative: float = 0.2
     min_detections: int = 8
+    claim_weight: float = 0.2        # a link passes over a cell: its footprint weight there exceeds this
+    claim_reach_m: float = 0.25      # pursuit: a victim explains the blocked links over cells this close to it
     p_clip: float = 0.995
     samples: int = 64
     shadow_range_m: float = 0.0      # > 0 favours shadows cast near the robot (off: walls then pull victims)
@@ -189,12 +204,13 @@ class ShadowGrid:
         ``local_fraction`` of it (a refinement of the peak below the grid step);
         its sigma is the spread of the whole connected region above that level, so
         an elongated shadow (a victim seen from one side) reports its elongation.
-        A peak that too few blocked links support is set aside with its
-        neighbourhood and the search goes on.
+        The victim explains the blocked links that pass over any cell within
+        ``claim_reach_m`` of it.  A peak that fewer than ``min_detections`` blocked
+        links pass over is set aside with its neighbourhood and the search goes on.
         """
         p = self.params
         W, y, lg, t = self._system()
-        passes = (W > 0.2).tocsc()
+        passes = (W > p.claim_weight).tocsc()
         blocked = y > 0
         active = np.ones(y.size, bool)
         cells = self._cells.reshape(-1, 2)
@@ -216,6 +232,13 @@ class ShadowGrid:
             level = p.local_fraction * peak
             w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
             c = (w[:, None] * cells).sum(axis=0) / w.sum()
+            # it explains every blocked link that passes near it, not only over its peak:
+            # the links of a fan that pass just beside the peak would otherwise be left
+            # to pile up into a remnant further along the fan
+            disk = np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m)
+            near = np.zeros(y.size, bool)
+            near[np.unique(passes[:, disk].indices)] = True
+            claim |= near & blocked & active
             labels, _ = ndimage.label((img > level).reshape(self.logodds.shape))
             region = (labels == labels.flat[k]).ravel()
             wr = np.where(region, img - level, 0.0)
@@ -236,7 +259,7 @@ class ShadowGrid:
         """
         p = self.params
         W, y, _, t = self._system()
-        passes = (W > 0.2).tocsc()                     # which links pass over which cell
+        passes = (W > p.claim_weight).tocsc()                   # which links pass over which cell
         active = np.ones(y.size, bool)
         blocked = y > 0
         cells = self._cells.reshape(-1, 2)

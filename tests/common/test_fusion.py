@@ -1,5 +1,7 @@
 """Victim localization from synthetic link detections with a known truth."""
 
+import itertools
+
 import numpy as np
 
 from common.fusion import FusionParams, LinkObservation, ShadowGrid
@@ -84,7 +86,7 @@ def test_victim_seen_by_converging_fans_is_placed_where_they_cross():
     # runs north-east; the victim is where the fans cross, not where one converges
     # (the least-squares image, method "tomography", put it 0.16-0.28 m off here)
     corners = np.array([[1.0, 1.0], [4.0, 0.45], [4.8, 0.35], [4.0, 0.7], [4.2, 1.8], [3.0, 3.0]])
-    path = [a + (b - a) * i / n for a, b in zip(corners[:-1], corners[1:])
+    path = [a + (b - a) * i / n for a, b in itertools.pairwise(corners)
             for n in [int(np.linalg.norm(b - a) / 0.04)] for i in range(n)]
     victim = (4.9, 1.1)
     for seed in range(4):

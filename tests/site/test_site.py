@@ -12,7 +12,6 @@ import threading
 from pathlib import Path
 
 import msgpack
-import pytest
 
 from common import keys
 from common.codec import DecodeError, decode, decode_map
@@ -207,17 +206,11 @@ def test_default_site_finds_both_victims(tmp_path):
     # no node outlived the launcher
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
-    # the victims themselves: the target, both within 0.3 m and no false victim.
-    # Met in most runs, not all (docs/detection.md: 5 of 6 seeds offline after two
-    # loops, the door victim up to 0.36 m off), so a miss is reported as an expected
-    # failure until the detector and the fusion are good enough (issue 4).
+    # the victims themselves: the target, both within 0.3 m and no false victim
+    # (offline, docs/detection.md: met in all 6 seeds after one and after two
+    # loops, at most 0.23 m off)
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
     errs = [min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for v in vic)
             if vic else float("inf") for t in truth]
-    # what holds in every run so far: victims are reported, and none far from a body
-    assert vic, "no victim reported"
-    for v in vic:
-        assert min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for t in truth) < 1.0, v
-    if not (len(vic) == 2 and max(errs) < 0.3):
-        pytest.xfail(f"victim target not met (issue 4 open): {len(vic)} victims, errors {errs}")
+    assert len(vic) == 2 and max(errs) < 0.3, (vic, errs)
