@@ -6,7 +6,9 @@ The robot emulator traverses the default scenario's path at 10 epochs per
 second of emulated time; every link's detection feeds the shadow-grid fusion
 exactly as the command center does.  Reports the victims found against the
 truth, the false victims, the fix error, and how the localization error falls
-as the number of robot poses grows.
+as the number of robot poses grows, and the same links through the
+least-squares image (``fusion_methods``: errors and the time of one
+``victims()`` call per method).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -111,6 +114,10 @@ def main(argv=None) -> int:
     print(f"victim errors {np.round(errs, 3).tolist()} m, false victims {false}, "
           f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm), "
           f"{out['epochs']} epochs in {out['wall_time_s']:.1f} s")
+    for method, m in out["fusion_methods"].items():
+        print(f"fusion {method}: victim errors {np.round(m['errors_m'], 3).tolist()} m, false victims "
+              f"{m['false_victims']}, victims() {m['victims_s']:.3f} s on {out['links']} links "
+              f"(adding them {m['add_s']:.1f} s)")
     return 0
 
 
@@ -126,6 +133,7 @@ def run_once(sc, seed: int, loops: float) -> dict:
     one_loop = int(length / r.speed_m_s * sc.timing.rate_hz)
     after_one = None
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    observations = []
     fix_err, curve, t0 = [], [], time.perf_counter()
     calls = {k: [0, 0] for k in ("body", "slab", "clear")}      # links of each truth: [declared human, all]
     for e in range(n_epochs):
@@ -137,7 +145,9 @@ def run_once(sc, seed: int, loops: float) -> dict:
         fix_err.append(float(np.linalg.norm(res.fix.position_m - out.truth_m)))
         for i, ft in enumerate(res.features):
             if ft is not None:
-                grid.add(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t, ft.confidence))
+                observations.append(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t,
+                                                    ft.confidence))
+                grid.add(observations[-1])
                 c = calls[link_truth(views[i].enu_m, out.truth_m, sc.scene)]
                 c[0] += int(ft.human)
                 c[1] += 1
@@ -149,8 +159,20 @@ def run_once(sc, seed: int, loops: float) -> dict:
             sys.stderr.write(f"\r{e + 1}/{n_epochs} poses, errors {np.round(errs, 3).tolist()}, "
                              f"false {false}   ")
     sys.stderr.write("\n")
+    wall = time.perf_counter() - t0
     victims = grid.victims()
     errs, false = match(victims, truth)
+    methods = {}
+    for method in ("pursuit", "tomography"):      # the shipped fusion against the least-squares image
+        g = ShadowGrid((0, 0), sc.room.size_m[:2], replace(grid.params, method=method))
+        t1 = time.perf_counter()
+        for o in observations:
+            g.add(o)
+        t2 = time.perf_counter()
+        found = g.victims()
+        m_errs, m_false = match(found, truth)
+        methods[method] = {"errors_m": m_errs, "false_victims": m_false, "add_s": t2 - t1,
+                           "victims_s": time.perf_counter() - t2}
     return {"scenario": sc.site_id, "seed": seed, "epochs": n_epochs, "truth_m": [t.tolist() for t in truth],
             "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
                          "score": v.score} for v in victims],
@@ -160,7 +182,8 @@ def run_once(sc, seed: int, loops: float) -> dict:
             "false_victims_after_one_loop": None if after_one is None else after_one[1],
             "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_median_m": float(np.median(fix_err)),
             "fix_error_p95_m": float(np.percentile(fix_err, 95)),
-            "error_vs_poses": curve, "wall_time_s": time.perf_counter() - t0,
+            "error_vs_poses": curve, "wall_time_s": wall, "links": len(observations),
+            "fusion_methods": methods,
             "path_m": [path_position(r.path, e / sc.timing.rate_hz, r.speed_m_s, r.loop).tolist()
                        for e in range(0, n_epochs, 10)]}
 

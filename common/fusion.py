@@ -81,8 +81,6 @@ class FusionParams:
     claim_weight: float = 0.2        # a link passes over a cell: its footprint weight there exceeds this
     claim_reach_m: float = 0.25      # pursuit: a victim explains the blocked links over cells this close to it
     p_clip: float = 0.995
-    samples: int = 64
-    shadow_range_m: float = 0.0      # > 0 favours shadows cast near the robot (off: walls then pull victims)
     method: str = "pursuit"          # or "tomography" (the damped least-squares image; docs/detection.md)
     local_radius_m: float = 0.25     # pursuit: the peak's refinement window
     local_fraction: float = 0.7      # pursuit: cells above this fraction of the peak refine it
@@ -122,37 +120,48 @@ class ShadowGrid:
         self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
 
     def _footprint(self, obs: LinkObservation) -> np.ndarray:
-        """Weights in [0, 1] of the cells whose body column the link passes near."""
+        """Weights in [0, 1] of the cells whose body column the link passes near.
+
+        The distance from a cell's column (floor to ``body_height_m``) to the link
+        is the horizontal distance where the link runs below the body's height
+        and the 3-D distance to the column's top where it runs above it (up to
+        ``radius_m`` above: higher, no body reaches it); the weight falls
+        linearly from 1 on the link to 0 at ``radius_m`` plus the robot's
+        position sigma.
+        """
         p = self.params
         a, r = np.asarray(obs.anchor_m, float), np.asarray(obs.robot_m, float)
-        s = np.linspace(0, 1, p.samples)
-        pts = r[None, :] + s[:, None] * (a - r)[None, :]          # robot -> anchor
-        low = pts[:, 2] <= p.body_height_m + p.radius_m
-        if not low.any():
-            return np.zeros(self.logodds.shape)
-        pts = pts[low]
-        excess_z = np.maximum(pts[:, 2] - p.body_height_m, 0.0)
+        h = p.body_height_m
+        reach = _below(r[2], a[2], h + p.radius_m)
+        out = np.zeros(self.logodds.shape)
+        if reach is None:
+            return out
+        low = _below(r[2], a[2], h)
+
+        def at(s: float) -> np.ndarray:                # the point at s along robot -> anchor
+            return r + s * (a - r)
+
+        ends = np.array([at(reach[0]), at(reach[1])])
         pos_sigma = float(np.sqrt(max(np.trace(np.asarray(obs.robot_cov_m2)[:2, :2]), 0.0)))
         rad = p.radius_m + pos_sigma
-        out = np.zeros(self.logodds.shape)
-        # only the cells around the link's low part can be touched
+        # only the cells around the reachable part can be touched
         c = p.cell_m
-        lo = np.floor((pts[:, :2].min(axis=0) - rad - self.lo_m) / c).astype(int)
-        hi = np.ceil((pts[:, :2].max(axis=0) + rad - self.lo_m) / c).astype(int)
-        lo = np.clip(lo, 0, np.array(out.shape))
-        hi = np.clip(hi, 0, np.array(out.shape))
+        lo = np.clip(np.floor((ends[:, :2].min(axis=0) - rad - self.lo_m) / c).astype(int), 0, out.shape)
+        hi = np.clip(np.ceil((ends[:, :2].max(axis=0) + rad - self.lo_m) / c).astype(int), 0, out.shape)
         if np.any(hi <= lo):
             return out
-        sub = self._cells[lo[0]:hi[0], lo[1]:hi[1]]
-        d2 = ((sub[:, :, None, :] - pts[None, None, :, :2]) ** 2).sum(-1) + excess_z ** 2
-        near = np.clip(1.0 - np.sqrt(d2) / rad, 0.0, 1.0)
-        if p.shadow_range_m > 0:
-            # a body shadows a link deepest near the receiver (the creeping arc is
-            # longest there, common.body), so a detected shadow is most likely
-            # cast close to the robot
-            s_h = np.linalg.norm(pts[:, :2] - r[:2], axis=1)
-            near = near * np.exp(-s_h / p.shadow_range_m)
-        out[lo[0]:hi[0], lo[1]:hi[1]] = near.max(axis=2)
+        sub = self._cells[lo[0]:hi[0], lo[1]:hi[1]].reshape(-1, 2)
+        d = np.full(len(sub), np.inf)
+        if low is not None:
+            d = _segment_distance(sub, at(low[0])[:2], at(low[1])[:2])
+        # the part above the body's height: distance to the top of each column
+        high = (low[1], reach[1]) if low is not None and a[2] >= r[2] else \
+            (reach[0], low[0]) if low is not None else reach
+        if high[1] > high[0]:
+            tops = np.column_stack([sub, np.full(len(sub), h)])
+            d = np.minimum(d, _segment_distance(tops, at(high[0]), at(high[1])))
+        near = np.clip(1.0 - d / rad, 0.0, 1.0)
+        out[lo[0]:hi[0], lo[1]:hi[1]] = near.reshape(hi[0] - lo[0], hi[1] - lo[1])
         return out
 
     def add(self, obs: LinkObservation) -> None:
@@ -296,3 +305,21 @@ class ShadowGrid:
             found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
                                 int(claim.sum()), float(t[claim].min()), float(t[claim].max()), float(peak)))
         return found
+
+
+def _below(z0: float, z1: float, z_max: float) -> tuple[float, float] | None:
+    """The interval of ``s`` in [0, 1] where ``z0 + s (z1 - z0) <= z_max``, or None."""
+    dz = z1 - z0
+    if abs(dz) < 1e-12:
+        return (0.0, 1.0) if z0 <= z_max else None
+    s = (z_max - z0) / dz
+    lo, hi = (0.0, min(s, 1.0)) if dz > 0 else (max(s, 0.0), 1.0)
+    return (lo, hi) if hi >= lo else None
+
+
+def _segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances of the points ``q`` (n, k) to the segment ``a``-``b``."""
+    ab = b - a
+    l2 = float(ab @ ab)
+    t = np.clip((q - a) @ ab / l2, 0.0, 1.0) if l2 > 0 else np.zeros(len(q))
+    return np.linalg.norm(q - (a + t[:, None] * ab), axis=1)

@@ -93,3 +93,42 @@ def test_victim_seen_by_converging_fans_is_placed_where_they_cross():
         found = run([victim], path, seed=seed)
         assert len(found) == 1, (seed, [f.enu_m for f in found])
         assert np.hypot(*(found[0].enu_m[:2] - victim)) < 0.12, (seed, found[0].enu_m)
+
+
+def test_footprint_known_answers():
+    grid = ShadowGrid((0, 0), (6, 6), FusionParams())          # 5 cm cells, reach 0.25 m, bodies 1.75 m tall
+    cells = grid._cells
+    # a level link at 1 m (below a standing body's height) along y = 3.0 from x = 1 to 5
+    w = grid._footprint(LinkObservation(np.array([5.0, 3.0, 1.0]), np.array([1.0, 3.0, 1.0]),
+                                        np.zeros((3, 3)), 0.0, 0.9))
+    inside = (cells[..., 0] >= 1.0) & (cells[..., 0] <= 5.0)
+    expect = np.clip(1 - np.abs(cells[..., 1] - 3.0) / 0.25, 0, 1)
+    np.testing.assert_allclose(w[inside], expect[inside], atol=1e-12)
+    assert w[cells[..., 0] < 0.7].max() == 0.0                  # nothing 0.3 m beyond the robot
+    # the robot's position sigma widens the reach: 0.25 + 0.05 m
+    w2 = grid._footprint(LinkObservation(np.array([5.0, 3.0, 1.0]), np.array([1.0, 3.0, 1.0]),
+                                         np.diag([0.05 ** 2, 0.0, 0.0]), 0.0, 0.9))
+    np.testing.assert_allclose(w2[inside], np.clip(1 - np.abs(cells[..., 1] - 3.0) / 0.30, 0, 1)[inside],
+                               atol=1e-12)
+    # a link above every body casts nothing
+    high = LinkObservation(np.array([5.0, 3.0, 2.5]), np.array([1.0, 3.0, 2.1]), np.zeros((3, 3)), 0.0, 0.9)
+    assert grid._footprint(high).max() == 0.0
+    # rising from 0.1 m at x = 1 to 2.9 m at x = 5: it passes 1.75 m at x = 3.357; beyond, the
+    # weight goes with the 3-D distance to a column's top, and the link counts up to 0.25 m
+    # above the bodies (x = 3.714): a cell at x > 3.9 is over 0.25 m from that end
+    rise = grid._footprint(LinkObservation(np.array([5.0, 3.0, 2.9]), np.array([1.0, 3.0, 0.1]),
+                                           np.zeros((3, 3)), 0.0, 0.9))
+    on_line = np.isclose(cells[..., 1], 2.975) | np.isclose(cells[..., 1], 3.025)
+    xs = cells[..., 0]
+    assert rise[on_line & (xs > 3.9)].max() == 0.0
+    assert rise[on_line & (xs < 3.3) & (xs > 1.0)].min() > 0.89
+    x = 3.575                                                   # a cell centre past 3.357: 3-D distance
+    s = (x - 1.0) / 4.0
+    z = 0.1 + s * 2.8
+    k = (np.isclose(xs, x) & np.isclose(cells[..., 1], 3.025))
+    # exact distance from (x, 3.025, 1.75) to the line, minimized over the line (the point
+    # nearest to it is slightly back along the link, towards the robot)
+    d_line = np.linalg.norm(np.cross(np.array([4.0, 0.0, 2.8]), np.array([x - 1.0, 0.025, 1.65])) /
+                            np.linalg.norm([4.0, 0.0, 2.8]))
+    assert z > 1.75
+    np.testing.assert_allclose(rise[k], 1 - d_line / 0.25, atol=1e-9)
