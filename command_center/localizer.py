@@ -1,8 +1,9 @@
 """Victim localization in a child process of the command center.
 
 The command center's main process only validates, stores and serves; the
-shadow-tomography pass (:mod:`common.fusion`, seconds of CPU at a few thousand
-links) runs here, in its own interpreter at a lower CPU priority.  So it never
+victim fusion (:mod:`common.fusion`: 0.2 ms per new link, a few hundredths of a
+second per pass at a few thousand links; more if a site configures the
+least-squares method) runs here, in its own interpreter at a lower CPU priority.  So it never
 holds the main process's GIL while a fix is being stored, and on a loaded
 machine the robot and the ingest path get the cores first.
 
