@@ -197,10 +197,10 @@ class ShadowGrid:
         y = np.array([r[2] for r in rows])
         return W, y, np.array([r[4] for r in rows]), np.array([r[3] for r in rows])
 
-    def _claims(self, passes, cell: int, eligible: np.ndarray) -> np.ndarray:
-        """The eligible links that pass over ``cell``."""
+    def _claims(self, passes, cells: np.ndarray, eligible: np.ndarray) -> np.ndarray:
+        """The eligible links that pass over any of ``cells`` (flat indices)."""
         over = np.zeros(eligible.size, bool)
-        over[passes.indices[passes.indptr[cell]:passes.indptr[cell + 1]]] = True
+        over[np.unique(passes[:, cells].indices)] = True
         return over & eligible
 
     def _victims_by_evidence_pursuit(self) -> list[Victim]:
@@ -233,7 +233,7 @@ class ShadowGrid:
             peak = float(img[k])
             if not allowed[k] or peak <= p.threshold:
                 break
-            claim = self._claims(passes, k, blocked & active)
+            claim = self._claims(passes, np.array([k]), blocked & active)
             dist = np.hypot(*(cells - cells[k]).T)
             if claim.sum() < p.min_detections:
                 allowed &= dist > 2 * p.radius_m
@@ -244,10 +244,8 @@ class ShadowGrid:
             # it explains every blocked link that passes near it, not only over its peak:
             # the links of a fan that pass just beside the peak would otherwise be left
             # to pile up into a remnant further along the fan
-            disk = np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m)
-            near = np.zeros(y.size, bool)
-            near[np.unique(passes[:, disk].indices)] = True
-            claim |= near & blocked & active
+            claim |= self._claims(passes, np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m),
+                                  blocked & active)
             labels, _ = ndimage.label((img > level).reshape(self.logodds.shape))
             region = (labels == labels.flat[k]).ravel()
             wr = np.where(region, img - level, 0.0)
@@ -292,7 +290,7 @@ class ShadowGrid:
             c = (w[:, None] * cells).sum(axis=0) / w.sum()
             var = float((w * ((cells - c) ** 2).sum(axis=1)).sum() / w.sum())
             # the blocked links that pass over the victim's cell claim it
-            claim = self._claims(passes, int(np.argmin(((cells - c) ** 2).sum(axis=1))), blocked & active)
+            claim = self._claims(passes, np.array([np.argmin(((cells - c) ** 2).sum(axis=1))]), blocked & active)
             if claim.sum() < p.min_detections:
                 # too few links for a victim: this blob is set aside and the search goes
                 # on (a weak remnant beside a found victim must not hide a victim elsewhere)
