@@ -132,3 +132,18 @@ def test_footprint_known_answers():
                             np.linalg.norm([4.0, 0.0, 2.8]))
     assert z > 1.75
     np.testing.assert_allclose(rise[k], 1 - d_line / 0.25, atol=1e-9)
+
+
+def test_victim_seen_by_few_links_beside_a_well_seen_one_is_kept():
+    # the robot explores the south of the room and only skirts the north: victim B is
+    # seen by about a quarter as many links as victim A, and must not be dropped as a
+    # remnant of A (a guard at 0.4 of the strongest victim's score dropped it)
+    full = lawnmower()
+    path = [p for p in full if p[1] < 2.5] + [p for p in full if 2.5 <= p[1] < 3.5][::3]
+    truth = [(2.5, 1.5), (1.5, 3.6)]
+    for seed in range(3):
+        found = run(truth, path, seed=seed)
+        assert len(found) == 2, (seed, [f.enu_m for f in found])
+        for v in truth:
+            assert min(np.hypot(*(f.enu_m[:2] - v)) for f in found) < 0.3, seed
+        assert min(f.detections for f in found) < 0.4 * max(f.detections for f in found)
