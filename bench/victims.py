@@ -133,7 +133,7 @@ def run_once(sc, seed: int, loops: float) -> dict:
     one_loop = int(length / r.speed_m_s * sc.timing.rate_hz)
     after_one = None
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
-    observations = []
+    observations, add_s = [], 0.0
     fix_err, curve, t0 = [], [], time.perf_counter()
     calls = {k: [0, 0] for k in ("body", "slab", "clear")}      # links of each truth: [declared human, all]
     for e in range(n_epochs):
@@ -147,7 +147,9 @@ def run_once(sc, seed: int, loops: float) -> dict:
             if ft is not None:
                 observations.append(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t,
                                                     ft.confidence))
+                t_add = time.perf_counter()
                 grid.add(observations[-1])
+                add_s += time.perf_counter() - t_add
                 c = calls[link_truth(views[i].enu_m, out.truth_m, sc.scene)]
                 c[0] += int(ft.human)
                 c[1] += 1
@@ -160,19 +162,21 @@ def run_once(sc, seed: int, loops: float) -> dict:
                              f"false {false}   ")
     sys.stderr.write("\n")
     wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
     victims = grid.victims()
     errs, false = match(victims, truth)
-    methods = {}
-    for method in ("pursuit", "tomography"):      # the shipped fusion against the least-squares image
-        g = ShadowGrid((0, 0), sc.room.size_m[:2], replace(grid.params, method=method))
-        t1 = time.perf_counter()
-        for o in observations:
-            g.add(o)
-        t2 = time.perf_counter()
-        found = g.victims()
-        m_errs, m_false = match(found, truth)
-        methods[method] = {"errors_m": m_errs, "false_victims": m_false, "add_s": t2 - t1,
-                           "victims_s": time.perf_counter() - t2}
+    methods = {grid.params.method: {"errors_m": errs, "false_victims": false, "add_s": add_s,
+                                    "victims_s": time.perf_counter() - t1}}
+    # the same links through the other fusion method (the shipped one against the least-squares image)
+    other = "tomography" if grid.params.method == "pursuit" else "pursuit"
+    g = ShadowGrid((0, 0), sc.room.size_m[:2], replace(grid.params, method=other))
+    t1 = time.perf_counter()
+    for o in observations:
+        g.add(o)
+    t2 = time.perf_counter()
+    m_errs, m_false = match(g.victims(), truth)
+    methods[other] = {"errors_m": m_errs, "false_victims": m_false, "add_s": t2 - t1,
+                      "victims_s": time.perf_counter() - t2}
     return {"scenario": sc.site_id, "seed": seed, "epochs": n_epochs, "truth_m": [t.tolist() for t in truth],
             "victims": [{"enu_m": v.enu_m.tolist(), "sigma_m": v.sigma_m, "detections": v.detections,
                          "score": v.score} for v in victims],

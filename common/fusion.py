@@ -116,7 +116,7 @@ class ShadowGrid:
         self.ys = np.arange(self.lo_m[1] + c / 2, self.hi_m[1], c)
         self.logodds = np.zeros((self.xs.size, self.ys.size))
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
-        # per link: footprint cells and weights, tomography target, time, log-odds
+        # per link: footprint cells and weights, tomography target 2p - 1, time, log-odds
         self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
 
     def _footprint(self, obs: LinkObservation) -> np.ndarray:
@@ -154,9 +154,14 @@ class ShadowGrid:
         d = np.full(len(sub), np.inf)
         if low is not None:
             d = _segment_distance(sub, at(low[0])[:2], at(low[1])[:2])
-        # the part above the body's height: distance to the top of each column
-        high = (low[1], reach[1]) if low is not None and a[2] >= r[2] else \
-            (reach[0], low[0]) if low is not None else reach
+        # the part above the body's height (z is linear along the link, so it is the
+        # reachable interval less the low one): distance to the top of each column
+        if low is None:
+            high = reach
+        elif a[2] >= r[2]:
+            high = (low[1], reach[1])
+        else:
+            high = (reach[0], low[0])
         if high[1] > high[0]:
             tops = np.column_stack([sub, np.full(len(sub), h)])
             d = np.minimum(d, _segment_distance(tops, at(high[0]), at(high[1])))
@@ -188,14 +193,13 @@ class ShadowGrid:
                 for i, v in enumerate(found)]
 
     def _system(self):
-        """Footprint matrix ``W`` (links x cells), per-link targets, log-odds and times."""
+        """Footprint matrix ``W`` (links x cells), per-link tomography targets, log-odds and times."""
         rows = self._rows
         idx = np.concatenate([r[0] for r in rows])
         val = np.concatenate([r[1] for r in rows])
         ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
         W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
-        y = np.array([r[2] for r in rows])
-        return W, y, np.array([r[4] for r in rows]), np.array([r[3] for r in rows])
+        return W, np.array([r[2] for r in rows]), np.array([r[4] for r in rows]), np.array([r[3] for r in rows])
 
     def _claims(self, passes, cells: np.ndarray, eligible: np.ndarray) -> np.ndarray:
         """The eligible links that pass over any of ``cells`` (flat indices)."""
@@ -218,10 +222,10 @@ class ShadowGrid:
         links pass over is set aside with its neighbourhood and the search goes on.
         """
         p = self.params
-        W, y, lg, t = self._system()
+        W, _, lg, t = self._system()
         passes = (W > p.claim_weight).tocsc()
-        blocked = y > 0
-        active = np.ones(y.size, bool)
+        blocked = lg > 0
+        active = np.ones(lg.size, bool)
         cells = self._cells.reshape(-1, 2)
         allowed = np.ones(len(cells), bool)
         found: list[Victim] = []

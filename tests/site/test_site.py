@@ -207,8 +207,8 @@ def test_default_site_finds_both_victims(tmp_path):
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
     # the victims themselves: the target, both within 0.3 m and no false victim
-    # (offline, docs/detection.md: met in all 6 seeds after one and after two
-    # loops, at most 0.23 m off)
+    # (offline, docs/detection.md: met in all 18 seeds tried, after one and after
+    # two loops, at most 0.23 m off)
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
     errs = [min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for v in vic)
