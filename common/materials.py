@@ -4,9 +4,11 @@
   (f in GHz, sigma in S/m); coefficients in :data:`ITU_P2040` (reference.md sec. 5).
 * Human tissue, Gabriel et al. (1996) four-pole Cole-Cole model:
   ``eps(w) = eps_inf + sum_n d_eps_n / (1 + (j w tau_n)^(1 - alpha_n)) + sigma_i / (j w eps0)``.
-* Slab transmission at normal incidence (or along a slanted path) with the
-  interface reflections and the multiple internal reflections of a
-  Fabry-Perot layer, for one layer or a stack of layers (transfer matrices).
+* Slab transmission with the interface reflections and the multiple internal
+  reflections of a Fabry-Perot layer: one slab at any incidence and
+  polarization (ITU-R P.2040-1 sec. 2.2: Fresnel coefficients and Snell's law,
+  the wave refracts towards the slab's normal), or a stack of layers at normal
+  incidence (transfer matrices; the body's skin / muscle / skin).
 
 Transfer functions are **relative to free space** over the same thickness: a
 layer of air gives exactly 1.  The time convention is ``exp(+j w t)``, so a
@@ -94,7 +96,7 @@ class Layer:
 
 
 def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...],
-                       multiple_reflections: bool = True, path_factor: float = 1.0) -> np.ndarray:
+                       multiple_reflections: bool = True) -> np.ndarray:
     """Transmission through a stack of layers in air, relative to free space.
 
     Parameters
@@ -105,9 +107,6 @@ def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...]
         ``True``: exact normal-incidence transfer-matrix solution (interfaces and
         internal reflections).  ``False``: single pass, no interface loss (each
         layer contributes only ``exp(-j (k - k0) t)``).
-    path_factor : float
-        Thicknesses are multiplied by this (a path crossing the stack slantwise,
-        ``1 / cos(theta)``).
 
     Returns
     -------
@@ -120,7 +119,7 @@ def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...]
         h = np.ones(f.shape, complex)
         for lay in layers:
             n = np.sqrt(permittivity(lay.material, f))
-            t = lay.thickness_m * path_factor
+            t = lay.thickness_m
             h = h * np.exp(-1j * (n - 1) * k0 * t)
         return h
     # characteristic (ABCD) matrices, normalized impedances (eta0 = 1)
@@ -133,7 +132,7 @@ def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...]
             raise ValueError("layer thickness must be >= 0")
         n = np.sqrt(permittivity(lay.material, f))
         n = np.where(n.imag > 0, np.conj(n), n)            # decaying wave for exp(+jwt)
-        t = lay.thickness_m * path_factor
+        t = lay.thickness_m
         total_t += t
         d = n * k0 * t
         c, s = np.cos(d), np.sin(d)
@@ -146,6 +145,51 @@ def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...]
 
 
 def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
-                      multiple_reflections: bool = True, path_factor: float = 1.0) -> np.ndarray:
-    """Transmission of one slab in air relative to free space (see :func:`stack_transmission`)."""
-    return stack_transmission(f_hz, [Layer(material, thickness_m)], multiple_reflections, path_factor)
+                      multiple_reflections: bool = True, cos_incidence: float = 1.0,
+                      te_weight: float = 1.0) -> np.ndarray:
+    """Transmission of one slab in air, relative to free space along the same ray.
+
+    ITU-R P.2040-1 sec. 2.2 (also Born & Wolf 1.6): with ``s = sin(theta)`` and
+    ``zeta = sqrt(eps - s^2)`` (the normal component of the refracted wave number,
+    in units of ``k0``), the interface coefficient is
+    ``(cos - zeta) / (cos + zeta)`` for TE (E perpendicular to the plane of
+    incidence) and ``(eps cos - zeta) / (eps cos + zeta)`` for TM, and the slab's
+    ``T = (1 - G^2) e^{-jq} / (1 - G^2 e^{-2jq})`` with ``q = k0 d zeta``.  The ray
+    outside the slab would have travelled ``d cos(theta)`` along the normal in
+    the same time, so the result is ``T exp(+j k0 d cos(theta))``: a lossless slab
+    delays by ``d (zeta - cos(theta)) / c``, not by ``(n - 1)`` times the slanted
+    chord (the wave bends towards the normal inside; a 25 cm brick wall met at
+    60 degrees delays by 0.32 m of air, not 0.49 m).
+
+    Parameters
+    ----------
+    cos_incidence : float
+        Cosine of the angle between the ray and the slab's normal (1: normal incidence).
+    te_weight : float
+        Share of the field that is TE (``(e . s)^2`` for a field ``e`` and the unit
+        normal ``s`` of the plane of incidence); the rest is TM.  A vertical
+        antenna's field through a vertical wall on a level link is all TE.
+    multiple_reflections : bool
+        ``False``: one pass, no interface loss, only ``exp(-j k0 d (zeta - cos))``.
+    """
+    if thickness_m < 0:
+        raise ValueError("slab thickness must be >= 0")
+    if not 0.0 < cos_incidence <= 1.0:
+        raise ValueError("cos_incidence must be in (0, 1]")
+    if not 0.0 <= te_weight <= 1.0:
+        raise ValueError("te_weight must be in [0, 1]")
+    f = np.asarray(f_hz, float)
+    k0d = 2 * np.pi * f / C * thickness_m
+    eps = permittivity(material, f)
+    c = cos_incidence
+    zeta = np.sqrt(eps - (1.0 - c * c))
+    zeta = np.where(zeta.imag > 0, -zeta, zeta)          # decaying wave for exp(+jwt)
+    ref = np.exp(1j * k0d * c)
+    if not multiple_reflections:
+        return np.exp(-1j * k0d * zeta) * ref
+    out = np.zeros(f.shape, complex)
+    for weight, g in ((te_weight, (c - zeta) / (c + zeta)), (1.0 - te_weight, (eps * c - zeta) / (eps * c + zeta))):
+        if weight > 0:
+            e1 = np.exp(-1j * k0d * zeta)
+            out += weight * (1 - g * g) * e1 / (1 - g * g * e1 * e1)
+    return out * ref

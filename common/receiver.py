@@ -42,7 +42,8 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                   tx_times_s: np.ndarray, estimator: ToaEstimator, cfg: RadioConfig,
                   known_height_m: float | None, bounds, tx_gains: np.ndarray | None = None,
                   detector: DetectorParams = DetectorParams(), nlos_att_db: float = 6.0,
-                  range_sigma_m: float = 0.003, weak_nlos_att_db: float = 1.5) -> EpochResult:
+                  range_sigma_m: float = 0.003, weak_nlos_att_db: float = 1.5,
+                  early_m: float = 0.05, wild_rms_m: float = 0.5) -> EpochResult:
     """Estimate ToAs, fix, detect bodies per link, and re-fix without blocked links.
 
     Parameters
@@ -65,6 +66,17 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         In an inconsistent fix with no link over ``nlos_att_db``, the most
         attenuated link is left out if it exceeds this (a door delays the first
         arrival by centimetres and attenuates it by a few dB).
+    wild_rms_m : float
+        A fix of all links whose RMS residual exceeds this holds a wild link (a ToA
+        metres late); the link that is latest against the fix of the others is
+        left out first (as when the closed form finds no root at all).
+    early_m : float
+        A link that arrives more than this before the fix of the other links
+        predicts is not late because of anything on it: that fix is off (another
+        link of it is late, e.g. through a wall).  Its lateness is then reported as
+        not observed, so that the link is judged on its other features; before,
+        such a clear link read "human" and was dropped while the late wall link
+        stayed in the fix.
     """
     n = len(frames)
     anchors = np.asarray(anchors_m, float)
@@ -105,32 +117,6 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 continue
         return start
 
-    used = np.ones(n, bool)
-    try:
-        fix0 = solve(used)
-    except GeometryError as exc:
-        # one wild link (a body hiding the direct path by metres) can leave the closed
-        # form without a valid root: drop the link that is latest against the fix of
-        # the others (an obstruction only ever delays the first arrival; with one
-        # link to spare every subset fits exactly, so residuals cannot tell)
-        fix0, worst, best = None, None, -np.inf
-        if n - 1 >= need:
-            for i in range(n):
-                m = used.copy()
-                m[i] = False
-                try:
-                    cand = solve(m)
-                except GeometryError:
-                    continue
-                late = rho[i] - np.linalg.norm(anchors[i] - cand.position_m) - cand.bias_m
-                rms = float(np.sqrt(np.mean(cand.residuals_m ** 2)))
-                merit = late - 10 * rms
-                if merit > best:
-                    fix0, worst, best = cand, i, merit
-        if fix0 is None:
-            return EpochResult(None, toas, [None] * n, np.zeros(n, bool), str(exc))
-        used[worst] = False
-
     # each link's transfer function does not depend on the reference fix: once per link
     stats = []
     for i in range(n):
@@ -144,6 +130,61 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                                                                float(toas[i]))))
         except ValueError:
             stats.append(None)
+
+    def expected_amplitude(i: int, position: np.ndarray) -> tuple[float, float]:
+        d_hat = float(np.linalg.norm(anchors[i] - position))
+        return d_hat, gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
+
+    def without_culprit():
+        """The fix without the wild link, or None.
+
+        With one link to spare every subset fits exactly, so ranges alone cannot
+        tell which link is wrong; they only rule out a link that would have to be
+        early (an obstruction only ever delays the first arrival).  Which link is
+        latest is no evidence: it follows from the geometry, not from the error.
+        Of the links that would be late, the one whose signal is most attenuated
+        against the fix of the others is taken (the body hiding its direct path
+        leaves its first arrival weak); a link with no usable signal, or when no
+        signal is usable at all, by its lateness.
+        """
+        best, pick = (-np.inf, -np.inf), None
+        if n - 1 >= need:
+            for i in range(n):
+                m = used.copy()
+                m[i] = False
+                try:
+                    cand = solve(m)
+                except GeometryError:
+                    continue
+                d_hat, amp = expected_amplitude(i, cand.position_m)
+                late = rho[i] - d_hat - cand.bias_m
+                if late < -early_m:
+                    continue
+                att = excess_attenuation_db(stats[i][0], amp) if stats[i] is not None else np.inf
+                merit = (att, late - 10 * float(np.sqrt(np.mean(cand.residuals_m ** 2))))
+                if merit > best:
+                    best, pick = merit, (cand, i)
+        return pick
+
+    used = np.ones(n, bool)
+    try:
+        fix0 = solve(used)
+        wild = float(np.sqrt(np.mean(fix0.residuals_m ** 2))) > wild_rms_m
+        exc = "wild"
+    except GeometryError as e:
+        # one wild link (a body hiding the direct path by metres) can leave the closed
+        # form without a valid root
+        fix0, wild, exc = None, True, str(e)
+    if wild:
+        # or give a root that fits nobody: the ToA of a link whose direct path a body
+        # hides can lock on a ray metres later, and the attenuation of the links read
+        # against such a fix points at the wrong one
+        pick = without_culprit()
+        if pick is not None:
+            fix0, worst = pick
+            used[worst] = False
+        elif fix0 is None:
+            return EpochResult(None, toas, [None] * n, np.zeros(n, bool), exc)
 
     def features(used, prev: Fix):
         """Each link judged against the fix of the other used links (leave one out)."""
@@ -162,12 +203,13 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             if used[i] and others.sum() >= need:
                 ref = solve_from(others, full, warm_first=True)
                 independent = True
-            d_hat = float(np.linalg.norm(anchors[i] - ref.position_m))
             # where the direct path should be, from the other links; the window holds
             # the first arrival the receiver saw, judged against free space there
+            d_hat, expected = expected_amplitude(i, ref.position_m)
             toa_exp = (d_hat + ref.bias_m) / C_M_S + float(tx_times_s[i])
-            expected = gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
             lateness = float((toas[i] - toa_exp) * C_M_S) if independent else float("nan")
+            if lateness < -early_m:
+                lateness = float("nan")      # the reference is off, not this link (see early_m)
             att_raw, phase, peak = stats[i]
             out.append((excess_attenuation_db(att_raw, expected), phase, lateness, peak))
         # every link of the round scored at once (one likelihood evaluation, not n)
@@ -185,13 +227,16 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix, feats = features(used, fix)
         bad = [i for i in range(n) if used[i] and feats[i] is not None
                and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
-        if not bad and float(np.sqrt(np.mean(fix.residuals_m ** 2))) > 3 * range_sigma_m:
-            # inconsistent ranges but no clear culprit (a door delays by centimetres):
-            # the most attenuated link, if it is attenuated at all
-            cand = [i for i in range(n) if used[i] and feats[i] is not None
-                    and feats[i].excess_att_db > weak_nlos_att_db]
-            if cand:
-                bad = [max(cand, key=lambda i: feats[i].excess_att_db)]
+        if bad or float(np.sqrt(np.mean(fix.residuals_m ** 2))) > 3 * range_sigma_m:
+            # the culprit is the most attenuated of the suspects, and every link
+            # attenuated at all is one: a wall's late link biases the reference fixes
+            # of the others, so a clear link can read late (or early) and "human"
+            # against them while the wall reads merely attenuated; with one link to
+            # spare lateness cannot tell them apart, attenuation (nearly independent
+            # of the fix) can.  With no suspect, an inconsistent fix keeps its links
+            # (a door delays by centimetres and attenuates by a few dB).
+            bad = bad + [i for i in range(n) if used[i] and feats[i] is not None and i not in bad
+                         and feats[i].excess_att_db > weak_nlos_att_db]
         if not bad or used.sum() <= need:
             break
         worst = max(bad, key=lambda i: feats[i].excess_att_db)

@@ -5,17 +5,18 @@ A scenario is a validated pydantic model (:class:`Scenario`); its scene part
 the frequency response of its direct path:
 
 * a slab crossed by the segment multiplies the path by its transmission
-  (ITU-R P.2040, along the slanted chord, :mod:`common.materials`);
+  (ITU-R P.2040 at the segment's angle of incidence, refracted inside the
+  slab, for vertical antennas' TE / TM split, :mod:`common.materials`);
 * a body near the segment multiplies it by its shadow (:mod:`common.body`).
 
 Coordinates are site-local ENU metres.  Pure: no file is read here (see
-:mod:`common.scenario_file`).
+:mod:`common.scenario`).
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -24,7 +25,7 @@ from .body import POSTURES, BodyScreen, body_response
 from .materials import ITU_P2040, slab_transmission
 
 __all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "paths_crossings",
-           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen"]
+           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing"]
 
 
 class _Model(BaseModel):
@@ -81,9 +82,9 @@ class Scene(_Model):
     bodies: tuple[Body, ...] = ()
 
 
-def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, float]]:
-    """Slabs the segment from ``a`` to ``b`` crosses, with the chord length in each."""
-    return [(obj, chord) for obj, chord in _crossings(np.asarray(a, float), np.asarray(b, float), scene)
+def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, SlabCrossing]]:
+    """Slabs the segment from ``a`` to ``b`` crosses, with how it crosses each."""
+    return [(obj, x) for obj, x in _crossings(np.asarray(a, float), np.asarray(b, float), scene)
             if isinstance(obj, Slab)]
 
 
@@ -189,9 +190,54 @@ def _slab_chords(a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray:
     return np.where(ok & (chord > 0), chord, 0.0)
 
 
+class SlabCrossing(NamedTuple):
+    """How a segment crosses a slab.
+
+    ``chord_m``: length of the segment inside the slab; ``cos_incidence``: cosine of
+    the angle between the segment and the slab's normal (at least
+    :data:`_MIN_COS`); ``te_weight``: the share of a vertical antenna's field that
+    is TE to this crossing (see :func:`_incidence`); ``thickness_m``: the slab's
+    thickness along its normal that the segment traverses (the whole slab unless
+    an end of the segment lies inside it).
+    """
+
+    chord_m: float
+    cos_incidence: float
+    te_weight: float
+    thickness_m: float
+
+
+#: Grazing limit: a segment running inside a slab, along it, is taken at this cosine.
+_MIN_COS = 0.05
+
+
+def _incidence(u: np.ndarray, normal_2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cosine of incidence and TE share of segments ``u`` (k, 3) on vertical slabs whose
+    floor normals are ``normal_2d`` (k, 2).
+
+    The antennas are vertical dipoles: the field on a ray of direction ``u`` is
+    ``e = z - (z . u) u`` (normalized); the TE direction is ``s = u x n``
+    (normalized), and the TE share is ``(e . s)^2``.  A level ray through a
+    vertical wall is all TE; a ray climbing straight at the wall's face is all TM.
+    At normal incidence (or on a vertical ray) the split does not matter and 1
+    (or 0.5) is returned.
+    """
+    u = u / np.linalg.norm(u, axis=1, keepdims=True)
+    n = np.concatenate([normal_2d, np.zeros((len(normal_2d), 1))], axis=1)
+    cos_i = np.clip(np.abs(np.einsum("kj,kj->k", u, n)), _MIN_COS, 1.0)
+    s = np.cross(u, n)
+    s_norm = np.linalg.norm(s, axis=1)
+    e = np.array([0.0, 0.0, 1.0]) - u[:, 2:3] * u
+    e_norm = np.linalg.norm(e, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        te = (np.einsum("kj,kj->k", e, s) / (e_norm * s_norm)) ** 2
+    te = np.where(s_norm < 1e-9, 1.0, np.where(e_norm < 1e-9, 0.5, te))
+    return cos_i, np.clip(te, 0.0, 1.0)
+
+
 def segment_crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[list]:
     """What each segment ``a[i] -> b[i]`` (shape (s, 3) each) meets: per segment a list of
-    ``(slab, chord)`` then ``(body, screen)`` pairs, in scene order."""
+    ``(slab, SlabCrossing)`` then ``(body, BodyScreen)`` pairs, in scene order."""
     a = np.asarray(a, float).reshape(-1, 3)
     b = np.asarray(b, float).reshape(-1, 3)
     out = [[] for _ in range(len(a))]
@@ -204,8 +250,13 @@ def segment_crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[list]:
     if n_slabs and near[:, :n_slabs].any():
         rows = np.flatnonzero(near[:, :n_slabs].any(axis=1))
         chords = _slab_chords(a[rows], b[rows], scene)
-        for r, i in zip(*np.nonzero(chords)):
-            out[rows[r]].append((scene.slabs[i], float(chords[r, i])))
+        hit_r, hit_i = np.nonzero(chords)
+        if hit_r.size:
+            cos_i, te = _incidence(b[rows[hit_r]] - a[rows[hit_r]], _slab_arrays(scene)[2][hit_i])
+            for r, i, ch, c, w in zip(hit_r, hit_i, chords[hit_r, hit_i], cos_i, te):
+                sl = scene.slabs[i]
+                out[rows[r]].append((sl, SlabCrossing(float(ch), float(c), float(w),
+                                                      float(min(sl.thickness, ch * c)))))
     pairs = np.nonzero(near[:, n_slabs:])
     if pairs[0].size:
         pairs = _body_candidates(a, b, scene, *pairs)
@@ -278,7 +329,8 @@ def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:
     h = None
     for obj, what in crossings:
         if isinstance(obj, Slab):
-            r = slab_transmission(f_hz, obj.material, obj.thickness, path_factor=what / obj.thickness)
+            r = slab_transmission(f_hz, obj.material, what.thickness_m, cos_incidence=what.cos_incidence,
+                                  te_weight=what.te_weight)
         else:
             r = body_response(f_hz, what)
         h = r if h is None else h * r

@@ -64,14 +64,15 @@ def test_a_slab_on_a_free_space_link_shows_its_loss_and_its_delay():
     p = DetectorParams()
     f = np.linspace(p.f_lo_hz, p.f_hi_hz, 400)
     u = ANCHORS[0] - ROBOT
-    # the link is slanted: the chord through the slab is longer than its thickness
+    # the link climbs at the wall's face: it meets it at an angle, mostly TM for vertical antennas
     cos_t = np.linalg.norm(u[:2]) / np.linalg.norm(u)
-    loss = np.mean(-20 * np.log10(np.abs(slab_transmission(f, "brick", 0.25, path_factor=1 / cos_t))))
+    loss = np.mean(-20 * np.log10(np.abs(slab_transmission(f, "brick", 0.25, cos_incidence=cos_t,
+                                                           te_weight=0.0))))
     assert ft.excess_att_db == pytest.approx(loss, abs=1.0)
     eps = 3.91
-    # the delay through the slab, against the air it replaces, seen along the slanted chord
-    chord = 0.25 / cos_t
-    assert 0.5 * (np.sqrt(eps) - 1) * chord < ft.excess_delay_m < 1.5 * (np.sqrt(eps) - 1) * chord
+    # the delay through the slab against the air it replaces, for the wave refracted inside
+    delay = 0.25 * (np.sqrt(eps - (1 - cos_t ** 2)) - cos_t)
+    assert 0.7 * delay < ft.excess_delay_m < 1.3 * delay
     assert all(abs(f_.excess_att_db) < 0.5 for f_ in res.features[1:])
 
 

@@ -36,6 +36,57 @@ def test_thicker_slabs_attenuate_more_and_reference_losses():
         assert att == pytest.approx(ref, abs=2.5)
 
 
+@pytest.fixture
+def lossless4():
+    from common import materials
+    materials.ITU_P2040["_lossless4"] = (4.0, 0.0, 0.0, 0.0)
+    yield "_lossless4"
+    del materials.ITU_P2040["_lossless4"]
+
+
+def test_oblique_slab_known_answers(lossless4):
+    # normal incidence: the closed form equals the transfer-matrix stack, for both polarizations
+    for m in ("brick", "wood", "concrete"):
+        ref = stack_transmission(F, [Layer(m, 0.2)])
+        for w in (0.0, 1.0):
+            np.testing.assert_allclose(slab_transmission(F, m, 0.2, te_weight=w), ref, atol=1e-12)
+    # a lossless slab in one pass at 60 degrees: a pure delay of d (sqrt(eps - sin^2) - cos) / c,
+    # shorter than (n - 1) times the slanted chord (the wave refracts towards the normal)
+    th = np.deg2rad(60.0)
+    h = slab_transmission(F, lossless4, 0.1, multiple_reflections=False, cos_incidence=np.cos(th))
+    delay = 0.1 * (np.sqrt(4.0 - np.sin(th) ** 2) - np.cos(th)) / C
+    np.testing.assert_allclose(np.abs(h), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.angle(h * np.exp(2j * np.pi * F * delay)), 0, atol=1e-9)
+    assert delay * C < (2 - 1) * 0.1 / np.cos(th) * 0.75
+    # TM at Brewster's angle (tan = n): no interface reflection, so |T| = 1 with reflections on
+    brewster = np.arctan(2.0)
+    tm = slab_transmission(F, lossless4, 0.1, cos_incidence=np.cos(brewster), te_weight=0.0)
+    np.testing.assert_allclose(np.abs(tm), 1.0, atol=1e-9)
+    te = slab_transmission(F, lossless4, 0.1, cos_incidence=np.cos(brewster), te_weight=1.0)
+    assert np.all(np.abs(te) <= 1 + 1e-12) and np.min(np.abs(te)) < 0.8
+    # a lossy wall: TE loses more at a steep angle than at normal incidence; TM less
+    att = lambda c, w: np.mean(-20 * np.log10(np.abs(slab_transmission(F, "brick", 0.25, cos_incidence=c,
+                                                                       te_weight=w))))
+    assert att(0.5, 1.0) > att(1.0, 1.0) + 2.0 > att(0.5, 0.0) + 2.0
+    with pytest.raises(ValueError):
+        slab_transmission(F, "brick", 0.25, cos_incidence=0.0)
+
+
+def test_incidence_polarization_split_of_vertical_antennas():
+    wall = Slab(material="brick", p0=(2.0, -5.0), p1=(2.0, 5.0), thickness=0.2, height=10.0)
+    sc = Scene(slabs=(wall,))
+    # climbing straight at the wall's face: the vertical field lies in the plane of incidence (TM)
+    (_, up), = crossed_slabs(np.array([1.0, 0.0, 0.0]), np.array([3.0, 0.0, 2.0]), sc)
+    assert up.te_weight == pytest.approx(0.0, abs=1e-12)
+    assert up.cos_incidence == pytest.approx(np.cos(np.deg2rad(45.0)))
+    # climbing and slanting: a mix; the slab's response is the weighted sum
+    (_, mix), = crossed_slabs(np.array([1.0, 0.0, 0.0]), np.array([3.0, 2.0, 2.0]), sc)
+    assert 0.0 < mix.te_weight < 1.0
+    h = link_response(F, np.array([1.0, 0.0, 0.0]), np.array([3.0, 2.0, 2.0]), sc)
+    ref = slab_transmission(F, "brick", 0.2, cos_incidence=mix.cos_incidence, te_weight=mix.te_weight)
+    np.testing.assert_allclose(h, ref, rtol=1e-3, atol=1e-6)
+
+
 def test_tissue_permittivity_and_muscle_loss():
     eps = cole_cole("muscle", np.array([3.1e9, 6.5e9, 10e9]))
     assert np.all(eps.real > 40) and np.all(eps.real < 60) and np.all(eps.imag < 0)
@@ -62,8 +113,9 @@ def test_scene_crossings():
     wall = Slab(material="brick", p0=(2.0, 0.0), p1=(2.0, 4.0), thickness=0.2)
     sc = Scene(slabs=(wall,), bodies=(Body(id="v", position=(4.0, 1.0), posture="standing"),))
     a, b = np.array([0.5, 1.0, 0.1]), np.array([5.5, 1.0, 0.1])
-    (s, chord), = crossed_slabs(a, b, sc)
-    assert chord == pytest.approx(0.2)
+    (s, x), = crossed_slabs(a, b, sc)
+    assert x.chord_m == pytest.approx(0.2) and x.cos_incidence == pytest.approx(1.0)
+    assert x.thickness_m == pytest.approx(0.2)
     h = link_response(F, a, b, sc)
     assert np.mean(-20 * np.log10(np.abs(h))) > 20           # wall and body on the way
     assert crossed_slabs(np.array([0.5, 5.0, 0.1]), np.array([1.5, 5.0, 0.1]), sc) == []
@@ -86,11 +138,13 @@ def test_segment_crossings_batch_known_answers():
                  + [[3.0, 5.0, 1.0], [3.0, 2.0, 3.0], [2.05, 3.5, 1.0], [5.5, 1.0, 1.0]])
     hits = segment_crossings(a, b, sc)
     for t, h in zip(theta, hits[:3]):                       # slanted chord t / cos(theta), no body
-        (obj, chord), = h
-        assert obj is wall and chord == pytest.approx(0.2 / np.cos(t))
+        (obj, x), = h
+        assert obj is wall and x.chord_m == pytest.approx(0.2 / np.cos(t))
+        assert x.cos_incidence == pytest.approx(np.cos(t)) and x.thickness_m == pytest.approx(0.2)
+        assert x.te_weight == pytest.approx(1.0)              # level link, vertical antennas: all TE
     assert hits[3] == [] and hits[4] == []
-    (obj, chord), = hits[5]
-    assert chord == pytest.approx(3.0)
+    (obj, x), = hits[5]                                     # running inside the wall: grazing
+    assert x.chord_m == pytest.approx(3.0) and x.cos_incidence == pytest.approx(0.05)
     assert [type(o).__name__ for o, _ in hits[6]] == ["Slab", "Body"]
     assert hits[6][1][1].chord_m > 0                        # the line of sight goes through the torso
     # a polyline's legs are tested together and its hits kept in leg order

@@ -78,18 +78,44 @@ def test_a_body_on_one_of_five_links_does_not_pull_the_fix(rig):
     assert all(not f.human for f in res.features[1:])
 
 
+@pytest.mark.parametrize("robot, k, p0, p1", [
+    ((2.105, 3.141), 3, (2.556, 2.823), (2.418, 4.015)),
+    ((3.035, 4.942), 0, (1.926, 4.204), (3.101, 3.960)),
+    ((3.859, 3.983), 1, (3.818, 2.803), (4.978, 3.110)),
+])
+def test_a_wall_on_one_of_four_links_is_the_link_left_out(rig, robot, k, p0, p1):
+    # a 25 cm brick wall 0.4-0.9 m in front of the robot on one of four links (geometries of
+    # bench/detection.py that went wrong): the wall delays its link by 0.27 m but attenuates
+    # it by only ~5 dB here, under the 6 dB at which a link is left out.  The reference fixes
+    # of the other links then hold the wall's delay, and a clear link read late and "human"
+    # against them; it was dropped, the wall kept and the fix came out 0.25-0.35 m off
+    pulses, codes, ctx = rig
+    robot = np.array([*robot, H])
+    scene = Scene(slabs=(Slab(material="brick", p0=p0, p1=p1, thickness=0.25, height=2.8),))
+    for seed in range(3):
+        rng = np.random.default_rng([seed, k])
+        frames, _ = simulate_epoch(rng, robot, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, scene,
+                                   Clock(4e-9, 0.0), snr_db=10.0, diffuse_seed=seed)
+        res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), get_estimator("dt_leading_edge"),
+                            CFG, H, (ROOM.lo, ROOM.hi))
+        assert np.linalg.norm(res.fix.position_m - robot) < 0.01, seed
+        assert not res.used[k] and res.used.sum() == 3
+        assert not any(f.human for f in res.features), seed
+        assert 0.2 < res.features[k].excess_delay_m < 0.35
+
+
 class _Late:
-    """The real estimator, with one link's first arrival missed by ``late_m``."""
+    """The real estimator, with one link's first arrival missed by ``late_m`` (of ``n`` links)."""
 
     name = "late"
 
-    def __init__(self, k, late_m):
-        self.inner, self.k, self.late = get_estimator("dt_leading_edge"), k, late_m
+    def __init__(self, k, late_m, n=5):
+        self.inner, self.k, self.late, self.n = get_estimator("dt_leading_edge"), k, late_m, n
         self.calls = 0
 
     def estimate(self, frame, ctx, response=None):
         e = self.inner.estimate(frame, ctx, response=response)
-        shift = self.late / C_M_S if self.calls % 5 == self.k else 0.0
+        shift = self.late / C_M_S if self.calls % self.n == self.k else 0.0
         self.calls += 1
         return ToaEstimate(e.toa_s + shift, e.coarse_s, e.peak, e.snr_db)
 
@@ -153,3 +179,44 @@ def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones
         band = (f >= 3.1e9) & (f <= 10.6e9)
         err = np.abs(approx[band] - exact[band]) / np.abs(exact[band]).max()
         assert err.max() < 5e-3
+
+
+@pytest.mark.parametrize("late_m", [1.0, 2.0, 4.0, 9.0])
+def test_a_wild_link_of_four_is_found_by_its_signal_not_by_its_lateness(rig, late_m):
+    # four links, one ToA metres late (a body hid its direct path and the receiver locked
+    # on a later ray): with one link to spare every three-link subset fits exactly, and
+    # which left-out link reads latest follows from the geometry, not from the error
+    # (taking the latest put the fix 3.2 m off for link 0 at 2 m).  The wild link is the
+    # one whose first arrival is weak against the fix of the others.
+    pulses, codes, ctx = rig
+    for seed in (6, 7):
+        rng = np.random.default_rng(seed)
+        frames, _ = simulate_epoch(rng, ROBOT, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, Scene(),
+                                   Clock(4e-9, 0.0), snr_db=20.0, diffuse_seed=seed)
+        for k in range(4):
+            res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), _Late(k, late_m, 4), CFG, H,
+                                (ROOM.lo, ROOM.hi))
+            assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005, (seed, k)
+            assert not res.used[k] and res.used.sum() == 3
+
+
+def test_a_body_that_sends_the_toa_metres_late_does_not_move_the_fix(rig):
+    # a standing body 0.3 m behind a door, 1 m from the robot on the link to anchor 3
+    # (a bench/detection.py trial): the direct path is 19 dB down, and the receiver's first
+    # arrival is a ray 9.3 m later.  The fix of all four links still has a root; the
+    # links read against it made a clear link the most attenuated, and the fix came out
+    # 4.9 m off with the body's link kept in it.
+    pulses, codes, ctx = rig
+    robot = np.array([3.675, 4.051, H])
+    scene = Scene(slabs=(Slab(kind="door", material="wood", p0=(4.569, 4.221), p1=(4.143, 5.013),
+                              thickness=0.045, height=2.1),),
+                  bodies=(Body(id="v", position=(4.556, 4.846), posture="standing", heading_deg=116.0),))
+    for seed in range(3):
+        frames, _ = simulate_epoch(np.random.default_rng(seed), robot, ANCHORS[:4], pulses[:4], codes[:4], CFG,
+                                   ROOM, scene, Clock(4e-9, 0.0), snr_db=30.0, diffuse_seed=12002)
+        res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), get_estimator("dt_leading_edge"), CFG, H,
+                            (ROOM.lo, ROOM.hi))
+        assert res.toa_s[3] * C_M_S - res.toa_s[0] * C_M_S > 5.0      # the situation this test is about
+        assert np.linalg.norm(res.fix.position_m - robot) < 0.005
+        assert not res.used[3] and res.features[3].human
+        assert not any(f.human for f in res.features[:3])
