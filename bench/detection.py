@@ -124,7 +124,10 @@ def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0) -> lis
             for t in range(trials):
                 rng = np.random.default_rng([seed, si, ci, t])
                 robot, k, scene = draw_trial(rng, case, rig.anchors[:4], max_yaw_deg)
-                res = rig.epoch(rng, robot, scene, snr, seed * 1000 + t)
+                # a multipath realization of its own per trial (it was drawn from the trial
+                # index alone: every case and SNR of trial t shared one, so one strong early
+                # ray made the same look-alike of a wall in all six cases)
+                res = rig.epoch(rng, robot, scene, snr, ((seed * 16 + si) * 8 + ci) * 100_000 + t)
                 ft = res.features[k]
                 err = float(np.linalg.norm(res.fix.position_m - robot)) if res.fix is not None else float("nan")
                 rows.append({"snr_db": snr, "case": case, "human": case in HUMAN,
@@ -238,7 +241,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--trials", type=int, default=None, help="trials per case and SNR (default 30, quick 4)")
+    ap.add_argument("--trials", type=int, default=None,
+                    help="trials per case and SNR and half (default 100: 300 not-human links per SNR, so that "
+                         "Pfa <= 1 %% allows three false alarms rather than none; quick 4)")
     ap.add_argument("--fit-min-snr", type=float, default=10.0,
                     help="the rule is fitted on training trials from this SNR up (default %(default)s dB)")
     ap.add_argument("--max-yaw-deg", type=float, default=30.0,
@@ -253,7 +258,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     snrs = [0, 10, 20] if args.quick else [0, 5, 10, 15, 20, 25, 30]
-    trials = args.trials or (4 if args.quick else 30)
+    trials = args.trials or (4 if args.quick else 100)
     cfg = replace(RadioConfig(), channel_model=args.channel_model, image_order=args.image_order)
     rig = Rig(cfg, 4)
     bar = Bar(2 * len(snrs) * len(CASES) * trials + (6 if args.quick else 40))
