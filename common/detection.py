@@ -144,25 +144,26 @@ def _log_mean_exp(a: np.ndarray) -> np.ndarray:
     return m[:, 0] + np.log(np.mean(np.exp(a - m), axis=1))
 
 
-# Fitted by ``python bench/detection.py --seed 11 --print-model`` on its training half from
-# 10 dB up (100 trials per case and SNR in the default room: CM1 diffuse multipath,
-# first-order reflections, every path tested against the scene, walls and doors at up
-# to 30 degrees from normal incidence, refracting slabs); the bench prints this block.
+# Fitted by ``python bench/detection.py --max-yaw-deg 60 --print-model`` on its training
+# half from 10 dB up (seed 11, 100 trials per case and SNR in the default room: CM1
+# diffuse multipath, first-order reflections, every path tested against the scene,
+# walls and doors at up to 60 degrees from normal incidence, refracting slabs: a
+# site's walls stand at every angle to its links); the bench prints this block.
 _DEFAULT_CLASSES = (
     GaussianClass('none', False, (-0.782443, 0.868988, -4.21829e-05, 0.338725),
                   ((1, -0.12846, -3.18035e-05, -0.233255), (-0.12846, 0.215784, -3.06214e-05, 0.0146303), (-3.18035e-05, -3.06214e-05, 0.0009, 2.51831e-05), (-0.233255, 0.0146303, 2.51831e-05, 1))),
-    GaussianClass('wood_door', False, (1.63217, 0.838364, 0.0217319, 0.258061),
-                  ((1, -0.130716, 0.000510238, -0.128212), (-0.130716, 0.204919, -1.02477e-05, 0.00380974), (0.000510238, -1.02477e-05, 0.0009, -0.000111638), (-0.128212, 0.00380974, -0.000111638, 1))),
-    GaussianClass('brick_wall', False, (6.93071, 0.890105, 0.275229, 0.615507),
-                  ((1, -0.103368, 0.00445493, -0.224993), (-0.103368, 0.218409, 0.000617798, -0.00786182), (0.00445493, 0.000617798, 0.0009, -0.000908502), (-0.224993, -0.00786182, -0.000908502, 1))),
+    GaussianClass('wood_door', False, (2.06278, 0.827547, 0.0237808, 0.265831),
+                  ((1.09533, -0.138245, 0.00151742, -0.164521), (-0.138245, 0.205941, 2.74043e-06, 0.00635849), (0.00151742, 2.74043e-06, 0.0009, -0.000129468), (-0.164521, 0.00635849, -0.000129468, 1))),
+    GaussianClass('brick_wall', False, (7.72456, 0.897556, 0.291535, 0.891126),
+                  ((2.02049, -0.107528, 0.0217258, 0.20453), (-0.107528, 0.219548, 0.000567431, -0.00282781), (0.0217258, 0.000567431, 0.0009, 0.00744286), (0.20453, -0.00282781, 0.00744286, 1.48654))),
     GaussianClass('human', True, (12.6044, 0.509544, 1.08588, 3.87986),
                   ((14.5419, 0.646245, -1.77126, 9.51612), (0.646245, 0.261103, -0.172211, 0.605192), (-1.77126, -0.172211, 1.21191, -1.55764), (9.51612, 0.605192, -1.55764, 9.91809))),
-    GaussianClass('human_behind_door', True, (12.786, 0.422654, 1.25735, 3.78083),
-                  ((16.3468, 0.659326, -1.7238, 10.6468), (0.659326, 0.191288, -0.144608, 0.536919), (-1.7238, -0.144608, 1.13924, -1.28891), (10.6468, 0.536919, -1.28891, 10.5354))),
-    GaussianClass('human_behind_wall', True, (12.3946, 0.221213, 2.11061, 2.92743),
-                  ((14.6729, 0.203561, -0.622957, 8.62294), (0.203561, 0.0285385, -0.0110232, 0.115109), (-0.622957, -0.0110232, 1.32221, -0.319999), (8.62294, 0.115109, -0.319999, 8.55841))),
+    GaussianClass('human_behind_door', True, (12.7388, 0.395664, 1.30469, 3.653),
+                  ((16.1373, 0.672247, -1.58264, 10.5176), (0.672247, 0.176921, -0.134913, 0.54629), (-1.58264, -0.134913, 1.11076, -1.18204), (10.5176, 0.54629, -1.18204, 10.5114))),
+    GaussianClass('human_behind_wall', True, (12.3607, 0.21733, 2.03109, 2.86514),
+                  ((13.9638, 0.185154, -0.588748, 8.35259), (0.185154, 0.0263176, -0.00775024, 0.100041), (-0.588748, -0.00775024, 1.3425, -0.334291), (8.35259, 0.100041, -0.334291, 8.47595))),
 )
-_DEFAULT_OFFSET = 3.37567
+_DEFAULT_OFFSET = 0.370428
 
 
 @dataclass(frozen=True)
