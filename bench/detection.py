@@ -12,7 +12,7 @@ four anchors (the others clear), runs its epoch (ToA, fix, link transfer
 functions, features) on the received samples only, and the target link's
 features are scored.  Half of the trials (one seed) fit the decision rule (a
 Gaussian per case, trials from --fit-min-snr up; the likelihood ratio of the
-human cases against the others; the offset for 1 % false alarms on those
+human cases against the others; the offset for 0.1 % false alarms on those
 training trials); the other half (another seed) measure it.  A logistic
 regression on the same features is reported as a baseline.  ``--print-model``
 prints the fitted classes as the block that common/detection.py ships.
@@ -150,7 +150,7 @@ def feature_matrix(rows) -> tuple[np.ndarray, np.ndarray]:
     return x.reshape(-1, len(FEATURES)), np.array([r["human"] for r in keep])
 
 
-def fit_params(rows, min_snr_db: float, pfa: float = 0.01) -> DetectorParams:
+def fit_params(rows, min_snr_db: float, pfa: float = 0.001) -> DetectorParams:
     """The likelihood test: a Gaussian per case on the training rows from ``min_snr_db``
     up, and the offset that puts a fraction ``pfa`` of their not-human rows above 0
     (a Neyman-Pearson operating point; the ROC does not depend on it)."""
@@ -249,6 +249,11 @@ def main(argv=None) -> int:
     ap.add_argument("--max-yaw-deg", type=float, default=30.0,
                     help="walls and doors meet the link at up to this angle from normal incidence "
                          "(default %(default)s; 0 for normal incidence only)")
+    ap.add_argument("--operating-pfa", type=float, default=0.001,
+                    help="false-alarm rate on the training half that sets the rule's offset (its operating "
+                         "point; the ROC does not depend on it; default %(default)s: on a site most links are "
+                         "clear or cross slabs, and a false blocked link costs the victim fusion more than a "
+                         "missed one, which later poses make up)")
     ap.add_argument("--print-model", action="store_true",
                     help="print the fitted classes as common/detection.py's default block")
     ap.add_argument("--channel-model", default=RadioConfig().channel_model,
@@ -264,13 +269,14 @@ def main(argv=None) -> int:
     bar = Bar(2 * len(snrs) * len(CASES) * trials + (6 if args.quick else 40))
     train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg)
     test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg)
-    fitted = fit_params(train, args.fit_min_snr)
+    fitted = fit_params(train, args.fit_min_snr, args.operating_pfa)
     base_info, base_scores = logistic_baseline(train, args.fit_min_snr)
     rules = {"default": lambda rs: scores(rs, DetectorParams()),
              "fitted": lambda rs: scores(rs, fitted), "logistic": base_scores}
     out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
            "channel_model": cfg.channel_model, "image_order": cfg.image_order,
            "fit_min_snr_db": args.fit_min_snr, "max_yaw_deg": args.max_yaw_deg,
+           "operating_pfa": args.operating_pfa,
            "fitted_params": {"offset": fitted.offset, "classes": [c.__dict__ for c in fitted.classes]},
            "logistic_baseline": base_info, "per_snr": {}}
     for snr in snrs:

@@ -163,7 +163,7 @@ _DEFAULT_CLASSES = (
     GaussianClass('human_behind_wall', True, (12.3607, 0.21733, 2.03109, 2.86514),
                   ((13.9638, 0.185154, -0.588748, 8.35259), (0.185154, 0.0263176, -0.00775024, 0.100041), (-0.588748, -0.00775024, 1.3425, -0.334291), (8.35259, 0.100041, -0.334291, 8.47595))),
 )
-_DEFAULT_OFFSET = 0.370428
+_DEFAULT_OFFSET = -3.66137
 
 
 @dataclass(frozen=True)
@@ -174,12 +174,14 @@ class DetectorParams:
     obstruction seen in training (nothing, a wood door, a brick wall; a body
     alone, behind the door, behind the wall), human classes against the others.
     A Gaussian per class rather than one linear boundary, because the not-human
-    classes are tight, correlated clusters (a wall attenuates and delays the first
-    arrival in proportion to its chord) while a body's shadow varies with where it
-    stands: on the bench a logistic regression on the same four features finds
-    0.83 of the bodies at 1 % false alarms, this test 0.98 (docs/detection.md).
-    ``offset`` sets the operating point: the default puts 1 % of the training
-    half's not-human links from 10 dB up above 0 (Neyman-Pearson).
+    classes are tight, correlated clusters (a wall's material and thickness tie
+    its attenuation to the delay of the first arrival) while a body's shadow
+    varies with where it stands: on the bench, walls up to 60 degrees, a logistic
+    regression on the same four features finds 0.93 of the bodies at 1 % false
+    alarms, this test 0.99 (docs/detection.md).
+    ``offset`` sets the operating point: the default puts 0.1 % of the training
+    half's not-human links from 10 dB up above 0 (Neyman-Pearson; on a site a
+    false blocked link costs the victim fusion more than a missed one).
     ``confidence`` is the logistic of the score, a monotone score in [0, 1], not
     a calibrated probability.  The classes are fitted to emulated links; a team
     with measured links refits them the same way (``bench/detection.py``).
