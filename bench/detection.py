@@ -54,16 +54,30 @@ CASES = ["none", "wood_door", "brick_wall", "human", "human_behind_door", "human
 HUMAN = {"human", "human_behind_door", "human_behind_wall"}
 
 
-def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_deg: float = 60.0) -> Scene:
-    """The scene of one trial: the obstruction on the robot->anchor link."""
+#: Highest the link may pass over a standing body's floor point and still cross it (the
+#: body is 1.75 m tall; above ~1.6 m a link clears the head).
+BODY_TOP_M = 1.6
+
+
+def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_deg: float = 60.0) -> Scene | None:
+    """The scene of one trial: the obstruction on the robot->anchor link (None: no
+    body can stand on this link 0.4 m or more from the robot, draw again)."""
     if case == "none":
         return Scene()
     u = anchor[:2] - robot[:2]
     dist = np.linalg.norm(u)
     u /= dist
     n = np.array([-u[1], u[0]])
-    r = rng.uniform(0.4, 1.2)
-    z_link = robot[2] + (anchor[2] - robot[2]) * r / dist
+    if case in HUMAN:
+        # the link climbs towards the ceiling anchor: the body stands where it still
+        # crosses the body (until this session about 1 % of the human trials had the
+        # link pass over the head, labelled human with no body on the link)
+        hi = min(1.2, (BODY_TOP_M - robot[2]) * dist / (anchor[2] - robot[2]))
+        if hi <= 0.4:
+            return None
+        r = rng.uniform(0.4, hi)
+    else:
+        r = rng.uniform(0.4, 1.2)
     slabs, bodies = [], []
     if case in ("wood_door", "brick_wall", "human_behind_door", "human_behind_wall"):
         at = robot[:2] + u * (r - (0.3 if case.startswith("human") else 0.0))
@@ -78,8 +92,7 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_d
                           height=2.1 if wood else 2.8))
     if case in HUMAN:
         at = robot[:2] + u * r + n * rng.uniform(-0.08, 0.08)
-        posture = "standing" if z_link < 1.5 else "standing"
-        bodies.append(Body(id="v", position=tuple(at), posture=posture,
+        bodies.append(Body(id="v", position=tuple(at), posture="standing",
                            heading_deg=float(np.degrees(np.arctan2(n[1], n[0]))) + rng.uniform(-20, 20)))
     return Scene(slabs=tuple(slabs), bodies=tuple(bodies))
 
@@ -93,6 +106,8 @@ def draw_trial(rng, case: str, anchors: np.ndarray, max_yaw_deg: float = 60.0, t
         robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
         k = int(rng.integers(0, len(anchors)))
         scene = obstruction(case, robot, anchors[k], rng, max_yaw_deg)
+        if scene is None:
+            continue
         others = [link_response(probe, a, robot, scene) for j, a in enumerate(anchors) if j != k]
         if all(h is None or np.mean(-20 * np.log10(np.abs(h))) < 3.0 for h in others):
             return robot, k, scene
@@ -222,8 +237,10 @@ def blocked_fifth(seed, trials, snr, bar, cfg: RadioConfig = RadioConfig()) -> d
     with_body, without = [], []
     for t in range(trials):
         rng = np.random.default_rng([seed, 77, t])
-        robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
-        scene = obstruction("human", robot, rig.anchors[0], rng)
+        scene = None
+        while scene is None:                 # a robot from which a body can stand on the link
+            robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
+            scene = obstruction("human", robot, rig.anchors[0], rng)
         state = rng.bit_generator.state
         res_b = rig.epoch(rng, robot, scene, snr, seed * 7 + t)
         rng.bit_generator.state = state

@@ -68,8 +68,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         arrival by centimetres and attenuates it by a few dB).
     wild_rms_m : float
         A fix of all links whose RMS residual exceeds this holds a wild link (a ToA
-        metres late); the link that is latest against the fix of the others is
-        left out first (as when the closed form finds no root at all).
+        metres late), as does a closed form with no root at all: the link left out
+        first is the most attenuated of those that would be late against the fix
+        of the others (not the latest of them: which reads latest follows from the
+        geometry).
     early_m : float
         A link that arrives more than this before the fix of the other links
         predicts is not late because of anything on it: that fix is off (another
