@@ -182,14 +182,15 @@ def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
     k0d = 2 * np.pi * f / C * thickness_m
     eps = permittivity(material, f)
     c = cos_incidence
+    # principal root: Re >= 0, and Im <= 0 since Im(eps) <= 0 in a passive medium
+    # (exp(+jwt) convention): the wave inside travels on and decays
     zeta = np.sqrt(eps - (1.0 - c * c))
-    zeta = np.where(zeta.imag > 0, -zeta, zeta)          # decaying wave for exp(+jwt)
     ref = np.exp(1j * k0d * c)
+    e1 = np.exp(-1j * k0d * zeta)
     if not multiple_reflections:
-        return np.exp(-1j * k0d * zeta) * ref
+        return e1 * ref
     out = np.zeros(f.shape, complex)
     for weight, g in ((te_weight, (c - zeta) / (c + zeta)), (1.0 - te_weight, (eps * c - zeta) / (eps * c + zeta))):
         if weight > 0:
-            e1 = np.exp(-1j * k0d * zeta)
             out += weight * (1 - g * g) * e1 / (1 - g * g * e1 * e1)
     return out * ref
