@@ -220,3 +220,42 @@ def test_a_body_that_sends_the_toa_metres_late_does_not_move_the_fix(rig):
         assert np.linalg.norm(res.fix.position_m - robot) < 0.005
         assert not res.used[3] and res.features[3].human
         assert not any(f.human for f in res.features[:3])
+
+
+def _body_and_wall(robot, kb, kw):
+    """A standing body 0.8 m out on link ``kb`` and a 25 cm brick wall 0.8 m out on link ``kw``."""
+    u = (ANCHORS[kb, :2] - robot[:2]) / np.linalg.norm(ANCHORS[kb, :2] - robot[:2])
+    w = (ANCHORS[kw, :2] - robot[:2]) / np.linalg.norm(ANCHORS[kw, :2] - robot[:2])
+    n, at = np.array([-w[1], w[0]]), robot[:2] + 0.8 * w
+    return Scene(slabs=(Slab(material="brick", p0=tuple(at - 0.6 * n), p1=tuple(at + 0.6 * n), thickness=0.25,
+                             height=2.8),),
+                 bodies=(Body(id="v", position=tuple(robot[:2] + 0.8 * u), posture="standing",
+                              heading_deg=float(np.degrees(np.arctan2(u[0], -u[1])))),))
+
+
+@pytest.mark.parametrize("robot, kb, kw, seeds", [((2.0, 3.6), 0, 1, (0, 1)), ((2.0, 3.6), 1, 2, (0, 1)),
+                                                  ((3.4, 2.6), 2, 3, (0, 1)), ((2.5, 2.0), 3, 0, (0, 1)),
+                                                  ((2.0, 3.6), 3, 0, (1,))])
+def test_the_clock_prediction_lets_a_second_obstructed_link_leave_the_fix(rig, robot, kb, kw, seeds):
+    # four links, a body on one and a brick wall on another: with one link to spare only
+    # the body's leaves the fix, and the wall's 0.27 m delay pulls it by 0.22-0.37 m.
+    # With the clock's predicted bias as an equation the wall's link leaves too, and two
+    # links fix the robot; of the two mirror-image points, the one no left-out link would
+    # have to be early against is kept (robot (2.0, 3.6), links 3 and 0: the mirror point
+    # lies 0.57 m away across the line between the two anchors left; Gauss-Newton from
+    # the three-link fix went there).  Not every geometry shows the wall: at that robot
+    # with seed 0 the delay goes into the position and moves the bias by 8 mm only.
+    pulses, codes, ctx = rig
+    robot = np.array([*robot, H])
+    scene = _body_and_wall(robot, kb, kw)
+    bias = 4e-9 * C_M_S
+    for seed in seeds:
+        frames, _ = simulate_epoch(np.random.default_rng(seed), robot, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM,
+                                   scene, Clock(4e-9, 0.0), snr_db=20.0, diffuse_seed=seed)
+        args = (frames, ctx[:4], ANCHORS[:4], np.zeros(4), get_estimator("dt_leading_edge"), CFG, H,
+                (ROOM.lo, ROOM.hi))
+        aided = process_epoch(*args, bias_prior_m=(bias, 0.02))
+        assert np.linalg.norm(aided.fix.position_m - robot) < 0.005, seed
+        assert not aided.used[kb] and not aided.used[kw] and aided.used.sum() == 2
+        alone = process_epoch(*args)
+        assert np.linalg.norm(alone.fix.position_m - robot) > 0.2          # the situation
