@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["two_ranges_known_bias", "GeometryError", "Fix", "bancroft", "bancroft_roots", "solve_known_height",
+__all__ = ["GeometryError", "Fix", "bancroft", "bancroft_roots", "solve_known_height",
            "gauss_newton", "gdop", "locate"]
 
 
@@ -210,8 +210,7 @@ def _jacobian(a: np.ndarray, p: np.ndarray, known_height: bool) -> tuple[np.ndar
 
 def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float,
                  sigma_m: np.ndarray | float = 1.0, known_height: bool = False,
-                 iterations: int = 10, tol_m: float = 1e-9,
-                 bias_prior: tuple[float, float] | None = None) -> Fix:
+                 iterations: int = 10, tol_m: float = 1e-9) -> Fix:
     """Weighted Gauss-Newton on ``rho_i = ||p - a_i|| + b``, with a covariance.
 
     Parameters
@@ -220,34 +219,19 @@ def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float
         Range standard deviation per anchor (m); weights are ``1 / sigma^2``.
     known_height : bool
         Keep ``p0[2]`` fixed (solve x, y, b).
-    bias_prior : (b_m, sigma_m), optional
-        A predicted clock bias (m) and its standard deviation: one more equation
-        ``b = b_m``, so one anchor fewer suffices (a clock-aided fix).  The
-        returned residuals are the ranges' only.
 
     Returns
     -------
     Fix
         ``cov_m2`` is ``(J^T W J)^-1`` restricted to the position.
     """
-    a, r = _check(anchors, rho, (3 if known_height else 4) - (bias_prior is not None))
+    a, r = _check(anchors, rho, 3 if known_height else 4)
     w = 1.0 / np.broadcast_to(np.asarray(sigma_m, float), r.shape) ** 2
     p = np.asarray(p0, float).copy()
     b = float(b0)
     n_state = 3 if known_height else 4
-    if bias_prior is not None:
-        # the prior as a pseudo-range row [0 ... 0 1] of weight 1 / sigma^2
-        w = np.r_[w, 1.0 / float(bias_prior[1]) ** 2]
-        r = np.r_[r, float(bias_prior[0])]
-
-    def jacobian(p):
-        J, d = _jacobian(a, p, known_height)
-        if bias_prior is None:
-            return J, d
-        return np.vstack([J, np.r_[np.zeros(n_state - 1), 1.0]]), np.r_[d, 0.0]
-
     for _ in range(iterations):
-        J, d = jacobian(p)
+        J, d = _jacobian(a, p, known_height)
         res = r - d - b
         JW = J.T * w
         try:
@@ -261,7 +245,7 @@ def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float
         b += step[-1]
         if np.dot(step, step) < tol_m * tol_m:
             break
-    J, d = jacobian(p)
+    J, d = _jacobian(a, p, known_height)
     res = r - d - b
     H = (J.T * w) @ J
     ev = np.linalg.eigvalsh(H)
@@ -271,38 +255,7 @@ def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float
     cov = np.zeros((3, 3))
     k = n_state - 1
     cov[:k, :k] = cov_s[:k, :k]
-    if bias_prior is not None:
-        res = res[:-1]
     return Fix(p, b, cov, res, "gauss_newton_known_height" if known_height else "gauss_newton")
-
-
-def two_ranges_known_bias(anchors: np.ndarray, rho: np.ndarray, bias_m: float, z_m: float) -> list[np.ndarray]:
-    """Positions at height ``z_m`` with ``||p - a_i|| + bias_m = rho_i`` for two anchors.
-
-    Two circles on the plane ``z = z_m``: none, one (tangent) or two points, the
-    mirror images of each other across the line through the anchors' feet.  The
-    closed form of a clock-aided fix with two links; the caller picks the point.
-    """
-    a, r = _check(anchors, rho, 2)
-    if a.shape[0] != 2:
-        raise GeometryError(f"need exactly 2 anchors, got {a.shape[0]}")
-    rng = r - bias_m
-    dz = a[:, 2] - z_m
-    h2 = rng ** 2 - dz ** 2
-    if np.any(rng <= 0) or np.any(h2 < 0):
-        return []
-    h = np.sqrt(h2)                                      # horizontal ranges
-    c0, c1 = a[0, :2], a[1, :2]
-    base = float(np.linalg.norm(c1 - c0))
-    if base < 1e-9 or base > h[0] + h[1] or base < abs(h[0] - h[1]):
-        return []
-    e = (c1 - c0) / base
-    along = (h[0] ** 2 - h[1] ** 2 + base ** 2) / (2 * base)
-    off = np.sqrt(max(h[0] ** 2 - along ** 2, 0.0))
-    foot = c0 + along * e
-    nrm = np.array([-e[1], e[0]])
-    pts = [foot + off * nrm, foot - off * nrm] if off > 0 else [foot]
-    return [np.r_[q, z_m] for q in pts]
 
 
 def gdop(anchors: np.ndarray, p: np.ndarray, known_height: bool = False) -> float:

@@ -21,7 +21,7 @@ import numpy as np
 from .channel import C_M_S, Clock, Room
 from .detection import (DetectorParams, LinkFeatures, classify_many, excess_attenuation_db, peak_ratio_db,
                         spectrum_stats, transfer_function)
-from .position import two_ranges_known_bias, Fix, GeometryError, gauss_newton, locate
+from .position import Fix, GeometryError, gauss_newton, locate
 from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
 from .scene import Scene, crossings_response, paths_crossings
 from .toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
@@ -43,8 +43,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                   known_height_m: float | None, bounds, tx_gains: np.ndarray | None = None,
                   detector: DetectorParams = DetectorParams(), nlos_att_db: float = 6.0,
                   range_sigma_m: float = 0.003, weak_nlos_att_db: float = 1.5,
-                  early_m: float = 0.05, wild_rms_m: float = 0.5,
-                  bias_prior_m: tuple[float, float] | None = None) -> EpochResult:
+                  early_m: float = 0.05, wild_rms_m: float = 0.5) -> EpochResult:
     """Estimate ToAs, fix, detect bodies per link, and re-fix without blocked links.
 
     Parameters
@@ -73,13 +72,6 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         first is the most attenuated of those that would be late against the fix
         of the others (not the latest of them: which reads latest follows from the
         geometry).
-    bias_prior_m : (bias_m, sigma_m), optional
-        The clock bias the robot predicts for this epoch from its earlier fixes
-        (metres) and its standard deviation.  It is one more equation: every fix
-        is refined with it, a fix whose bias disagrees with it by more than 3
-        sigma is inconsistent (a link late through a wall shows even when the
-        fix has no link to spare), and one link fewer suffices (two, at known
-        height), so a second obstructed link can leave the fix too.
     early_m : float
         A link that arrives more than this before the fix of the other links
         predicts is not late because of anything on it: that fix is off (another
@@ -104,43 +96,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                      for fr, ctx, r in zip(frames, contexts, responses)])
     rho = (toas - np.asarray(tx_times_s)) * C_M_S
     need = 3 if known_height_m is not None else 4
-    # the fewest links a fix may keep: one fewer with the clock's prediction as an equation
-    need_min = need - (bias_prior_m is not None)
-
-    def clock_aided(mask, fix: Fix) -> Fix:
-        """``fix`` refined with the bias prior, if there is one."""
-        if bias_prior_m is None:
-            return fix
-        return gauss_newton(anchors[mask], rho[mask], fix.position_m, fix.bias_m, range_sigma_m,
-                            known_height=known_height_m is not None, tol_m=1e-6, bias_prior=bias_prior_m)
 
     def solve(mask):
-        if mask.sum() < need and bias_prior_m is not None and known_height_m is not None:
-            return two_link_fix(mask)
-        fix = locate(anchors[mask], rho[mask], known_height_m=known_height_m, bounds=bounds,
-                     sigma_m=range_sigma_m)
-        return clock_aided(mask, fix)
-
-    def two_link_fix(mask) -> Fix:
-        """Two links and the predicted bias: two circles, two mirror-image points.  The
-        point kept is the one no left-out link would have to be early against (an
-        obstruction only delays), within the bounds; each is refined with the prior."""
-        cands = []
-        for q in two_ranges_known_bias(anchors[mask], rho[mask], bias_prior_m[0], known_height_m):
-            if bounds is not None and not (np.all(q >= bounds[0] - 0.5) and np.all(q <= bounds[1] + 0.5)):
-                continue
-            fix = clock_aided(mask, Fix(q, bias_prior_m[0], np.zeros((3, 3)), np.zeros(int(mask.sum())), "two"))
-            late = rho[~mask] - np.linalg.norm(anchors[~mask] - fix.position_m, axis=1) - fix.bias_m
-            cands.append((float(np.sum(np.maximum(-late - early_m, 0.0))), fix))
-        if not cands:
-            raise GeometryError("two links and the clock's prediction have no point in the bounds")
-        return min(cands, key=lambda c: c[0])[1]
-
-    def consistent(fix: Fix) -> bool:
-        """Ranges within 3 sigma RMS of the fix, and its bias within 3 sigma of the prior."""
-        if float(np.sqrt(np.mean(fix.residuals_m ** 2))) > 3 * range_sigma_m:
-            return False
-        return bias_prior_m is None or abs(fix.bias_m - bias_prior_m[0]) <= 3 * bias_prior_m[1] + 3 * range_sigma_m
+        return locate(anchors[mask], rho[mask], known_height_m=known_height_m, bounds=bounds,
+                      sigma_m=range_sigma_m)
 
     def solve_from(mask, start: Fix, warm_first: bool = False):
         """A subset's fix: the closed form, or Gauss-Newton started at a fix of a
@@ -152,8 +111,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         tries = [lambda: solve(mask),
                  # a micrometre is plenty for a reference fix (ranges are good to mm)
                  lambda: gauss_newton(anchors[mask], rho[mask], p0, start.bias_m, range_sigma_m,
-                                      known_height=known_height_m is not None, tol_m=1e-6,
-                                      bias_prior=bias_prior_m)]
+                                      known_height=known_height_m is not None, tol_m=1e-6)]
         for attempt in (tries[::-1] if warm_first else tries):
             try:
                 return attempt()
@@ -191,7 +149,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         leaves its first arrival weak); a link with no usable signal, or when no
         signal is usable at all, by its lateness.
         """
-        best, pick = (False, -np.inf, -np.inf), None
+        best, pick = (-np.inf, -np.inf), None
         if n - 1 >= need:
             for i in range(n):
                 m = used.copy()
@@ -205,9 +163,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 if late < -early_m:
                     continue
                 att = excess_attenuation_db(stats[i][0], amp) if stats[i] is not None else np.inf
-                # the clock's prediction, when there is one, tells the hypotheses apart
-                # where the signal cannot (two exact fixes metres apart)
-                merit = (consistent(cand), att, late - 10 * float(np.sqrt(np.mean(cand.residuals_m ** 2))))
+                merit = (att, late - 10 * float(np.sqrt(np.mean(cand.residuals_m ** 2))))
                 if merit > best:
                     best, pick = merit, (cand, i)
         return pick
@@ -245,10 +201,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             others[i] = False
             # the link's lateness needs a reference fix without it; a used link with
             # no link to spare fits the fix exactly, so its lateness is not observed
-            independent = not used[i] and used.sum() >= need
-            # (a reference of at least ``need`` links, as the detector's classes were
-            # fitted with: two links and the clock's prediction would observe links the
-            # bench never showed it, e.g. a first arrival over a wall's top edge)
+            independent = not used[i]
             if used[i] and others.sum() >= need:
                 ref = solve_from(others, full, warm_first=True)
                 independent = True
@@ -276,7 +229,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix, feats = features(used, fix)
         bad = [i for i in range(n) if used[i] and feats[i] is not None
                and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
-        if bad or not consistent(fix):
+        if bad or float(np.sqrt(np.mean(fix.residuals_m ** 2))) > 3 * range_sigma_m:
             # the culprit is the most attenuated of the suspects, and every link
             # attenuated at all is one: a wall's late link biases the reference fixes
             # of the others, so a clear link can read late (or early) and "human"
@@ -286,7 +239,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             # (a door delays by centimetres and attenuates by a few dB).
             bad = bad + [i for i in range(n) if used[i] and feats[i] is not None and i not in bad
                          and feats[i].excess_att_db > weak_nlos_att_db]
-        if not bad or used.sum() <= need_min:
+        if not bad or used.sum() <= need:
             break
         worst = max(bad, key=lambda i: feats[i].excess_att_db)
         used[worst] = False

@@ -126,11 +126,6 @@ class RobotEmulator:
         self._n0_cache: dict = {}
         self.misses = 0
         self.search_steps = 8
-        #: standard deviation of the clock-bias prediction the receiver takes as an
-        #: equation while the clock is tracked (metres): two fixes 0.1 s apart predict
-        #: the emulated clock (a constant drift) to millimetres; 2 cm leaves room for a
-        #: real oscillator's wander (Allan deviation 1e-10 over 0.1 s is 3 mm)
-        self.clock_prior_sigma_m = 0.02
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
 
@@ -186,25 +181,23 @@ class RobotEmulator:
                                    noise_bank=self.noise)
         return frames
 
-    def _estimate(self, frames, anchors, simultaneous, b_hat, prior=None) -> EpochResult:
-        """The receiver: estimation on the captured samples and the announcements only
-        (and, while the clock is tracked, its predicted bias ``prior``)."""
+    def _estimate(self, frames, anchors, simultaneous, b_hat) -> EpochResult:
+        """The receiver: estimation on the captured samples and the announcements only."""
         _, ctxs = self._contexts(anchors, simultaneous)
         # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
         tx_times = np.full(len(anchors), GUARD_S - b_hat)
         return process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
                              self.cfg, self.height, (self.room.lo, self.room.hi),
-                             tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector,
-                             bias_prior_m=prior)
+                             tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector)
 
-    def _receive(self, t_s, anchors, simultaneous, b_hat, prior=None) -> EpochResult:
+    def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
         key = self._capture_key(t_s, anchors, simultaneous, b_hat)
         if self._prepared is not None and self._prepared[0] == key:
             frames = self._prepared[1]
         else:
             frames = self._capture(t_s, anchors, simultaneous, b_hat)
         self._prepared = None
-        return self._estimate(frames, anchors, simultaneous, b_hat, prior)
+        return self._estimate(frames, anchors, simultaneous, b_hat)
 
     @staticmethod
     def _capture_key(t_s, anchors, simultaneous, b_hat) -> tuple:
@@ -242,10 +235,7 @@ class RobotEmulator:
         receiver searching a longer recording).
         """
         b_hat = self.bias_estimate(t_s)
-        # the clock's predicted bias is an equation of the fix while it is tracked
-        tracked = len(self.bias_hist) == 2 and self.misses == 0
-        prior = (b_hat * C_M_S, self.clock_prior_sigma_m) if tracked else None
-        res = self._receive(t_s, anchors, simultaneous, b_hat, prior)
+        res = self._receive(t_s, anchors, simultaneous, b_hat)
         if not self._good(res) and (len(self.bias_hist) < 2 or self.misses >= 2):
             step = self.cfg.symbol_period_s / 2
             for k in sorted(range(-self.search_steps, self.search_steps + 1), key=abs)[1:]:

@@ -7,7 +7,6 @@ import pytest
 
 from common.bounds import peb_m
 from common.position import (GeometryError, bancroft, bancroft_roots, gauss_newton, gdop, locate,
-                             two_ranges_known_bias,
                              solve_known_height)
 
 ATOL_M = 1e-6          # one micrometre
@@ -129,26 +128,3 @@ def test_gdop_and_peb():
     assert peb_m(CORNERS, p + [0.5, 0.2, 0], 5e9, 4000.0, known_height=True) == pytest.approx(a / 2)
     with pytest.raises(GeometryError):
         peb_m(np.array([[0.0, 0, 3], [1.0, 0, 3], [2.0, 0, 3]]), np.array([5.0, 0, 3]), 5e9, 100.0)
-
-
-def test_clock_aided_fix_with_two_anchors():
-    # two ceiling anchors, a robot at known height and a known clock bias: two circles,
-    # two points mirrored across the line through the anchors' feet
-    a = np.array([[0.1, 0.1, 2.9], [5.9, 5.9, 2.9]])
-    truth, bias = np.array([2.0, 3.6, 0.1]), 1.2
-    rho = np.linalg.norm(a - truth, axis=1) + bias
-    pts = two_ranges_known_bias(a, rho, bias, 0.1)
-    assert len(pts) == 2
-    err = sorted(np.linalg.norm(p - truth) for p in pts)
-    assert err[0] < 1e-9
-    mirror = np.array([truth[1], truth[0], 0.1])           # across the diagonal x = y
-    assert min(np.linalg.norm(p - mirror) for p in pts) < 1e-9
-    # ranges too short to meet: no point
-    assert two_ranges_known_bias(a, rho - 3.0, bias, 0.1) == []
-    # Gauss-Newton with the bias as an equation: two anchors suffice, the bias stays put
-    fix = gauss_newton(a, rho + np.array([0.002, -0.001]), truth + np.array([0.2, -0.1, 0.0]), bias + 0.05,
-                       0.003, known_height=True, bias_prior=(bias, 0.02))
-    assert np.linalg.norm(fix.position_m - truth) < 0.01 and abs(fix.bias_m - bias) < 0.005
-    assert fix.residuals_m.shape == (2,)
-    with pytest.raises(GeometryError):
-        gauss_newton(a, rho, truth, bias, 0.003, known_height=True)      # two anchors, no prior
