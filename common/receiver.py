@@ -172,11 +172,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     try:
         fix0 = solve(used)
         wild = float(np.sqrt(np.mean(fix0.residuals_m ** 2))) > wild_rms_m
-        exc = "wild"
     except GeometryError as e:
         # one wild link (a body hiding the direct path by metres) can leave the closed
         # form without a valid root
-        fix0, wild, exc = None, True, str(e)
+        fix0, wild, no_root = None, True, str(e)
     if wild:
         # or give a root that fits nobody: the ToA of a link whose direct path a body
         # hides can lock on a ray metres later, and the attenuation of the links read
@@ -186,7 +185,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             fix0, worst = pick
             used[worst] = False
         elif fix0 is None:
-            return EpochResult(None, toas, [None] * n, np.zeros(n, bool), exc)
+            return EpochResult(None, toas, [None] * n, np.zeros(n, bool), no_root)
 
     def features(used, prev: Fix):
         """Each link judged against the fix of the other used links (leave one out)."""
