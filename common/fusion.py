@@ -114,7 +114,7 @@ class ShadowGrid:
         c = self.params.cell_m
         self.xs = np.arange(self.lo_m[0] + c / 2, self.hi_m[0], c)
         self.ys = np.arange(self.lo_m[1] + c / 2, self.hi_m[1], c)
-        self.logodds = np.zeros((self.xs.size, self.ys.size))
+        self.shape = (self.xs.size, self.ys.size)
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
         # per link: footprint cells and weights, tomography target 2p - 1, time, log-odds
         self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
@@ -133,7 +133,7 @@ class ShadowGrid:
         a, r = np.asarray(obs.anchor_m, float), np.asarray(obs.robot_m, float)
         h = p.body_height_m
         reach = _below(r[2], a[2], h + p.radius_m)
-        out = np.zeros(self.logodds.shape)
+        out = np.zeros(self.shape)
         if reach is None:
             return out
         low = _below(r[2], a[2], h)
@@ -174,7 +174,6 @@ class ShadowGrid:
         pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
         w = self._footprint(obs)
         lg = float(np.log(pc / (1 - pc)))
-        self.logodds += w * lg
         flat = w.ravel()
         nz = np.flatnonzero(flat)
         if nz.size:
@@ -185,7 +184,7 @@ class ShadowGrid:
         if not self._rows:
             return []
         found = (self._victims_by_evidence_pursuit() if self.params.method == "pursuit"
-                 else self._victims_by_explaining_away())
+                 else self._victims_by_tomography())
         if found:
             top = found[0].score
             found = [v for v in found if v.score >= self.params.relative * top]
@@ -198,7 +197,7 @@ class ShadowGrid:
         idx = np.concatenate([r[0] for r in rows])
         val = np.concatenate([r[1] for r in rows])
         ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
-        W = csr_matrix((val, idx, ptr), shape=(len(rows), self.logodds.size))
+        W = csr_matrix((val, idx, ptr), shape=(len(rows), int(np.prod(self.shape))))
         return W, np.array([r[2] for r in rows]), np.array([r[4] for r in rows]), np.array([r[3] for r in rows])
 
     def _claims(self, passes, cells: np.ndarray, eligible: np.ndarray) -> np.ndarray:
@@ -250,18 +249,15 @@ class ShadowGrid:
             # to pile up into a remnant further along the fan
             claim |= self._claims(passes, np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m),
                                   blocked & active)
-            labels, _ = ndimage.label((img > level).reshape(self.logodds.shape))
+            labels, _ = ndimage.label((img > level).reshape(self.shape))
             region = (labels == labels.flat[k]).ravel()
             wr = np.where(region, img - level, 0.0)
             var = float((wr * ((cells - c) ** 2).sum(axis=1)).sum() / wr.sum())
             active &= ~claim
-            if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
-                continue                                # the same victim again
-            found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
-                                int(claim.sum()), float(t[claim].min()), float(t[claim].max()), peak))
+            self._record(found, c, var, claim, t, peak)
         return found
 
-    def _victims_by_explaining_away(self) -> list[Victim]:
+    def _victims_by_tomography(self) -> list[Victim]:
         """The ``"tomography"`` method: the same pursuit over the damped least-squares image.
 
         Kept for comparison (docs/detection.md): the inversion favours the cells
@@ -269,12 +265,12 @@ class ShadowGrid:
         from one side along that fan.
         """
         p = self.params
-        W, y, _, t = self._system()
+        W, y, lg, t = self._system()
         passes = (W > p.claim_weight).tocsc()                   # which links pass over which cell
         active = np.ones(y.size, bool)
         blocked = y > 0
         cells = self._cells.reshape(-1, 2)
-        strong = (self.logodds > p.threshold).ravel()
+        strong = W.T @ lg > p.threshold                         # the back-projected evidence
         found = []
         smooth = None                                  # the image of the active links (redone when they change)
         for _ in range(20):
@@ -282,7 +278,7 @@ class ShadowGrid:
                 break
             if smooth is None:
                 x = lsmr(W[active], y[active], damp=p.damp, atol=1e-5, btol=1e-5, maxiter=400)[0]
-                smooth = ndimage.gaussian_filter(np.maximum(x, 0).reshape(self.logodds.shape), 1.5)
+                smooth = ndimage.gaussian_filter(np.maximum(x, 0).reshape(self.shape), 1.5)
             img = np.where(strong.reshape(smooth.shape), smooth, 0.0)     # only where the evidence is strong
             k = int(np.argmax(img))
             peak = img.flat[k]
@@ -302,11 +298,18 @@ class ShadowGrid:
                 continue
             active &= ~claim
             smooth = None
-            if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
-                continue                                # the same victim again
-            found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
-                                int(claim.sum()), float(t[claim].min()), float(t[claim].max()), float(peak)))
+            self._record(found, c, var, claim, t, float(peak))
         return found
+
+    def _record(self, found: list, c: np.ndarray, var: float, claim: np.ndarray, t: np.ndarray,
+                peak: float) -> None:
+        """Append the victim at ``c`` that explains the links ``claim`` (unless one found
+        already stands within two body radii: the same victim again)."""
+        p = self.params
+        if any(np.hypot(*(v.enu_m[:2] - c)) < 2 * p.radius_m for v in found):
+            return
+        found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
+                            int(claim.sum()), float(t[claim].min()), float(t[claim].max()), peak))
 
 
 def _below(z0: float, z1: float, z_max: float) -> tuple[float, float] | None:

@@ -163,7 +163,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 if late < -early_m:
                     continue
                 att = excess_attenuation_db(stats[i][0], amp) if stats[i] is not None else np.inf
-                merit = (att, late - 10 * float(np.sqrt(np.mean(cand.residuals_m ** 2))))
+                merit = (att, late - 10 * _rms(cand))
                 if merit > best:
                     best, pick = merit, (cand, i)
         return pick
@@ -171,7 +171,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     used = np.ones(n, bool)
     try:
         fix0 = solve(used)
-        wild = float(np.sqrt(np.mean(fix0.residuals_m ** 2))) > wild_rms_m
+        wild = _rms(fix0) > wild_rms_m
     except GeometryError as e:
         # one wild link (a body hiding the direct path by metres) can leave the closed
         # form without a valid root
@@ -228,7 +228,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix, feats = features(used, fix)
         bad = [i for i in range(n) if used[i] and feats[i] is not None
                and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
-        if bad or float(np.sqrt(np.mean(fix.residuals_m ** 2))) > 3 * range_sigma_m:
+        if bad or _rms(fix) > 3 * range_sigma_m:
             # the culprit is the most attenuated of the suspects, and every link
             # attenuated at all is one: a wall's late link biases the reference fixes
             # of the others, so a clear link can read late (or early) and "human"
@@ -243,6 +243,11 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         worst = max(bad, key=lambda i: feats[i].excess_att_db)
         used[worst] = False
     return EpochResult(fix, toas, feats, used)
+
+
+def _rms(fix: Fix) -> float:
+    """RMS range residual of a fix (m)."""
+    return float(np.sqrt(np.mean(fix.residuals_m ** 2)))
 
 
 def _rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
