@@ -50,8 +50,34 @@ ROOM = Room()
 BOUNDS = (ROOM.lo, ROOM.hi)
 H = 0.1
 ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9], [3.0, 5.9, 2.9]])
+#: The issue's six cases: the headline ROC is human (the last three) against not human (the first three).
 CASES = ["none", "wood_door", "brick_wall", "human", "human_behind_door", "human_behind_wall"]
-HUMAN = {"human", "human_behind_door", "human_behind_wall"}
+#: Other building materials, in both halves.  The shipped rule is fitted on the issue's six cases
+#: only; these test how it carries over, and fit a second rule (``fitted_all_materials``) that
+#: knows them too.  It cannot be shipped: a thin concrete wall (8-17 dB, its path 7-14 cm late)
+#: and a body whose diffracted path the receiver still finds (14-19 dB, 2-5 cm late) overlap in
+#: every feature but the lateness, and learning the one cost the other (docs/detection.md).
+EXTRA_CASES = ["concrete_wall", "brick_partition", "light_wall", "human_behind_concrete"]
+#: Tested, never fitted: concrete so thick (15-25 cm) that the receiver loses the path through it
+#: and locks on one that goes round, as behind a body.  What one link alone cannot tell.
+HELD_OUT_CASES = ["thick_concrete"]
+HUMAN = {"human", "human_behind_door", "human_behind_wall", "human_behind_concrete"}
+
+#: The slab of each case: kind, materials (one drawn), thickness range (m), half-length along
+#: the slab (m), height (m).  ITU-R P.2040 materials (common.materials).
+SLABS = {
+    "door": ("door", ("wood",), (0.045, 0.045), 0.45, 2.1),
+    "wall": ("wall", ("brick",), (0.25, 0.25), 0.6, 2.8),
+    "concrete": ("wall", ("concrete",), (0.05, 0.10), 0.6, 2.8),
+    "partition": ("wall", ("brick",), (0.10, 0.20), 0.6, 2.8),
+    "light": ("wall", ("plasterboard", "glass"), (0.006, 0.025), 0.6, 2.8),
+    "thick_concrete": ("wall", ("concrete",), (0.15, 0.25), 0.6, 2.8),
+}
+#: The slab on each case's link (None: no slab).
+CASE_SLAB = {"none": None, "wood_door": "door", "brick_wall": "wall", "human": None,
+             "human_behind_door": "door", "human_behind_wall": "wall", "concrete_wall": "concrete",
+             "brick_partition": "partition", "light_wall": "light", "human_behind_concrete": "concrete",
+             "thick_concrete": "thick_concrete"}
 
 
 #: Highest the link may pass over a standing body's floor point and still cross it (the
@@ -62,7 +88,8 @@ BODY_TOP_M = 1.6
 def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_deg: float = 60.0) -> Scene | None:
     """The scene of one trial: the obstruction on the robot->anchor link (None: no
     body can stand on this link 0.4 m or more from the robot, draw again)."""
-    if case == "none":
+    slab = CASE_SLAB[case]
+    if slab is None and case not in HUMAN:
         return Scene()
     u = anchor[:2] - robot[:2]
     dist = np.linalg.norm(u)
@@ -79,17 +106,17 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_d
     else:
         r = rng.uniform(0.4, 1.2)
     slabs, bodies = [], []
-    if case in ("wood_door", "brick_wall", "human_behind_door", "human_behind_wall"):
-        at = robot[:2] + u * (r - (0.3 if case.startswith("human") else 0.0))
-        wood = "door" in case
-        w = 0.45 if wood else 0.6
+    if slab is not None:
+        kind, materials, (t_lo, t_hi), w, height = SLABS[slab]
+        at = robot[:2] + u * (r - (0.3 if case in HUMAN else 0.0))
+        material = materials[int(rng.integers(0, len(materials)))] if len(materials) > 1 else materials[0]
+        thickness = float(rng.uniform(t_lo, t_hi)) if t_hi > t_lo else t_lo
         # the slab meets the link at up to max_yaw_deg from normal incidence (a site's
         # walls stand at every angle to its links; at 60 degrees the chord is 2 t)
         yaw = np.radians(rng.uniform(-max_yaw_deg, max_yaw_deg))
         along = np.cos(yaw) * n + np.sin(yaw) * u
-        slabs.append(Slab(kind="door" if wood else "wall", material="wood" if wood else "brick",
-                          p0=tuple(at - along * w), p1=tuple(at + along * w), thickness=0.045 if wood else 0.25,
-                          height=2.1 if wood else 2.8))
+        slabs.append(Slab(kind=kind, material=material, p0=tuple(at - along * w), p1=tuple(at + along * w),
+                          thickness=thickness, height=height))
     if case in HUMAN:
         at = robot[:2] + u * r + n * rng.uniform(-0.08, 0.08)
         bodies.append(Body(id="v", position=tuple(at), posture="standing",
@@ -132,20 +159,35 @@ class Rig:
                              self.cfg, H, BOUNDS)
 
 
-def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0) -> list[dict]:
+def diffuse_seed(seed: int, si: int, ci: int, t: int) -> int:
+    """The diffuse-multipath realization of trial ``t`` of case ``ci`` (index in
+    :data:`ALL_CASES`) at SNR index ``si``: one per trial (it was drawn from the trial
+    index alone, so every case and SNR of trial t shared one, and one strong early ray
+    made the same look-alike of a wall in all six cases).  The issue's six cases keep the
+    realizations they had before the extra materials came; those take a range of their own."""
+    if ci < 8:
+        return ((seed * 16 + si) * 8 + ci) * 100_000 + t
+    return 10 ** 12 + ((seed * 16 + si) * 8 + ci - 8) * 100_000 + t
+
+
+#: Every case, in the order that numbers their random streams.
+ALL_CASES = CASES + EXTRA_CASES + HELD_OUT_CASES
+
+
+def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0, cases=None) -> list[dict]:
     rows = []
     for si, snr in enumerate(snrs):
-        for ci, case in enumerate(CASES):
+        for case in cases or CASES + EXTRA_CASES:
+            ci = ALL_CASES.index(case)
             for t in range(trials):
                 rng = np.random.default_rng([seed, si, ci, t])
                 robot, k, scene = draw_trial(rng, case, rig.anchors[:4], max_yaw_deg)
-                # a multipath realization of its own per trial (it was drawn from the trial
-                # index alone: every case and SNR of trial t shared one, so one strong early
-                # ray made the same look-alike of a wall in all six cases)
-                res = rig.epoch(rng, robot, scene, snr, ((seed * 16 + si) * 8 + ci) * 100_000 + t)
+                res = rig.epoch(rng, robot, scene, snr, diffuse_seed(seed, si, ci, t))
                 ft = res.features[k]
                 err = float(np.linalg.norm(res.fix.position_m - robot)) if res.fix is not None else float("nan")
+                slab = scene.slabs[0] if scene.slabs else None
                 rows.append({"snr_db": snr, "case": case, "human": case in HUMAN,
+                             "slab": None if slab is None else f"{slab.material} {slab.thickness * 100:.1f} cm",
                              "att_db": None if ft is None else ft.excess_att_db,
                              "phase_rad": None if ft is None else ft.phase_nl_rad,
                              # None also when the robot could not observe it (NaN)
@@ -167,12 +209,15 @@ def feature_matrix(rows) -> tuple[np.ndarray, np.ndarray]:
 
 def fit_params(rows, min_snr_db: float, pfa: float = 0.001) -> DetectorParams:
     """The likelihood test: a Gaussian per case on the training rows from ``min_snr_db``
-    up, and the offset that puts a fraction ``pfa`` of their not-human rows above 0
-    (a Neyman-Pearson operating point; the ROC does not depend on it)."""
+    up, and the offset that puts a fraction ``pfa`` of their not-human rows of the
+    issue's cases (:data:`CASES`) above 0 (a Neyman-Pearson operating point; the ROC
+    does not depend on it).  Rows of other cases shape their classes, not the offset:
+    concrete that hides the path through it reads like a body, and its rows would set
+    the operating point alone."""
     keep = [r for r in rows if r["snr_db"] >= min_snr_db and r["att_db"] is not None]
     x, _ = feature_matrix(keep)
     classes = fit_classes(x, [r["case"] for r in keep], HUMAN)
-    s, y = scores(keep, DetectorParams(classes=classes, offset=0.0))
+    s, y = scores([r for r in keep if r["case"] in CASES], DetectorParams(classes=classes, offset=0.0))
     return DetectorParams(classes=classes, offset=-float(np.quantile(s[~y], 1 - pfa)))
 
 
@@ -232,6 +277,13 @@ def roc(s, y) -> dict:
             "auc": auc}
 
 
+def confusion(rows, declared) -> dict:
+    """Per case: how many of its links the rule declared a body, out of how many."""
+    cases = dict.fromkeys(r["case"] for r in rows)
+    return {c: {"declared_human": int(sum(bool(d) for d, r in zip(declared, rows) if r["case"] == c)),
+                "trials": int(sum(1 for r in rows if r["case"] == c))} for c in cases}
+
+
 def blocked_fifth(seed, trials, snr, bar, cfg: RadioConfig = RadioConfig()) -> dict:
     rig = Rig(cfg, 5)
     with_body, without = [], []
@@ -283,49 +335,67 @@ def main(argv=None) -> int:
     trials = args.trials or (4 if args.quick else 100)
     cfg = replace(RadioConfig(), channel_model=args.channel_model, image_order=args.image_order)
     rig = Rig(cfg, 4)
-    bar = Bar(2 * len(snrs) * len(CASES) * trials + (6 if args.quick else 40))
-    train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg)
-    test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg)
-    fitted = fit_params(train, args.fit_min_snr, args.operating_pfa)
-    base_info, base_scores = logistic_baseline(train, args.fit_min_snr)
+    trained = CASES + EXTRA_CASES
+    bar = Bar(len(snrs) * (2 * len(trained) + len(HELD_OUT_CASES)) * trials + (6 if args.quick else 40))
+    train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg, trained)
+    test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg, ALL_CASES)
+    # the rule is fitted on the issue's six cases, as shipped; the same fit with the other
+    # materials' classes too shows what knowing them costs, on the same trials
+    issue_rows = [r for r in train if r["case"] in CASES]
+    fitted = fit_params(issue_rows, args.fit_min_snr, args.operating_pfa)
+    fitted_all = fit_params(train, args.fit_min_snr, args.operating_pfa)
+    base_info, base_scores = logistic_baseline(issue_rows, args.fit_min_snr)
     rules = {"default": lambda rs: scores(rs, DetectorParams()),
-             "fitted": lambda rs: scores(rs, fitted), "logistic": base_scores}
-    out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "seed": args.seed,
+             "fitted": lambda rs: scores(rs, fitted),
+             "fitted_all_materials": lambda rs: scores(rs, fitted_all), "logistic": base_scores}
+    out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "extra_cases": EXTRA_CASES,
+           "held_out_cases": HELD_OUT_CASES, "human_cases": sorted(HUMAN),
+           "slabs": {k: {"kind": v[0], "materials": list(v[1]), "thickness_m": list(v[2]), "half_length_m": v[3],
+                         "height_m": v[4]} for k, v in SLABS.items()},
+           "case_slab": CASE_SLAB, "seed": args.seed,
            "channel_model": cfg.channel_model, "image_order": cfg.image_order,
            "fit_min_snr_db": args.fit_min_snr, "max_yaw_deg": args.max_yaw_deg,
            "operating_pfa": args.operating_pfa,
            "fitted_params": {"offset": fitted.offset, "classes": [c.__dict__ for c in fitted.classes]},
+           "fitted_all_materials_params": {"offset": fitted_all.offset,
+                                           "classes": [c.__dict__ for c in fitted_all.classes]},
            "logistic_baseline": base_info, "per_snr": {}}
     for snr in snrs:
-        rows = [r for r in test if r["snr_db"] == snr]
-        entry = {}
+        every = [r for r in test if r["snr_db"] == snr]
+        rows = [r for r in every if r["case"] in CASES]              # the issue's ROC: its six cases
+        wider = [r for r in every if r["case"] in trained]           # and every fitted material
+        entry = {"all_materials": {}}
         for label, fn in rules.items():
             s, y = fn(rows)
             entry[label] = roc(s, y)
-            dec = s >= 0
-            entry[label]["confusion"] = {c: {"declared_human": int(sum(d for d, r in zip(dec, rows) if r["case"] == c)),
-                                             "trials": int(sum(1 for r in rows if r["case"] == c))} for c in CASES}
+            r_all = roc(*fn(wider))
+            entry["all_materials"][label] = {"pd_at_pfa_1pct": r_all["pd_at_pfa_1pct"], "auc": r_all["auc"]}
+            s, _ = fn(every)
+            entry[label]["confusion"] = confusion(every, s >= 0)
         # medians of what was observed (an unobserved delay is None)
-        entry["features"] = {c: {f"{k}_median": float(np.median([r[k] for r in rows if r["case"] == c
+        entry["features"] = {c: {f"{k}_median": float(np.median([r[k] for r in every if r["case"] == c
                                                                   and r[k] is not None] or [np.nan]))
-                                 for k in FEATURES} for c in CASES}
-        for c in CASES:
-            entry["features"][c]["link_kept_rate"] = float(np.mean([r["used"] for r in rows if r["case"] == c]))
-            entry["features"][c]["pos_err_mean_m"] = float(np.nanmean([r["pos_err_m"] for r in rows
+                                 for k in FEATURES} for c in ALL_CASES}
+        for c in ALL_CASES:
+            entry["features"][c]["link_kept_rate"] = float(np.mean([r["used"] for r in every if r["case"] == c]))
+            entry["features"][c]["pos_err_mean_m"] = float(np.nanmean([r["pos_err_m"] for r in every
                                                                         if r["case"] == c]))
         out["per_snr"][str(snr)] = entry
     # all test trials from the fitting SNR up at once: 4-5 times the not-human trials of one SNR,
     # so the 1 % point of the ROC rests on more than one or two false alarms
-    pooled = [r for r in test if r["snr_db"] >= args.fit_min_snr]
-    out["pooled_from_fit_min_snr"] = {}
-    for label, fn in rules.items():
-        s, y = fn(pooled)
-        r = roc(s, y)
-        dec = s >= 0
-        r.pop("pfa"), r.pop("pd")
-        r.update({"n_human": int(y.sum()), "n_not_human": int((~y).sum()),
-                  "operating_point": {"pd": float(dec[y].mean()), "pfa": float(dec[~y].mean())}})
-        out["pooled_from_fit_min_snr"][label] = r
+    out["pooled_from_fit_min_snr"], out["pooled_all_materials"] = {}, {}
+    for key, subset in (("pooled_from_fit_min_snr", CASES), ("pooled_all_materials", trained)):
+        pooled = [r for r in test if r["snr_db"] >= args.fit_min_snr and r["case"] in subset]
+        for label, fn in rules.items():
+            s, y = fn(pooled)
+            r = roc(s, y)
+            dec = s >= 0
+            r.pop("pfa"), r.pop("pd")
+            r.update({"n_human": int(y.sum()), "n_not_human": int((~y).sum()),
+                      "operating_point": {"pd": float(dec[y].mean()), "pfa": float(dec[~y].mean())}})
+            out[key][label] = r
+    held = [r for r in test if r["snr_db"] >= args.fit_min_snr and r["case"] in HELD_OUT_CASES]
+    out["held_out_from_fit_min_snr"] = {label: confusion(held, fn(held)[0] >= 0) for label, fn in rules.items()}
     out["rows"] = {"train": train, "test": test}     # every trial's features, for other decision rules
     out["one_of_five_blocked"] = blocked_fifth(args.seed, 6 if args.quick else 40, 20, bar, cfg)
     bar.close()
@@ -338,12 +408,16 @@ def main(argv=None) -> int:
               + f"  AUC {e['fitted']['auc']:.3f}  "
               + " ".join(f"{c}:{e['features'][c]['att_db_median']:.0f}dB/{e['features'][c]['phase_rad_median']:.2f}"
                          f"/{e['features'][c]['delay_m_median']:.2f}m/{e['features'][c]['peak_db_median']:.0f}dB"
-                         for c in CASES))
-    for label, r in out["pooled_from_fit_min_snr"].items():
-        op = r["operating_point"]
-        print(f"pooled from {args.fit_min_snr:g} dB, {label}: Pd@Pfa<=1% {r['pd_at_pfa_1pct']:.3f} "
-              f"(AUC {r['auc']:.4f}; at its threshold Pd {op['pd']:.3f}, Pfa {op['pfa']:.3f}; "
-              f"{r['n_human']} human / {r['n_not_human']} not-human links)")
+                         for c in ALL_CASES))
+    for key in ("pooled_from_fit_min_snr", "pooled_all_materials"):
+        for label, r in out[key].items():
+            op = r["operating_point"]
+            print(f"{key} ({args.fit_min_snr:g} dB up), {label}: Pd@Pfa<=1% {r['pd_at_pfa_1pct']:.3f} "
+                  f"(AUC {r['auc']:.4f}; at its threshold Pd {op['pd']:.3f}, Pfa {op['pfa']:.3f}; "
+                  f"{r['n_human']} human / {r['n_not_human']} not-human links)")
+    for label, conf in out["held_out_from_fit_min_snr"].items():
+        print(f"held out ({args.fit_min_snr:g} dB up), {label}: "
+              + ", ".join(f"{c} {v['declared_human']}/{v['trials']} called a body" for c, v in conf.items()))
     b = out["one_of_five_blocked"]
     print(f"one of five blocked: mean error {b['mean_err_blocked_m'] * 1000:.2f} mm vs "
           f"{b['mean_err_clear_m'] * 1000:.2f} mm clear (ratio {b['ratio']:.2f})")

@@ -97,7 +97,9 @@ def main(argv=None) -> int:
             r = run_once(sc, seed, args.loops)
             runs.append({"seed": seed, **r})
             print(f"seed {seed}: victim errors {np.round(r['errors_m'], 3).tolist()} m, false victims "
-                  f"{r['false_victims']}; after one loop {np.round(r['errors_after_one_loop_m'], 3).tolist()}")
+                  f"{r['false_victims']}; after one loop {np.round(r['errors_after_one_loop_m'], 3).tolist()}; "
+                  f"fix error mean {r['fix_error_mean_m'] * 1000:.1f} mm, max {r['fix_error_max_m']:.2f} m, "
+                  f"{r['fixes_over_0_5_m']} over 0.5 m")
         ok = sum(max(r["errors_m"]) < 0.3 and r["false_victims"] == 0 for r in runs)
         out = {"scenario": sc.site_id, "loops": args.loops, "runs": runs, "all_within_0_3_m_no_false": ok}
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -112,7 +114,8 @@ def main(argv=None) -> int:
     print("detector along the path: " + ", ".join(f"{k} links called human {v['declared_human']}/{v['links']}"
                                                   for k, v in det.items()))
     print(f"victim errors {np.round(errs, 3).tolist()} m, false victims {false}, "
-          f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm), "
+          f"fix error mean {out['fix_error_mean_m'] * 1000:.1f} mm (p95 {out['fix_error_p95_m'] * 1000:.1f} mm, "
+          f"max {out['fix_error_max_m']:.2f} m, {out['fixes_over_0_5_m']} over 0.5 m), "
           f"{out['epochs']} epochs in {out['wall_time_s']:.1f} s")
     for method, m in out["fusion_methods"].items():
         print(f"fusion {method}: victim errors {np.round(m['errors_m'], 3).tolist()} m, false victims "
@@ -186,6 +189,9 @@ def run_once(sc, seed: int, loops: float) -> dict:
             "false_victims_after_one_loop": None if after_one is None else after_one[1],
             "fix_error_mean_m": float(np.mean(fix_err)), "fix_error_median_m": float(np.median(fix_err)),
             "fix_error_p95_m": float(np.percentile(fix_err, 95)),
+            "fix_error_max_m": float(np.max(fix_err)),
+            # a wild link that left the wrong link in: fixes metres off
+            "fixes_over_0_5_m": int(np.sum(np.asarray(fix_err) > 0.5)),
             "error_vs_poses": curve, "wall_time_s": wall, "links": len(observations),
             "fusion_methods": methods,
             "path_m": [path_position(r.path, e / sc.timing.rate_hz, r.speed_m_s, r.loop).tolist()

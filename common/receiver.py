@@ -43,7 +43,8 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                   known_height_m: float | None, bounds, tx_gains: np.ndarray | None = None,
                   detector: DetectorParams = DetectorParams(), nlos_att_db: float = 6.0,
                   range_sigma_m: float = 0.003, weak_nlos_att_db: float = 1.5,
-                  early_m: float = 0.05, wild_rms_m: float = 0.5) -> EpochResult:
+                  early_m: float = 0.05, wild_rms_m: float = 0.5,
+                  prior: tuple[np.ndarray, float] | None = None) -> EpochResult:
     """Estimate ToAs, fix, detect bodies per link, and re-fix without blocked links.
 
     Parameters
@@ -79,6 +80,12 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         not observed, so that the link is judged on its other features; before,
         such a clear link read "human" and was dropped while the late wall link
         stayed in the fix.
+    prior : (position, radius), optional
+        Where the robot can be at this epoch: its last fix and how far it can
+        have moved since (m).  Only used to choose which link is wild: a
+        hypothesis whose fix lies outside it ranks after every one inside (a wild
+        link can leave two exact three-link fixes metres apart, and the links of
+        both read clear against them).  Never an equation of the fix itself.
     """
     n = len(frames)
     anchors = np.asarray(anchors_m, float)
@@ -137,6 +144,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         d_hat = float(np.linalg.norm(anchors[i] - position))
         return d_hat, gains[i] * d_hat ** (-cfg.path_loss_exponent / 2)
 
+    def inside(fix) -> bool:
+        """The fix lies where the robot can be (``prior``)."""
+        return float(np.linalg.norm(fix.position_m - prior[0])) <= prior[1]
+
     def without_culprit():
         """The fix without the wild link, or None.
 
@@ -147,9 +158,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         Of the links that would be late, the one whose signal is most attenuated
         against the fix of the others is taken (the body hiding its direct path
         leaves its first arrival weak); a link with no usable signal, or when no
-        signal is usable at all, by its lateness.
+        signal is usable at all, by its lateness.  With a ``prior``, the
+        hypotheses whose fix is inside it come first.
         """
-        best, pick = (-np.inf, -np.inf), None
+        best, pick = (False, -np.inf, -np.inf), None
         if n - 1 >= need:
             for i in range(n):
                 m = used.copy()
@@ -163,7 +175,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 if late < -early_m:
                     continue
                 att = excess_attenuation_db(stats[i][0], amp) if stats[i] is not None else np.inf
-                merit = (att, late - 10 * _rms(cand))
+                merit = (prior is None or inside(cand), att, late - 10 * _rms(cand))
                 if merit > best:
                     best, pick = merit, (cand, i)
         return pick
@@ -222,27 +234,58 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 out[i] = LinkFeatures(att, phase, lateness, float(conf[j]), bool(human[j]), peak)
         return full, out
 
-    # drop the most obstructed link while obstructed links remain and enough are left
-    fix, feats = fix0, []
-    for _ in range(n):
-        fix, feats = features(used, fix)
-        bad = [i for i in range(n) if used[i] and feats[i] is not None
-               and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
-        if bad or _rms(fix) > 3 * range_sigma_m:
-            # the culprit is the most attenuated of the suspects, and every link
-            # attenuated at all is one: a wall's late link biases the reference fixes
-            # of the others, so a clear link can read late (or early) and "human"
-            # against them while the wall reads merely attenuated; with one link to
-            # spare lateness cannot tell them apart, attenuation (nearly independent
-            # of the fix) can.  With no suspect, an inconsistent fix keeps its links
-            # (a door delays by centimetres and attenuates by a few dB).
-            bad = bad + [i for i in range(n) if used[i] and feats[i] is not None and i not in bad
-                         and feats[i].excess_att_db > weak_nlos_att_db]
-        if not bad or used.sum() <= need:
-            break
-        worst = max(bad, key=lambda i: feats[i].excess_att_db)
-        used[worst] = False
+    def settle(used, fix):
+        """Drop the most obstructed link while obstructed links remain and enough are left."""
+        used = used.copy()
+        for _ in range(n):
+            fix, feats = features(used, fix)
+            bad = [i for i in range(n) if used[i] and feats[i] is not None
+                   and (feats[i].human or feats[i].excess_att_db > nlos_att_db)]
+            if bad or _rms(fix) > 3 * range_sigma_m:
+                # the culprit is the most attenuated of the suspects, and every link
+                # attenuated at all is one: a wall's late link biases the reference fixes
+                # of the others, so a clear link can read late (or early) and "human"
+                # against them while the wall reads merely attenuated; with one link to
+                # spare lateness cannot tell them apart, attenuation (nearly independent
+                # of the fix) can.  With no suspect, an inconsistent fix keeps its links
+                # (a door delays by centimetres and attenuates by a few dB).
+                bad = bad + [i for i in range(n) if used[i] and feats[i] is not None and i not in bad
+                             and feats[i].excess_att_db > weak_nlos_att_db]
+            if not bad or used.sum() <= need:
+                break
+            worst = max(bad, key=lambda i: feats[i].excess_att_db)
+            used[worst] = False
+        return used, fix, feats
+
+    used, fix, feats = settle(used, fix0)
+    if prior is not None and not used.all() and not inside(fix):
+        # the links left out were the wrong ones: a link whose first arrival is a strong
+        # ray metres late reads clear, and another link goes in its place.  Of the
+        # hypotheses with one link left out, the one whose fix is where the robot can be
+        alt = _inside_prior(n, need, solve, prior)
+        if alt is not None:
+            used, fix, feats = settle(alt, solve(alt))
     return EpochResult(fix, toas, feats, used)
+
+
+def _inside_prior(n: int, need: int, solve, prior) -> np.ndarray | None:
+    """The links of the best fix with one link left out that lies inside the prior
+    (None if none does): nearest the prior's centre plus its RMS residual (with
+    five links or more, a hypothesis that kept a wild link fits badly)."""
+    best, pick = np.inf, None
+    for i in range(n):
+        m = np.ones(n, bool)
+        m[i] = False
+        if m.sum() < need:
+            continue
+        try:
+            cand = solve(m)
+        except GeometryError:
+            continue
+        d = float(np.linalg.norm(cand.position_m - prior[0]))
+        if d <= prior[1] and d + _rms(cand) < best:
+            best, pick = d + _rms(cand), m
+    return pick
 
 
 def _rms(fix: Fix) -> float:

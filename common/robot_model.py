@@ -122,6 +122,7 @@ class RobotEmulator:
         self.rng = rng
         self.detector = detector
         self.bias_hist: list[tuple[float, float]] = []        # (t, bias_s) of recent fixes
+        self.last_fix: tuple[float, np.ndarray] | None = None  # (t, position) of the last good fix
         self._ctx_cache: dict = {}
         self._n0_cache: dict = {}
         self.misses = 0
@@ -141,6 +142,18 @@ class RobotEmulator:
         (t0, b0), (t1, b1) = self.bias_hist[-2], self.bias_hist[-1]
         rate = (b1 - b0) / (t1 - t0) if t1 > t0 else 0.0
         return b1 + rate * (t_s - t1)
+
+    #: Radius of the prior around the last fix: this much, plus twice the distance the
+    #: robot can have driven since (its commanded speed; a robot knows its own motion).
+    PRIOR_BASE_M = 0.25
+    #: The prior is dropped once the last good fix is older than this (s).
+    PRIOR_MAX_AGE_S = 2.0
+
+    def prior(self, t_s: float) -> tuple[np.ndarray, float] | None:
+        """Where the robot can be at ``t_s``, from its last good fix (None without a recent one)."""
+        if self.last_fix is None or not 0 <= t_s - self.last_fix[0] <= self.PRIOR_MAX_AGE_S:
+            return None
+        return self.last_fix[1], self.PRIOR_BASE_M + 2 * self.speed * (t_s - self.last_fix[0])
 
     def _contexts(self, anchors, simultaneous):
         key = (tuple(a.anchor_id for a in anchors), tuple(a.code_seed for a in anchors), simultaneous,
@@ -181,14 +194,16 @@ class RobotEmulator:
                                    noise_bank=self.noise)
         return frames
 
-    def _estimate(self, frames, anchors, simultaneous, b_hat) -> EpochResult:
-        """The receiver: estimation on the captured samples and the announcements only."""
+    def _estimate(self, frames, anchors, simultaneous, b_hat, t_s: float) -> EpochResult:
+        """The receiver: estimation on the captured samples, the announcements and the
+        robot's own last fix only."""
         _, ctxs = self._contexts(anchors, simultaneous)
         # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
         tx_times = np.full(len(anchors), GUARD_S - b_hat)
         return process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
                              self.cfg, self.height, (self.room.lo, self.room.hi),
-                             tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector)
+                             tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector,
+                             prior=self.prior(t_s))
 
     def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
         key = self._capture_key(t_s, anchors, simultaneous, b_hat)
@@ -197,7 +212,7 @@ class RobotEmulator:
         else:
             frames = self._capture(t_s, anchors, simultaneous, b_hat)
         self._prepared = None
-        return self._estimate(frames, anchors, simultaneous, b_hat)
+        return self._estimate(frames, anchors, simultaneous, b_hat, t_s)
 
     @staticmethod
     def _capture_key(t_s, anchors, simultaneous, b_hat) -> tuple:
@@ -245,6 +260,7 @@ class RobotEmulator:
                     break
         if self._good(res):
             self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
+            self.last_fix = (t_s, res.fix.position_m.copy())
             self.misses = 0
         else:
             self.misses += 1

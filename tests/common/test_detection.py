@@ -115,18 +115,23 @@ def test_fitted_classes_recover_means_and_keep_the_variance_floor():
         fit_classes(x[:200], labels[:200], {"body"})
 
 
-@pytest.mark.parametrize("case", ["clear", "wood_door", "body"])
+@pytest.mark.parametrize("case", ["clear", "wood_door", "body", "body_behind_concrete"])
 def test_default_detector_on_room_links(case):
     # the default room (CM1 diffuse multipath, reflections) at 20 dB, seeds fixed:
-    # a body 0.8 m from the robot on link 0 is found, a door or nothing is not
+    # a body 0.8 m from the robot on link 0 is found, alone or behind a 7.5 cm concrete
+    # wall (a material the classes never saw), a door or nothing is not.  (The concrete
+    # wall alone is called a body too: docs/detection.md, "Materials".)
     cfg = RadioConfig()
     u = (ANCHORS[0, :2] - ROBOT[:2]) / np.linalg.norm(ANCHORS[0, :2] - ROBOT[:2])
     at = ROBOT[:2] + 0.8 * u
+    body = (Body(id="v", position=tuple(at), posture="standing",
+                 heading_deg=float(np.degrees(np.arctan2(u[0], -u[1])))),)
     scene = {"clear": None, "wood_door": slab_across(0, "wood", 0.045),
-             "body": Scene(bodies=(Body(id="v", position=tuple(at), posture="standing",
-                                        heading_deg=float(np.degrees(np.arctan2(u[0], -u[1])))),))}[case]
+             "body": Scene(bodies=body),
+             "body_behind_concrete": Scene(slabs=slab_across(0, "concrete", 0.075, r=0.5).slabs,
+                                           bodies=body)}[case]
     calls = [run(cfg, scene, seed, ROOM, 20.0).features[0].human for seed in range(8)]
-    if case == "body":
+    if case.startswith("body"):
         assert sum(calls) >= 7, calls
     else:
         assert not any(calls), calls

@@ -220,3 +220,73 @@ def test_a_body_that_sends_the_toa_metres_late_does_not_move_the_fix(rig):
         assert np.linalg.norm(res.fix.position_m - robot) < 0.005
         assert not res.used[3] and res.features[3].human
         assert not any(f.human for f in res.features[:3])
+
+
+def _echo_locked(rig, robot, k, late_m, seed=6):
+    """Four links at 20 dB; link ``k`` carries a strong echo ``late_m`` after its direct
+    path, and its ToA is taken on the echo (a receiver that locked on a strong later
+    ray: what a body hiding the direct path does).  Against the fix of the others the
+    link then reads clear, not weak."""
+    pulses, codes, ctx = rig
+    rng = np.random.default_rng(seed)
+    frames, _ = simulate_epoch(rng, robot, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, Scene(),
+                               Clock(4e-9, 0.0), snr_db=20.0, diffuse_seed=seed)
+    n = int(round(late_m / C_M_S * CFG.fs_hz))
+    frames = [f + 0.9 * np.roll(f, n) if i == k else f for i, f in enumerate(frames)]
+    return frames, ctx[:4], _Late(k, n / CFG.fs_hz * C_M_S, 4)
+
+
+@pytest.mark.parametrize("robot", [ROBOT, np.array([3.4, 2.2, H])])
+def test_a_prior_from_the_last_fix_picks_the_right_link_to_leave_out(rig, robot):
+    # a link whose ToA locks on a strong ray 1.2-2.3 m late reads clear against the fix
+    # of the others: another link goes out in its place and the exact three-link fix
+    # lands metres away (8 of these 16 cases without a prior).  Where the robot can be
+    # (its last fix, 0.3 m) picks the hypothesis: every fix within 5 mm, the wild link out
+    off = []
+    for k in range(4):
+        for late in (1.2, 2.3):
+            frames, ctx, est = _echo_locked(rig, robot, k, late)
+            plain = process_epoch(frames, ctx, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi))
+            off.append(float(np.linalg.norm(plain.fix.position_m - robot)))
+            frames, ctx, est = _echo_locked(rig, robot, k, late)
+            res = process_epoch(frames, ctx, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi),
+                                prior=(robot + np.array([0.04, -0.03, 0.0]), 0.3))
+            assert np.linalg.norm(res.fix.position_m - robot) < 0.005, (k, late)
+            assert not res.used[k] and res.used.sum() == 3, (k, late)
+    assert max(off) > 1.0                # the situation this test is about
+
+
+def test_a_wrong_prior_does_not_move_a_clean_fix(rig):
+    # the prior only chooses among hypotheses when links were left out: with every link
+    # consistent, a prior 2 m away (the robot was carried, its last fix is stale) changes nothing
+    pulses, codes, ctx = rig
+    rng = np.random.default_rng(3)
+    frames, _ = simulate_epoch(rng, ROBOT, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, Scene(),
+                               Clock(4e-9, 0.0), snr_db=20.0, diffuse_seed=3)
+    est = get_estimator("dt_leading_edge")
+    plain = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi))
+    res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi),
+                        prior=(ROBOT + np.array([2.0, 0.0, 0.0]), 0.3))
+    assert res.used.all() and np.array_equal(res.fix.position_m, plain.fix.position_m)
+    assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005
+    # and with a wild link and a wrong prior, no hypothesis is inside it: the plain answer stands
+    frames, ctx4, est = _echo_locked(rig, ROBOT, 0, 2.3)
+    plain = process_epoch(frames, ctx4, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi))
+    frames, ctx4, est = _echo_locked(rig, ROBOT, 0, 2.3)
+    res = process_epoch(frames, ctx4, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi),
+                        prior=(ROBOT + np.array([0.0, 2.5, 0.0]), 0.3))
+    assert np.array_equal(res.used, plain.used)
+    assert np.allclose(res.fix.position_m, plain.fix.position_m, atol=1e-6)
+
+
+def test_the_emulated_robot_takes_its_prior_from_its_last_good_fix():
+    sc, emu = _emulator(9)
+    views = _views(sc)
+    assert emu.prior(0.0) is None                     # no fix yet
+    for k in range(3):
+        out = emu.epoch(0.1 * k, views, False)
+    centre, radius = emu.prior(0.3)
+    assert np.array_equal(centre, out.result.fix.position_m)
+    assert radius == pytest.approx(emu.PRIOR_BASE_M + 2 * sc.robots[0].speed_m_s * 0.1)
+    assert np.linalg.norm(centre - emu.true_position(0.3)) < radius
+    assert emu.prior(0.2 + emu.PRIOR_MAX_AGE_S + 0.01) is None      # too old to bound anything
