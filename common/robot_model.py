@@ -145,7 +145,11 @@ class RobotEmulator:
 
     #: Radius of the prior around the last fix: this much, plus twice the distance the
     #: robot can have driven since (its commanded speed; a robot knows its own motion).
-    PRIOR_BASE_M = 0.25
+    #: It is there to rule out hypotheses metres away (a wild link), not to judge
+    #: decimetres: a wall left in the fix biases it by 0.1-0.4 m, and with 0.25 m such
+    #: a biased fix became the prior and pulled the next epochs' hypotheses to it (two
+    #: loops of the default path, seed 3: fix error mean 21.7 -> 30.2 mm, not down).
+    PRIOR_BASE_M = 1.0
     #: The prior is dropped once the last good fix is older than this (s).
     PRIOR_MAX_AGE_S = 2.0
 
