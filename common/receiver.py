@@ -82,10 +82,13 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         stayed in the fix.
     prior : (position, radius), optional
         Where the robot can be at this epoch: its last fix and how far it can
-        have moved since (m).  Only used to choose which link is wild: a
-        hypothesis whose fix lies outside it ranks after every one inside (a wild
-        link can leave two exact three-link fixes metres apart, and the links of
-        both read clear against them).  Never an equation of the fix itself.
+        have moved since (m).  Only used to choose which links leave the fix,
+        never as an equation of it: a wild-link hypothesis whose fix lies outside
+        ranks after every one inside (a wild link can leave two exact three-link
+        fixes metres apart, and the links of both read clear against them); and
+        a settled fix with a link left out that lies outside is replaced by the
+        one-link-out hypothesis inside, if there is one.  With every link in the
+        fix it is not looked at.
     """
     n = len(frames)
     anchors = np.asarray(anchors_m, float)
