@@ -91,6 +91,11 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         fix it is not looked at.
     """
     n = len(frames)
+    if prior is not None:
+        centre, radius = np.asarray(prior[0], float), float(prior[1])
+        if centre.shape != (3,) or not np.all(np.isfinite(centre)) or not radius > 0:
+            raise ValueError(f"prior must be (a finite 3-vector, a radius > 0), got {prior!r}")
+        prior = (centre, radius)
     anchors = np.asarray(anchors_m, float)
     gains = np.ones(n) if tx_gains is None else np.asarray(tx_gains, float)
     # one ISI-free symbol response per link serves both the ToA and the detection

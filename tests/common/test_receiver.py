@@ -277,6 +277,9 @@ def test_a_wrong_prior_does_not_move_a_clean_fix(rig):
                         prior=(ROBOT + np.array([0.0, 2.5, 0.0]), 0.3))
     assert np.array_equal(res.used, plain.used)
     assert np.allclose(res.fix.position_m, plain.fix.position_m, atol=1e-6)
+    for bad in ((ROBOT[:2], 0.3), (ROBOT, 0.0), (ROBOT * np.nan, 0.3)):
+        with pytest.raises(ValueError, match="prior"):
+            process_epoch(frames, ctx4, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi), prior=bad)
 
 
 def test_the_emulated_robot_takes_its_prior_from_its_last_good_fix():
