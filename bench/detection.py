@@ -1,6 +1,7 @@
 """Human-body detection on links: ROC against SNR, confusion table, blocked-link robustness.
 
     python bench/detection.py [--quick] --json out/detection.json [--channel-model none --image-order 0]
+        [--write-model out/model.json]
 
 Each trial places the robot on the floor of the 6 x 6 x 3 m room, picks one of
 the four corner anchors, and puts an obstruction on that link 0.4-1.2 m from
@@ -40,6 +41,7 @@ from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 from common.channel import Clock, Room  # noqa: E402
 from common.detection import (FEATURE_HI, FEATURE_LO, DetectorParams, fit_classes,  # noqa: E402
                               log_likelihood_ratio)
+from common.detector_file import save_detector  # noqa: E402
 from common.pulse_library import load_pulse_set  # noqa: E402
 from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context  # noqa: E402
 from common.receiver import process_epoch, simulate_epoch  # noqa: E402
@@ -325,6 +327,11 @@ def main(argv=None) -> int:
                          "missed one, which later poses make up)")
     ap.add_argument("--print-model", action="store_true",
                     help="print the fitted classes as common/detection.py's default block")
+    ap.add_argument("--write-model", type=Path,
+                    help="write the rule fitted on the issue's six cases as a detector model (JSON) that "
+                         "robots load with --detector-model")
+    ap.add_argument("--write-model-all", type=Path,
+                    help="the same for the rule fitted on every material (fitted_all_materials)")
     ap.add_argument("--channel-model", default=RadioConfig().channel_model,
                     help="diffuse multipath: CM1, CM2, CM3 or none (default %(default)s)")
     ap.add_argument("--image-order", type=int, default=RadioConfig().image_order,
@@ -423,6 +430,10 @@ def main(argv=None) -> int:
           f"{b['mean_err_clear_m'] * 1000:.2f} mm clear (ratio {b['ratio']:.2f})")
     if args.print_model:
         print(model_block(fitted))
+    for path, params in ((args.write_model, fitted), (args.write_model_all, fitted_all)):
+        if path is not None:
+            save_detector(params, path)
+            print(f"wrote detector model {path}")
     print(f"wrote {args.json}")
     return 0
 

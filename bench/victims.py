@@ -1,6 +1,6 @@
 """Victim localization on the default scenario, without the network.
 
-    python bench/victims.py --json out/victims.json [--loops N] [--seeds 4 5 6 7 8]
+    python bench/victims.py --json out/victims.json [--loops N] [--seeds 4 5 6 7 8] [--detector-model FILE]
 
 The robot emulator traverses the default scenario's path at 10 epochs per
 second of emulated time; every link's detection feeds the shadow-grid fusion
@@ -24,6 +24,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from common.detection import DetectorParams  # noqa: E402
+from common.detector_file import load_detector  # noqa: E402
 from common.fusion import LinkObservation, ShadowGrid  # noqa: E402
 from common.pulse_library import load_pulse_set  # noqa: E402
 from common.robot_model import AnchorView, CoefficientPulse, RobotEmulator, path_position  # noqa: E402
@@ -31,11 +33,11 @@ from common.scenario import default_scenario, load_scenario  # noqa: E402
 from common.scene import Scene, link_response  # noqa: E402
 
 
-def emulator_for(sc, seed):
+def emulator_for(sc, seed, detector: DetectorParams = DetectorParams()):
     r = sc.robots[0]
     return RobotEmulator(r.path, r.speed_m_s, r.height_m, r.loop, sc.radio.config(), sc.room_(), sc.scene,
                          r.clock_offset_s, r.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
-                         np.random.default_rng(seed))
+                         np.random.default_rng(seed), detector=detector)
 
 
 def anchor_views(sc):
@@ -89,12 +91,19 @@ def main(argv=None) -> int:
     ap.add_argument("--loops", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--seeds", type=int, nargs="+", help="several runs; the JSON then holds one entry per seed")
+    ap.add_argument("--detector-model", type=Path,
+                    help="detector model JSON (bench/detection.py --write-model); default: the shipped one")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+    try:
+        detector = load_detector(args.detector_model) if args.detector_model else DetectorParams()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.seeds:
         runs = []
         for seed in args.seeds:
-            r = run_once(sc, seed, args.loops)
+            r = run_once(sc, seed, args.loops, detector)
             runs.append({"seed": seed, **r})
             print(f"seed {seed}: victim errors {np.round(r['errors_m'], 3).tolist()} m, false victims "
                   f"{r['false_victims']}; after one loop {np.round(r['errors_after_one_loop_m'], 3).tolist()}; "
@@ -106,7 +115,7 @@ def main(argv=None) -> int:
         args.json.write_text(json.dumps(out, indent=1))
         print(f"{ok} of {len(runs)} runs with every victim within 0.3 m and no false victim; wrote {args.json}")
         return 0
-    out = run_once(sc, args.seed, args.loops)
+    out = run_once(sc, args.seed, args.loops, detector)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
     errs, false = out["errors_m"], out["false_victims"]
@@ -124,9 +133,9 @@ def main(argv=None) -> int:
     return 0
 
 
-def run_once(sc, seed: int, loops: float) -> dict:
+def run_once(sc, seed: int, loops: float, detector: DetectorParams = DetectorParams()) -> dict:
     """One traversal: the fusion's victims against the truth, and the error curve."""
-    emu = emulator_for(sc, seed)
+    emu = emulator_for(sc, seed, detector)
     views = anchor_views(sc)
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
     r = sc.robots[0]

@@ -194,6 +194,70 @@ class DetectorParams:
     window_s: float = 1.6e-9
     pre_s: float = 0.15e-9
 
+    def to_dict(self) -> dict:
+        """Plain data (JSON-ready) that :meth:`from_dict` reads back exactly."""
+        return {"features": list(FEATURES), "offset": float(self.offset),
+                "classes": [{"label": c.label, "human": bool(c.human), "mean": list(c.mean),
+                             "cov": [list(r) for r in c.cov]} for c in self.classes],
+                "f_lo_hz": self.f_lo_hz, "f_hi_hz": self.f_hi_hz, "window_s": self.window_s,
+                "pre_s": self.pre_s}
+
+    @classmethod
+    def from_dict(cls, d) -> "DetectorParams":
+        """A detector from :meth:`to_dict`'s data (a refitted model, e.g. on measured links).
+
+        Raises
+        ------
+        ValueError
+            Naming the field and the reason: features other than :data:`FEATURES`,
+            a class whose mean or covariance has the wrong shape, a covariance that
+            is not symmetric positive definite, no human or no not-human class,
+            a band or window that is not positive.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"a detector model is a mapping, got {type(d).__name__}")
+        if list(d.get("features", [])) != list(FEATURES):
+            raise ValueError(f"features: the model must score {list(FEATURES)}, got {d.get('features')!r}")
+        if "classes" not in d or "offset" not in d:
+            raise ValueError("a detector model needs 'classes' and 'offset'")
+        k = len(FEATURES)
+        classes, labels = [], set()
+        for i, c in enumerate(d["classes"]):
+            where = f"classes.{i}"
+            try:
+                label, human = str(c["label"]), c["human"]
+                mean = np.asarray(c["mean"], float)
+                cov = np.asarray(c["cov"], float)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{where}: needs label, human, mean and cov ({exc})") from None
+            if not isinstance(human, bool):
+                raise ValueError(f"{where}.human: must be true or false")
+            if label in labels:
+                raise ValueError(f"{where}.label: {label!r} appears twice")
+            labels.add(label)
+            if mean.shape != (k,) or not np.all(np.isfinite(mean)):
+                raise ValueError(f"{where}.mean: need {k} finite numbers")
+            if cov.shape != (k, k) or not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-9, atol=0):
+                raise ValueError(f"{where}.cov: need a symmetric {k} x {k} matrix")
+            if np.linalg.eigvalsh(cov).min() <= 0:
+                raise ValueError(f"{where}.cov: not positive definite")
+            classes.append(GaussianClass(label, human, tuple(map(float, mean)), tuple(tuple(map(float, r)) for r in cov)))
+        if not any(c.human for c in classes) or all(c.human for c in classes):
+            raise ValueError("classes: need at least one human and one not-human class")
+        offset = float(d["offset"])
+        if not np.isfinite(offset):
+            raise ValueError("offset: must be finite")
+        extra = {}
+        for name in ("f_lo_hz", "f_hi_hz", "window_s", "pre_s"):
+            if name in d:
+                extra[name] = float(d[name])
+                if not extra[name] > 0:
+                    raise ValueError(f"{name}: must be > 0")
+        out = cls(classes=tuple(classes), offset=offset, **extra)
+        if not out.f_hi_hz > out.f_lo_hz:
+            raise ValueError("f_hi_hz: must be above f_lo_hz")
+        return out
+
 
 @dataclass(frozen=True)
 class LinkFeatures:

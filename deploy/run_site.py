@@ -37,6 +37,7 @@ from common import keys  # noqa: E402
 from common.bus import make_config  # noqa: E402
 from common.codec import DecodeError, decode, decode_map, encode  # noqa: E402
 from common.messages import Control, Fix, Truth  # noqa: E402
+from common.detector_file import load_detector  # noqa: E402
 from common.scenario import ScenarioError, default_scenario, load_scenario  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -98,9 +99,11 @@ class Child:
             self.proc.wait()
 
 
-def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path) -> list[tuple[str, list[str]]]:
+def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
+                  detector_model: Path | None = None) -> list[tuple[str, list[str]]]:
     py = [sys.executable, "-m"]
     scen = ["--scenario", str(scenario_path)] if scenario_path else []
+    det = ["--detector-model", str(detector_model)] if detector_model else []
     conn = ["--connect", endpoint]
     out = [("cc", py + ["command_center", *scen, "--db", str(db), *conn])]
     for a in sc.anchors:
@@ -109,7 +112,7 @@ def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path) -> li
                                              "--pulse", str(a.pulse), "--gps-sigma", repr(a.gps_sigma_m),
                                              *(["--slot", str(a.slot)] if a.slot is not None else []), *conn]))
     for r in sc.robots:
-        out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *conn]))
+        out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *det, *conn]))
     return out
 
 
@@ -131,12 +134,21 @@ def run(argv) -> int:
     ap.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="command-center database")
     ap.add_argument("--logdir", type=Path, default=Path("uwb_logs"), help="where node logs go")
     ap.add_argument("--status-every", type=float, default=2.0)
+    ap.add_argument("--detector-model", type=Path,
+                    help="detector model JSON for every robot (bench/detection.py --write-model)")
     args = ap.parse_args(argv)
     try:
         sc = load_scenario(args.scenario) if args.scenario else default_scenario()
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
+    if args.detector_model:
+        try:                              # a bad model fails here, not in every robot
+            load_detector(args.detector_model)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        args.detector_model = args.detector_model.resolve()
     # nodes run from the project folder: hand them absolute paths
     args.db = args.db.resolve()
     args.logdir = args.logdir.resolve()
@@ -161,7 +173,8 @@ def run(argv) -> int:
         return 2
     say(f"site {site}: router on {args.listen}; {len(sc.anchors)} anchors, {len(sc.robots)} robot(s), "
         f"{sc.timing.mode} at {sc.timing.rate_hz:g} Hz; logs in {args.logdir}/")
-    children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db)]
+    children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db,
+                                                                    args.detector_model)]
     fixes: dict[str, list] = {r.id: [] for r in sc.robots}
     truths: dict[tuple[str, int], list] = {}
     errors: dict[str, list] = {r.id: [] for r in sc.robots}

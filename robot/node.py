@@ -24,6 +24,8 @@ import zenoh
 from common import keys
 from common.bus import Inbox, add_zenoh_args, make_config, serve_queries
 from common.codec import DecodeError, decode_keyed, encode, encode_map
+from common.detection import DetectorParams
+from common.detector_file import load_detector
 from common.geodesy import enu_to_wgs84
 from common.messages import Announce, Detection, Fix, Truth, TxEvent
 from common.node_util import StopFlag, gps_now_ns, setup_logging
@@ -39,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--id", help="robot id (default: the scenario's first robot)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--publish-truth", action="store_true", help="emulator only: publish the true pose")
+    p.add_argument("--detector-model", type=Path,
+                   help="detector model JSON (bench/detection.py --write-model); default: the shipped one")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_args(p)
     return p
@@ -76,11 +80,16 @@ def main(argv: list[str] | None = None) -> int:
     if spec is None:
         print(f"error: robot {args.id!r} is not in the scenario", file=sys.stderr)
         return 2
+    try:
+        detector = load_detector(args.detector_model) if args.detector_model else DetectorParams()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     log = setup_logging(f"robot:{spec.id}", args.verbose)
     site = sc.site_id
     emu = RobotEmulator(spec.path, spec.speed_m_s, spec.height_m, spec.loop, sc.radio.config(), sc.room_(),
                         sc.scene, spec.clock_offset_s, spec.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
-                        np.random.default_rng(args.seed))
+                        np.random.default_rng(args.seed), detector=detector)
     origin = sc.origin_()
     simultaneous = sc.timing.mode == "simultaneous"
     table = AnchorTable(sc)

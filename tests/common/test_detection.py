@@ -193,3 +193,63 @@ def run_anchors(keep):
                                FREE, None, None, Clock(3e-9, 0.0), n0=0.0, diffuse_seed=0)
     return process_epoch(frames, [ctx[i] for i in keep], ANCHORS[keep], np.zeros(len(keep)),
                          get_estimator("dt_leading_edge"), FREE, H, (ROOM.lo, ROOM.hi))
+
+
+def test_detector_model_round_trips_through_a_file(tmp_path):
+    from common.detector_file import load_detector, save_detector
+    shipped = DetectorParams()
+    path = tmp_path / "model.json"
+    save_detector(shipped, path)
+    assert load_detector(path) == shipped
+    # a refitted model is what the robot then scores with: one that never calls a body
+    never = replace(shipped, offset=-1e6)
+    save_detector(never, path)
+    loaded = load_detector(path)
+    assert loaded.offset == -1e6
+    cfg = RadioConfig()
+    u = (ANCHORS[0, :2] - ROBOT[:2]) / np.linalg.norm(ANCHORS[0, :2] - ROBOT[:2])
+    scene = Scene(bodies=(Body(id="v", position=tuple(ROBOT[:2] + 0.8 * u), posture="standing",
+                               heading_deg=float(np.degrees(np.arctan2(u[0], -u[1])))),))
+    pulses, codes, ctx = rig(cfg)
+    calls = {}
+    for name, det in (("shipped", shipped), ("loaded", loaded)):
+        rng = np.random.default_rng(2)
+        frames, _ = simulate_epoch(rng, ROBOT, ANCHORS, pulses, codes, cfg, ROOM, scene, Clock(3e-9, 0.0),
+                                   snr_db=20.0, diffuse_seed=2)
+        res = process_epoch(frames, ctx, ANCHORS, np.zeros(4), get_estimator("dt_leading_edge"), cfg, H,
+                            (ROOM.lo, ROOM.hi), detector=det)
+        calls[name] = res.features[0].human
+    assert calls == {"shipped": True, "loaded": False}
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.update(features=["excess_att_db"]), "features"),
+    (lambda d: d.pop("offset"), "'classes' and 'offset'"),
+    (lambda d: d["classes"][0].update(mean=[0.0, 0.0]), "classes.0.mean"),
+    (lambda d: d["classes"][1].update(cov=[[1, 0, 0, 0]] * 4), "classes.1.cov"),
+    (lambda d: d["classes"][2]["cov"][0].__setitem__(0, -5.0), "not positive definite"),
+    (lambda d: d["classes"][0].update(human="yes"), "classes.0.human"),
+    (lambda d: d["classes"][1].update(label=d["classes"][0]["label"]), "appears twice"),
+    (lambda d: [c.update(human=False) for c in d["classes"]], "one human and one not-human"),
+    (lambda d: d.update(f_hi_hz=1e9), "f_hi_hz"),
+    (lambda d: d.update(offset=float("nan")), "offset"),
+])
+def test_a_bad_detector_model_is_a_clear_error(tmp_path, edit, message):
+    from common.detector_file import load_detector
+    import json
+    d = DetectorParams().to_dict()
+    edit(d)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=message) as err:
+        load_detector(path)
+    assert str(path) in str(err.value)
+
+
+def test_an_unreadable_detector_model_names_the_file(tmp_path):
+    from common.detector_file import load_detector
+    with pytest.raises(ValueError, match="cannot read"):
+        load_detector(tmp_path / "missing.json")
+    (tmp_path / "broken.json").write_text("{")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_detector(tmp_path / "broken.json")

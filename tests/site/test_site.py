@@ -194,6 +194,17 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "not valid TOML" in r.stderr
 
 
+def test_bad_detector_model_is_a_clear_error(tmp_path):
+    bad = tmp_path / "model.json"
+    bad.write_text('{"features": ["excess_att_db"], "offset": 0, "classes": []}')
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--detector-model", str(bad),
+                        "--duration", "1"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and str(bad) in r.stderr and "features" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "robot", "--detector-model", str(tmp_path / "none.json")],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and "cannot read detector model" in r.stderr
+
+
 def test_default_site_finds_both_victims(tmp_path):
     port = free_port()
     r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80",
