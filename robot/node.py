@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     log = setup_logging(f"robot:{spec.id}", args.verbose)
+    if args.detector_model:
+        log.info("detector model %s: %d classes, offset %.4g", args.detector_model, len(detector.classes),
+                 detector.offset)
     site = sc.site_id
     emu = RobotEmulator(spec.path, spec.speed_m_s, spec.height_m, spec.loop, sc.radio.config(), sc.room_(),
                         sc.scene, spec.clock_offset_s, spec.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,

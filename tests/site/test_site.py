@@ -206,20 +206,27 @@ def test_bad_detector_model_is_a_clear_error(tmp_path):
 
 
 def test_default_site_finds_both_victims(tmp_path):
+    # the robots score with a detector model loaded from a file (the shipped one, written
+    # out): the --detector-model path from the launcher to every robot is the one used
+    from common.detection import DetectorParams
+    from common.detector_file import save_detector
+    save_detector(DetectorParams(), tmp_path / "model.json")
     port = free_port()
     r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80",
                         "--listen", f"tcp/127.0.0.1:{port}", "--db", str(tmp_path / "cc.sqlite"),
-                        "--logdir", str(tmp_path / "logs")], capture_output=True, text=True, timeout=200,
-                       cwd=str(tmp_path))
+                        "--logdir", str(tmp_path / "logs"), "--detector-model", str(tmp_path / "model.json")],
+                       capture_output=True, text=True, timeout=200, cwd=str(tmp_path))
     assert r.returncode == 0, r.stderr
     final = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith('{"final"')][-1])["final"]
     assert "fixes/s" in r.stdout
+    for spec in SC.robots:
+        assert f"detector model {tmp_path / 'model.json'}" in (tmp_path / "logs" / f"robot-{spec.id}.log").read_text()
     # no node outlived the launcher
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
     # the victims themselves: the target, both within 0.3 m and no false victim
     # (offline, docs/detection.md: met in all 18 seeds tried, after one and after
-    # two loops, at most 0.23 m off)
+    # two loops, at most 0.17 m off)
     truth = [b.position for b in SC.scene.bodies]
     vic = final["victims"]
     errs = [min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for v in vic)
