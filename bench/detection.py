@@ -4,19 +4,22 @@
         [--write-model out/model.json]
 
 Each trial places the robot on the floor of the 6 x 6 x 3 m room, picks one of
-the four corner anchors, and puts an obstruction on that link 0.4-1.2 m from
+the anchors (the four upper corners; ``--anchors 5`` adds one at the middle of
+the north wall), and puts an obstruction on that link 0.4-1.2 m from
 the robot: nothing, a wood door (4.5 cm), a brick wall (25 cm) (each at up to
 30 degrees from normal incidence, ``--max-yaw-deg``), a standing
 human, a human behind the door, or a human behind the wall (a draw whose
-obstruction also crosses another link is redrawn).  The robot receives all
-four anchors (the others clear), runs its epoch (ToA, fix, link transfer
+obstruction also crosses another link is redrawn); and other materials
+(:data:`EXTRA_CASES`, :data:`HELD_OUT_CASES`).  The robot receives all
+anchors (the others clear), runs its epoch (ToA, fix, link transfer
 functions, features) on the received samples only, and the target link's
 features are scored.  Half of the trials (one seed) fit the decision rule (a
 Gaussian per case, trials from --fit-min-snr up; the likelihood ratio of the
 human cases against the others; the offset for 0.1 % false alarms on those
 training trials); the other half (another seed) measure it.  A logistic
 regression on the same features is reported as a baseline.  ``--print-model``
-prints the fitted classes as the block that common/detection.py ships.
+prints the fitted classes as the block that common/detection.py ships;
+``--write-model FILE`` writes them as a model robots load with ``--detector-model``.
 
 Also: with five anchors and one link blocked by a body, the robot's position
 error against the same trials without the body.
@@ -183,7 +186,7 @@ def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0, cases=
             ci = ALL_CASES.index(case)
             for t in range(trials):
                 rng = np.random.default_rng([seed, si, ci, t])
-                robot, k, scene = draw_trial(rng, case, rig.anchors[:4], max_yaw_deg)
+                robot, k, scene = draw_trial(rng, case, rig.anchors, max_yaw_deg)
                 res = rig.epoch(rng, robot, scene, snr, diffuse_seed(seed, si, ci, t))
                 ft = res.features[k]
                 err = float(np.linalg.norm(res.fix.position_m - robot)) if res.fix is not None else float("nan")
@@ -325,6 +328,9 @@ def main(argv=None) -> int:
                          "point; the ROC does not depend on it; default %(default)s: on a site most links are "
                          "clear or cross slabs, and a false blocked link costs the victim fusion more than a "
                          "missed one, which later poses make up)")
+    ap.add_argument("--anchors", type=int, default=4, choices=(4, 5),
+                    help="anchors the robot receives (default 4, the corners; 5 adds one at the middle of a "
+                         "wall): the leave-one-out references, hence the features, depend on it")
     ap.add_argument("--print-model", action="store_true",
                     help="print the fitted classes as common/detection.py's default block")
     ap.add_argument("--write-model", type=Path,
@@ -341,7 +347,7 @@ def main(argv=None) -> int:
     snrs = [0, 10, 20] if args.quick else [0, 5, 10, 15, 20, 25, 30]
     trials = args.trials or (4 if args.quick else 100)
     cfg = replace(RadioConfig(), channel_model=args.channel_model, image_order=args.image_order)
-    rig = Rig(cfg, 4)
+    rig = Rig(cfg, args.anchors)
     trained = CASES + EXTRA_CASES
     bar = Bar(len(snrs) * (2 * len(trained) + len(HELD_OUT_CASES)) * trials + (6 if args.quick else 40))
     train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg, trained)
@@ -355,7 +361,8 @@ def main(argv=None) -> int:
     rules = {"default": lambda rs: scores(rs, DetectorParams()),
              "fitted": lambda rs: scores(rs, fitted),
              "fitted_all_materials": lambda rs: scores(rs, fitted_all), "logistic": base_scores}
-    out = {"snr_db": snrs, "trials_per_case": trials, "cases": CASES, "extra_cases": EXTRA_CASES,
+    out = {"snr_db": snrs, "trials_per_case": trials, "anchors": args.anchors, "cases": CASES,
+           "extra_cases": EXTRA_CASES,
            "held_out_cases": HELD_OUT_CASES, "human_cases": sorted(HUMAN),
            "slabs": {k: {"kind": v[0], "materials": list(v[1]), "thickness_m": list(v[2]), "half_length_m": v[3],
                          "height_m": v[4]} for k, v in SLABS.items()},
