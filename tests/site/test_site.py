@@ -232,3 +232,15 @@ def test_default_site_finds_both_victims(tmp_path):
     errs = [min(((v["enu_m"][0] - t[0]) ** 2 + (v["enu_m"][1] - t[1]) ** 2) ** 0.5 for v in vic)
             if vic else float("inf") for t in truth]
     assert len(vic) == 2 and max(errs) < 0.3, (vic, errs)
+
+
+def test_the_bench_scenarios_are_the_default_site_changed_as_they_say():
+    import numpy as np
+    from common.scenario import load_scenario
+    conc = load_scenario(ROOT / "bench/scenarios/concrete_partition.toml")
+    assert [(s.material, s.thickness) for s in conc.scene.slabs] == [("wood", 0.045), ("concrete", 0.08)]
+    assert conc.scene.bodies == SC.scene.bodies and conc.anchors == SC.anchors and conc.robots == SC.robots
+    five = load_scenario(ROOT / "bench/scenarios/five_anchors.toml")
+    assert five.anchors[:4] == SC.anchors and five.scene == SC.scene and five.robots == SC.robots
+    assert np.allclose(five.anchor_enu(five.anchors[4]), [3.0, 5.9, 2.9], atol=0.01)   # 1 cm
+    assert five.anchors[4].pulse not in {a.pulse for a in SC.anchors}
