@@ -90,7 +90,8 @@ CASE_SLAB = {"none": None, "wood_door": "door", "brick_wall": "wall", "human": N
 BODY_TOP_M = 1.6
 
 
-def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_deg: float = 60.0) -> Scene | None:
+def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_deg: float = 60.0,
+                slab_draw: str = "centred") -> Scene | None:
     """The scene of one trial: the obstruction on the robot->anchor link (None: no
     body can stand on this link 0.4 m or more from the robot, draw again)."""
     slab = CASE_SLAB[case]
@@ -120,8 +121,18 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_d
         # walls stand at every angle to its links; at 60 degrees the chord is 2 t)
         yaw = np.radians(rng.uniform(-max_yaw_deg, max_yaw_deg))
         along = np.cos(yaw) * n + np.sin(yaw) * u
-        slabs.append(Slab(kind=kind, material=material, p0=tuple(at - along * w), p1=tuple(at + along * w),
-                          thickness=thickness, height=height))
+        centre = at
+        if slab_draw == "anywhere":
+            # the link meets the slab anywhere along it, up to 15 % of its half-length from
+            # an end, and the slab is 2 m high or more (a partition, as on the default site):
+            # links that pass a slab's end or its top edge, which a centred 2.8 m slab never shows
+            centre = at + along * (rng.uniform(-0.85, 0.85) * w)
+            # and the link still passes under its top (it climbs to the anchor)
+            r_cross = float(np.dot(at - robot[:2], u))
+            z_cross = robot[2] + (anchor[2] - robot[2]) * r_cross / dist
+            height = float(rng.uniform(min(max(2.0, z_cross + 0.02), height), height))
+        slabs.append(Slab(kind=kind, material=material, p0=tuple(centre - along * w),
+                          p1=tuple(centre + along * w), thickness=thickness, height=height))
     if case in HUMAN:
         at = robot[:2] + u * r + n * rng.uniform(-0.08, 0.08)
         bodies.append(Body(id="v", position=tuple(at), posture="standing",
@@ -129,7 +140,8 @@ def obstruction(case: str, robot: np.ndarray, anchor: np.ndarray, rng, max_yaw_d
     return Scene(slabs=tuple(slabs), bodies=tuple(bodies))
 
 
-def draw_trial(rng, case: str, anchors: np.ndarray, max_yaw_deg: float = 60.0, tries: int = 50):
+def draw_trial(rng, case: str, anchors: np.ndarray, max_yaw_deg: float = 60.0, tries: int = 50,
+               slab_draw: str = "centred"):
     """Robot position, target link and scene of one trial: the obstruction on the
     target link and on no other (a wall beside a body can also cross a second
     link; such draws are redrawn, the trial is about one obstructed link)."""
@@ -137,7 +149,7 @@ def draw_trial(rng, case: str, anchors: np.ndarray, max_yaw_deg: float = 60.0, t
     for _ in range(tries):
         robot = np.r_[rng.uniform(1.0, 5.0, 2), H]
         k = int(rng.integers(0, len(anchors)))
-        scene = obstruction(case, robot, anchors[k], rng, max_yaw_deg)
+        scene = obstruction(case, robot, anchors[k], rng, max_yaw_deg, slab_draw)
         if scene is None:
             continue
         others = [link_response(probe, a, robot, scene) for j, a in enumerate(anchors) if j != k]
@@ -179,14 +191,15 @@ def diffuse_seed(seed: int, si: int, ci: int, t: int) -> int:
 ALL_CASES = CASES + EXTRA_CASES + HELD_OUT_CASES
 
 
-def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0, cases=None) -> list[dict]:
+def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0, cases=None,
+            slab_draw: str = "centred") -> list[dict]:
     rows = []
     for si, snr in enumerate(snrs):
         for case in cases or CASES + EXTRA_CASES:
             ci = ALL_CASES.index(case)
             for t in range(trials):
                 rng = np.random.default_rng([seed, si, ci, t])
-                robot, k, scene = draw_trial(rng, case, rig.anchors, max_yaw_deg)
+                robot, k, scene = draw_trial(rng, case, rig.anchors, max_yaw_deg, slab_draw=slab_draw)
                 res = rig.epoch(rng, robot, scene, snr, diffuse_seed(seed, si, ci, t))
                 ft = res.features[k]
                 err = float(np.linalg.norm(res.fix.position_m - robot)) if res.fix is not None else float("nan")
@@ -328,6 +341,9 @@ def main(argv=None) -> int:
                          "point; the ROC does not depend on it; default %(default)s: on a site most links are "
                          "clear or cross slabs, and a false blocked link costs the victim fusion more than a "
                          "missed one, which later poses make up)")
+    ap.add_argument("--slab-draw", choices=("centred", "anywhere"), default="centred",
+                    help="centred: the link crosses each slab at its middle, slabs 2.1 / 2.8 m high (default); "
+                         "anywhere: up to 15 %% of its half-length from an end, 2 m high or more")
     ap.add_argument("--anchors", type=int, default=4, choices=(4, 5),
                     help="anchors the robot receives (default 4, the corners; 5 adds one at the middle of a "
                          "wall): the leave-one-out references, hence the features, depend on it")
@@ -350,8 +366,8 @@ def main(argv=None) -> int:
     rig = Rig(cfg, args.anchors)
     trained = CASES + EXTRA_CASES
     bar = Bar(len(snrs) * (2 * len(trained) + len(HELD_OUT_CASES)) * trials + (6 if args.quick else 40))
-    train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg, trained)
-    test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg, ALL_CASES)
+    train = collect(rig, snrs, trials, args.seed, bar, args.max_yaw_deg, trained, args.slab_draw)
+    test = collect(rig, snrs, trials, args.seed + 1, bar, args.max_yaw_deg, ALL_CASES, args.slab_draw)
     # the rule is fitted on the issue's six cases, as shipped; the same fit with the other
     # materials' classes too shows what knowing them costs, on the same trials
     issue_rows = [r for r in train if r["case"] in CASES]
@@ -361,7 +377,8 @@ def main(argv=None) -> int:
     rules = {"default": lambda rs: scores(rs, DetectorParams()),
              "fitted": lambda rs: scores(rs, fitted),
              "fitted_all_materials": lambda rs: scores(rs, fitted_all), "logistic": base_scores}
-    out = {"snr_db": snrs, "trials_per_case": trials, "anchors": args.anchors, "cases": CASES,
+    out = {"snr_db": snrs, "trials_per_case": trials, "anchors": args.anchors, "slab_draw": args.slab_draw,
+           "cases": CASES,
            "extra_cases": EXTRA_CASES,
            "held_out_cases": HELD_OUT_CASES, "human_cases": sorted(HUMAN),
            "slabs": {k: {"kind": v[0], "materials": list(v[1]), "thickness_m": list(v[2]), "half_length_m": v[3],
