@@ -220,6 +220,9 @@ class DetectorParams:
             raise ValueError(f"features: the model must score {list(FEATURES)}, got {d.get('features')!r}")
         if "classes" not in d or "offset" not in d:
             raise ValueError("a detector model needs 'classes' and 'offset'")
+        unknown = set(d) - {"features", "classes", "offset", "f_lo_hz", "f_hi_hz", "window_s", "pre_s"}
+        if unknown:
+            raise ValueError(f"unknown fields {sorted(unknown)}")
         k = len(FEATURES)
         classes, labels = [], set()
         for i, c in enumerate(d["classes"]):
