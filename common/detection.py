@@ -220,9 +220,22 @@ class DetectorParams:
             raise ValueError(f"features: the model must score {list(FEATURES)}, got {d.get('features')!r}")
         if "classes" not in d or "offset" not in d:
             raise ValueError("a detector model needs 'classes' and 'offset'")
-        unknown = set(d) - {"features", "classes", "offset", "f_lo_hz", "f_hi_hz", "window_s", "pre_s"}
+        optional = ("f_lo_hz", "f_hi_hz", "window_s", "pre_s")
+        unknown = set(d) - {"features", "classes", "offset", *optional}
         if unknown:
             raise ValueError(f"unknown fields {sorted(unknown)}")
+        if not isinstance(d["classes"], list):
+            raise ValueError("classes: must be a list")
+
+        def number(name):
+            try:
+                v = float(d[name])
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: must be a number, got {d[name]!r}") from None
+            if not np.isfinite(v):
+                raise ValueError(f"{name}: must be finite")
+            return v
+
         k = len(FEATURES)
         classes, labels = [], set()
         for i, c in enumerate(d["classes"]):
@@ -247,13 +260,11 @@ class DetectorParams:
             classes.append(GaussianClass(label, human, tuple(map(float, mean)), tuple(tuple(map(float, r)) for r in cov)))
         if not any(c.human for c in classes) or all(c.human for c in classes):
             raise ValueError("classes: need at least one human and one not-human class")
-        offset = float(d["offset"])
-        if not np.isfinite(offset):
-            raise ValueError("offset: must be finite")
+        offset = number("offset")
         extra = {}
-        for name in ("f_lo_hz", "f_hi_hz", "window_s", "pre_s"):
+        for name in optional:
             if name in d:
-                extra[name] = float(d[name])
+                extra[name] = number(name)
                 if not extra[name] > 0:
                     raise ValueError(f"{name}: must be > 0")
         out = cls(classes=tuple(classes), offset=offset, **extra)

@@ -234,6 +234,8 @@ def test_detector_model_round_trips_through_a_file(tmp_path):
     (lambda d: d.update(f_hi_hz=1e9), "f_hi_hz"),
     (lambda d: d.update(offset=float("nan")), "offset"),
     (lambda d: d.update(ofset=1.0), "unknown fields"),
+    (lambda d: d.update(offset=[1.0]), "offset: must be a number"),
+    (lambda d: d.update(classes=3), "classes: must be a list"),
 ])
 def test_a_bad_detector_model_is_a_clear_error(tmp_path, edit, message):
     from common.detector_file import load_detector
