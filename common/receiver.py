@@ -156,6 +156,19 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         """The fix lies where the robot can be (``prior``)."""
         return float(np.linalg.norm(fix.position_m - prior[0])) <= prior[1]
 
+    def one_link_out():
+        """Each fix of all links but one: ``(i, mask, fix)`` for the link ``i`` left out
+        (none with no link to spare; a subset without a root is skipped)."""
+        if n - 1 < need:
+            return
+        for i in range(n):
+            m = np.ones(n, bool)
+            m[i] = False
+            try:
+                yield i, m, solve(m)
+            except GeometryError:
+                continue
+
     def without_culprit():
         """The fix without the wild link, or None.
 
@@ -170,22 +183,26 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         hypotheses whose fix is inside it come first.
         """
         best, pick = (False, -np.inf, -np.inf), None
-        if n - 1 >= need:
-            for i in range(n):
-                m = used.copy()
-                m[i] = False
-                try:
-                    cand = solve(m)
-                except GeometryError:
-                    continue
-                d_hat, amp = expected_amplitude(i, cand.position_m)
-                late = rho[i] - d_hat - cand.bias_m
-                if late < -early_m:
-                    continue
-                att = excess_attenuation_db(stats[i][0], amp) if stats[i] is not None else np.inf
-                merit = (prior is None or inside(cand), att, late - 10 * _rms(cand))
-                if merit > best:
-                    best, pick = merit, (cand, i)
+        for i, _, cand in one_link_out():
+            d_hat, amp = expected_amplitude(i, cand.position_m)
+            late = rho[i] - d_hat - cand.bias_m
+            if late < -early_m:
+                continue
+            att = excess_attenuation_db(stats[i][0], amp) if stats[i] is not None else np.inf
+            merit = (prior is None or inside(cand), att, late - 10 * _rms(cand))
+            if merit > best:
+                best, pick = merit, (cand, i)
+        return pick
+
+    def inside_prior():
+        """The links of the best one-link-out fix inside the prior (None if none is):
+        nearest the prior's centre plus its RMS residual (with five links or more, a
+        hypothesis that kept a wild link fits badly)."""
+        best, pick = np.inf, None
+        for _, m, cand in one_link_out():
+            d = float(np.linalg.norm(cand.position_m - prior[0]))
+            if d <= prior[1] and d + _rms(cand) < best:
+                best, pick = d + _rms(cand), m
         return pick
 
     used = np.ones(n, bool)
@@ -270,30 +287,10 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         # the links left out were the wrong ones: a link whose first arrival is a strong
         # ray metres late reads clear, and another link goes in its place.  Of the
         # hypotheses with one link left out, the one whose fix is where the robot can be
-        alt = _inside_prior(n, need, solve, prior)
+        alt = inside_prior()
         if alt is not None:
             used, fix, feats = settle(alt, solve(alt))
     return EpochResult(fix, toas, feats, used)
-
-
-def _inside_prior(n: int, need: int, solve, prior) -> np.ndarray | None:
-    """The links of the best fix with one link left out that lies inside the prior
-    (None if none does): nearest the prior's centre plus its RMS residual (with
-    five links or more, a hypothesis that kept a wild link fits badly)."""
-    best, pick = np.inf, None
-    for i in range(n):
-        m = np.ones(n, bool)
-        m[i] = False
-        if m.sum() < need:
-            continue
-        try:
-            cand = solve(m)
-        except GeometryError:
-            continue
-        d = float(np.linalg.norm(cand.position_m - prior[0]))
-        if d <= prior[1] and d + _rms(cand) < best:
-            best, pick = d + _rms(cand), m
-    return pick
 
 
 def _rms(fix: Fix) -> float:
