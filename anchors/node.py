@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common import keys
-from common.bus import Inbox, add_zenoh_args, make_config, serve_queries
-from common.codec import DecodeError, decode, encode
-from common.geodesy import wgs84_to_enu
-from common.messages import Announce, Control, TxEvent
-from common.node_util import StopFlag, gps_now_ns, setup_logging
-from common.pulse_library import load_pulse_set
-from common.scenario import ScenarioError, default_scenario, load_scenario
+from common.edge import keys
+from common.edge.bus import Inbox, add_zenoh_args, make_config, serve_queries
+from common.edge.codec import DecodeError, decode, encode
+from common.edge.geodesy import wgs84_to_enu
+from common.edge.messages import Announce, Control, TxEvent
+from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
+from common.edge.pulse_library import load_pulse_set
+from common.edge.scenario import ScenarioError, default_scenario, load_scenario
 
 CODE_SEED_BASE = 1000
 
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     origin = sc.origin_()
     enu_true = wgs84_to_enu(lat, lon, alt, origin)
     enu_meas = enu_true + rng.normal(0, args.gps_sigma, 3) if args.gps_sigma > 0 else enu_true
-    from common.geodesy import enu_to_wgs84
+    from common.edge.geodesy import enu_to_wgs84
     lat_m, lon_m, alt_m = enu_to_wgs84(enu_meas, origin)
     b = ps.basis
     e_s = float(ps.energy_v2s()[args.pulse])

@@ -32,13 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 
-from common.bounds import crlb_toa_s, effective_bandwidth_hz, peb_m  # noqa: E402
-from common.channel import C_M_S, Clock, Link, Room, symbol_energy  # noqa: E402
-from common.position import GeometryError, bancroft, locate  # noqa: E402
-from common.pulse_library import load_pulse_set  # noqa: E402
-from common.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame,  # noqa: E402
+from common.estimation.bounds import crlb_toa_s, effective_bandwidth_hz, peb_m  # noqa: E402
+from common.propagation.channel import C_M_S, Clock, Link, Room, symbol_energy  # noqa: E402
+from common.estimation.position import GeometryError, bancroft, locate  # noqa: E402
+from common.edge.pulse_library import load_pulse_set  # noqa: E402
+from common.propagation.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame,  # noqa: E402
                           n0_for_snr, prefilter, toa_context)
-from common.toa import dt_objective, get_estimator  # noqa: E402
+from common.estimation.toa import dt_objective, get_estimator  # noqa: E402
 
 ROOM = Room()
 INSET = 0.1

@@ -41,15 +41,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 
-from common.channel import Clock, Room  # noqa: E402
-from common.detection import (FEATURE_HI, FEATURE_LO, DetectorParams, fit_classes,  # noqa: E402
+from common.propagation.channel import Clock, Room  # noqa: E402
+from common.detection.detector import (FEATURE_HI, FEATURE_LO, DetectorParams, fit_classes,  # noqa: E402
                               log_likelihood_ratio)
-from common.detector_file import save_detector  # noqa: E402
-from common.pulse_library import load_pulse_set  # noqa: E402
-from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context  # noqa: E402
-from common.receiver import process_epoch, simulate_epoch  # noqa: E402
-from common.scene import Body, Scene, Slab, link_response  # noqa: E402
-from common.toa import get_estimator  # noqa: E402
+from common.edge.detector_file import save_detector  # noqa: E402
+from common.edge.pulse_library import load_pulse_set  # noqa: E402
+from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context  # noqa: E402
+from common.estimation.receiver import process_epoch, simulate_epoch  # noqa: E402
+from common.propagation.scene import Body, Scene, Slab, link_response  # noqa: E402
+from common.estimation.toa import get_estimator  # noqa: E402
 
 ROOM = Room()
 BOUNDS = (ROOM.lo, ROOM.hi)
@@ -69,7 +69,7 @@ HELD_OUT_CASES = ["thick_concrete"]
 HUMAN = {"human", "human_behind_door", "human_behind_wall", "human_behind_concrete"}
 
 #: The slab of each case: kind, materials (one drawn), thickness range (m), half-length along
-#: the slab (m), height (m).  ITU-R P.2040 materials (common.materials).
+#: the slab (m), height (m).  ITU-R P.2040 materials (common.propagation.materials).
 SLABS = {
     "door": ("door", ("wood",), (0.045, 0.045), 0.45, 2.1),
     "wall": ("wall", ("brick",), (0.25, 0.25), 0.6, 2.8),
@@ -216,7 +216,7 @@ def collect(rig: Rig, snrs, trials, seed, bar, max_yaw_deg: float = 60.0, cases=
     return rows
 
 
-FEATURES = ("att_db", "phase_rad", "delay_m", "peak_db")      # common.detection.FEATURES, as rows name them
+FEATURES = ("att_db", "phase_rad", "delay_m", "peak_db")      # common.detection.detector.FEATURES, as rows name them
 
 
 def feature_matrix(rows) -> tuple[np.ndarray, np.ndarray]:

@@ -20,11 +20,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.classic_pulses import best_gaussian_derivative, best_hermite_set  # noqa: E402
-from common.masks import fcc_indoor  # noqa: E402
-from common.pulse_cli import progress_printer, pulse_report, timed_design  # noqa: E402
-from common.pulse_design import BasisSpec, single_pulse_lp_bound  # noqa: E402
-from common.spectrum import bin_grid  # noqa: E402
+from common.pulses.classic_pulses import best_gaussian_derivative, best_hermite_set  # noqa: E402
+from common.pulses.masks import fcc_indoor  # noqa: E402
+from common.edge.pulse_cli import progress_printer, pulse_report, timed_design  # noqa: E402
+from common.pulses.pulse_design import BasisSpec, single_pulse_lp_bound  # noqa: E402
+from common.pulses.spectrum import bin_grid  # noqa: E402
 
 
 def summary(rep: dict) -> dict:
@@ -38,7 +38,7 @@ def plot(rep: dict, gauss: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from common.spectrum import dtft
+    from common.pulses.spectrum import dtft
 
     fs = rep["sample_rate_hz"]
     v = np.array(rep["waveforms"])

@@ -3,7 +3,7 @@
     python bench/signatures.py --json out/signatures.json [--png FILE]
 
 Five cases, each a transfer function relative to free space, from the models
-in common.materials (ITU-R P.2040 slabs) and common.body (Cole-Cole tissue,
+in common.propagation.materials (ITU-R P.2040 slabs) and common.propagation.body (Cole-Cole tissue,
 Fresnel-Kirchhoff screen with creeping-wave sides).  Geometry (assumed; the
 paper does not give it): antennas 0.35 m either side of the obstacle, as in a
 close-range bench measurement; a 4.5 cm solid wood door, a 25 cm brick wall;
@@ -23,8 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.body import BodyScreen, body_response  # noqa: E402
-from common.materials import slab_transmission  # noqa: E402
+from common.propagation.body import BodyScreen, body_response  # noqa: E402
+from common.propagation.materials import slab_transmission  # noqa: E402
 
 D_M = 0.35
 OFFSETS_M = np.linspace(-0.06, 0.06, 7)

@@ -28,8 +28,8 @@ import pymap3d
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common.node_util import gps_now_ns  # noqa: E402
-from common.scenario import default_scenario  # noqa: E402
+from common.edge.node_util import gps_now_ns  # noqa: E402
+from common.edge.scenario import default_scenario  # noqa: E402
 
 TICK = 100.0  # /proc clock ticks per second on Linux
 

@@ -19,11 +19,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.channel import Clock, Room  # noqa: E402
-from common.pulse_library import load_pulse_set  # noqa: E402
-from common.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame,  # noqa: E402
+from common.propagation.channel import Clock, Room  # noqa: E402
+from common.edge.pulse_library import load_pulse_set  # noqa: E402
+from common.propagation.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame,  # noqa: E402
                           n0_for_snr, toa_context)
-from common.toa import get_estimator  # noqa: E402
+from common.estimation.toa import get_estimator  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -24,13 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.detection import DetectorParams  # noqa: E402
-from common.detector_file import load_detector  # noqa: E402
-from common.fusion import LinkObservation, ShadowGrid  # noqa: E402
-from common.pulse_library import load_pulse_set  # noqa: E402
-from common.robot_model import AnchorView, CoefficientPulse, RobotEmulator, path_position  # noqa: E402
-from common.scenario import default_scenario, load_scenario  # noqa: E402
-from common.scene import Scene, link_response  # noqa: E402
+from common.detection.detector import DetectorParams  # noqa: E402
+from common.edge.detector_file import load_detector  # noqa: E402
+from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
+from common.edge.pulse_library import load_pulse_set  # noqa: E402
+from common.emulation.robot_model import AnchorView, CoefficientPulse, RobotEmulator, path_position  # noqa: E402
+from common.edge.scenario import default_scenario, load_scenario  # noqa: E402
+from common.propagation.scene import Scene, link_response  # noqa: E402
 
 
 def emulator_for(sc, seed, detector: DetectorParams = DetectorParams()):

@@ -1,7 +1,7 @@
 """Victim localization in a child process of the command center.
 
 The command center's main process only validates, stores and serves; the
-victim fusion (:mod:`common.fusion`: 0.2 ms per new link, a few hundredths of a
+victim fusion (:mod:`common.detection.fusion`: 0.2 ms per new link, a few hundredths of a
 second per pass at a few thousand links; more if a site configures the
 least-squares method) runs here, in its own interpreter at a lower CPU priority.  So it never
 holds the main process's GIL while a fix is being stored, and on a loaded
@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
-from common.codec import DecodeError, decode
-from common.fusion import LinkObservation, ShadowGrid
-from common.messages import Detection
+from common.edge.codec import DecodeError, decode
+from common.detection.fusion import LinkObservation, ShadowGrid
+from common.edge.messages import Detection
 
 __all__ = ["Localizer", "victim_dicts"]
 

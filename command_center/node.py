@@ -5,7 +5,7 @@
 
 Subscribes to every robot's fixes and detections and to the anchors'
 announcements, stores them in SQLite (WAL), fuses detections into victims
-(:mod:`common.fusion`), and answers the queryables ``uwb/<site>/cc/victims``,
+(:mod:`common.detection.fusion`), and answers the queryables ``uwb/<site>/cc/victims``,
 ``.../robots`` and ``.../anchors`` with msgpack maps.  On start it rebuilds its
 state from the database, then asks each live robot for what it missed.
 """
@@ -25,13 +25,13 @@ import zenoh
 
 from command_center.localizer import Localizer
 from command_center.store import Store
-from common import keys
-from common.bus import Inbox, add_zenoh_args, make_config
-from common.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
-from common.geodesy import enu_to_wgs84
-from common.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
-from common.node_util import StopFlag, gps_now_ns, setup_logging
-from common.scenario import ScenarioError, default_scenario, load_scenario
+from common.edge import keys
+from common.edge.bus import Inbox, add_zenoh_args, make_config
+from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
+from common.edge.geodesy import enu_to_wgs84
+from common.edge.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
+from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
+from common.edge.scenario import ScenarioError, default_scenario, load_scenario
 
 
 def _reply(model) -> dict:

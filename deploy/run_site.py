@@ -33,12 +33,12 @@ sys.path.insert(0, str(ROOT))
 
 import zenoh  # noqa: E402
 
-from common import keys  # noqa: E402
-from common.bus import make_config  # noqa: E402
-from common.codec import DecodeError, decode, decode_map, encode  # noqa: E402
-from common.messages import Control, Fix, Truth  # noqa: E402
-from common.detector_file import load_detector  # noqa: E402
-from common.scenario import ScenarioError, default_scenario, load_scenario  # noqa: E402
+from common.edge import keys  # noqa: E402
+from common.edge.bus import make_config  # noqa: E402
+from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E402
+from common.edge.messages import Control, Fix, Truth  # noqa: E402
+from common.edge.detector_file import load_detector  # noqa: E402
+from common.edge.scenario import ScenarioError, default_scenario, load_scenario  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 

@@ -4,7 +4,7 @@ Discovery: liveliness tokens ``uwb/<site>/alive/anchor/*`` (with history) and th
 anchors' announcements (a ``get`` at start, then the subscription).  Each epoch,
 once every live announced anchor's transmit event is in (or 60 % of the period
 has passed), the emulated front end synthesizes the frames through the channel
-and scene and :class:`common.robot_model.RobotEmulator` estimates from them.
+and scene and :class:`common.emulation.robot_model.RobotEmulator` estimates from them.
 Fixes and per-link detections are published, and kept in a history that a
 restarted command center can fetch (``uwb/<site>/robot/<id>/history?since=E``).
 """
@@ -21,16 +21,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common import keys
-from common.bus import Inbox, add_zenoh_args, make_config, serve_queries
-from common.codec import DecodeError, decode_keyed, encode, encode_map
-from common.detection import DetectorParams
-from common.detector_file import load_detector
-from common.geodesy import enu_to_wgs84
-from common.messages import Announce, Detection, Fix, Truth, TxEvent
-from common.node_util import StopFlag, gps_now_ns, setup_logging
-from common.robot_model import AnchorView, CoefficientPulse, RobotEmulator
-from common.scenario import ScenarioError, default_scenario, load_scenario
+from common.edge import keys
+from common.edge.bus import Inbox, add_zenoh_args, make_config, serve_queries
+from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
+from common.detection.detector import DetectorParams
+from common.edge.detector_file import load_detector
+from common.edge.geodesy import enu_to_wgs84
+from common.edge.messages import Announce, Detection, Fix, Truth, TxEvent
+from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
+from common.emulation.robot_model import AnchorView, CoefficientPulse, RobotEmulator
+from common.edge.scenario import ScenarioError, default_scenario, load_scenario
 
 HISTORY = 20000
 

@@ -4,8 +4,8 @@ import numpy as np
 
 from command_center.localizer import Localizer
 from command_center.store import Store
-from common.codec import decode_map, encode, encode_map
-from common.messages import Detection
+from common.edge.codec import decode_map, encode, encode_map
+from common.edge.messages import Detection
 from tests.common.test_fusion import ANCHORS, lawnmower, seg_dist_to_column
 
 TRUTH = np.array([2.5, 3.0])

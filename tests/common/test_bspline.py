@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from common.bspline import bspline, bspline_spectrum, gram_matrix, pulse_spectrum, pulse_waveform
+from common.pulses.bspline import bspline, bspline_spectrum, gram_matrix, pulse_spectrum, pulse_waveform
 
 ATOL = 1e-12
 

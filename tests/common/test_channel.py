@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from common.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Room, diffuse_paths,
+from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Room, diffuse_paths,
                             direct_path, filtered_noise, image_paths, pulse_template, quantize,
                             symbol_energy, synthesize_frame)
-from common.pulse_library import load_pulse_set
-from common.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link
-from common.toa import matched_filter
+from common.edge.pulse_library import load_pulse_set
+from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link
+from common.estimation.toa import matched_filter
 
 ATOL_S = 1e-15          # one femtosecond
 FE = FrontEnd()
@@ -142,7 +142,7 @@ def test_frames_are_deterministic_for_a_seed():
 
 
 def test_factored_delay_sum_equals_the_direct_sum():
-    from common.channel import Link, Path as RayPath, _delay_sum
+    from common.propagation.channel import Link, Path as RayPath, _delay_sum
     rng = np.random.default_rng(5)
     f = np.fft.rfftfreq(8192, 1 / 40e9)
     resp = lambda f: np.exp(-f / 20e9) * np.exp(-2j * np.pi * f * 0.3e-9)   # noqa: E731
@@ -157,7 +157,7 @@ def test_factored_delay_sum_equals_the_direct_sum():
 
 
 def test_diffuse_scatterers_lie_on_their_delay_ellipsoid_inside_the_room():
-    from common.radio import diffuse_scatterers
+    from common.propagation.radio import diffuse_scatterers
     room = Room()
     tx, rx = np.array([0.1, 0.1, 2.9]), np.array([3.7, 2.2, 0.1])
     d = np.linalg.norm(rx - tx)

@@ -4,8 +4,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.codec import DecodeError, decode, encode
-from common.messages import Detection
+from common.edge.codec import DecodeError, decode, encode
+from common.edge.messages import Detection
 
 
 def detection(**kw):

@@ -5,15 +5,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from common.channel import Clock, Room
-from common.detection import (DetectorParams, GaussianClass, classify, fit_classes, log_likelihood_ratio,
+from common.propagation.channel import Clock, Room
+from common.detection.detector import (DetectorParams, GaussianClass, classify, fit_classes, log_likelihood_ratio,
                               peak_ratio_db)
-from common.materials import slab_transmission
-from common.pulse_library import load_pulse_set
-from common.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context
-from common.receiver import process_epoch, simulate_epoch
-from common.scene import Body, Scene, Slab
-from common.toa import get_estimator
+from common.propagation.materials import slab_transmission
+from common.edge.pulse_library import load_pulse_set
+from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context
+from common.estimation.receiver import process_epoch, simulate_epoch
+from common.propagation.scene import Body, Scene, Slab
+from common.estimation.toa import get_estimator
 
 ROOM = Room()
 H = 0.1
@@ -196,7 +196,7 @@ def run_anchors(keep):
 
 
 def test_detector_model_round_trips_through_a_file(tmp_path):
-    from common.detector_file import load_detector, save_detector
+    from common.edge.detector_file import load_detector, save_detector
     shipped = DetectorParams()
     path = tmp_path / "model.json"
     save_detector(shipped, path)
@@ -238,7 +238,7 @@ def test_detector_model_round_trips_through_a_file(tmp_path):
     (lambda d: d.update(classes=3), "classes: must be a list"),
 ])
 def test_a_bad_detector_model_is_a_clear_error(tmp_path, edit, message):
-    from common.detector_file import load_detector
+    from common.edge.detector_file import load_detector
     import json
     d = DetectorParams().to_dict()
     edit(d)
@@ -250,7 +250,7 @@ def test_a_bad_detector_model_is_a_clear_error(tmp_path, edit, message):
 
 
 def test_an_unreadable_detector_model_names_the_file(tmp_path):
-    from common.detector_file import load_detector
+    from common.edge.detector_file import load_detector
     with pytest.raises(ValueError, match="cannot read"):
         load_detector(tmp_path / "missing.json")
     (tmp_path / "broken.json").write_text("{")

@@ -4,7 +4,7 @@ import itertools
 
 import numpy as np
 
-from common.fusion import FusionParams, LinkObservation, ShadowGrid
+from common.detection.fusion import FusionParams, LinkObservation, ShadowGrid
 
 ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
 

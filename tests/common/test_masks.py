@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from common.masks import fcc_handheld, fcc_indoor, generic_fcc_like, get_mask, psd_dbm_per_mhz
+from common.pulses.masks import fcc_handheld, fcc_indoor, generic_fcc_like, get_mask, psd_dbm_per_mhz
 
 EPS_HZ = 1.0  # one hertz either side of a breakpoint
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from common.body import BodyScreen, body_response, fresnel_aperture
-from common.materials import Layer, cole_cole, itu_permittivity, slab_transmission, stack_transmission
-from common.scene import Body, Scene, Slab, crossed_slabs, link_response, paths_crossings, segment_crossings
+from common.propagation.body import BodyScreen, body_response, fresnel_aperture
+from common.propagation.materials import Layer, cole_cole, itu_permittivity, slab_transmission, stack_transmission
+from common.propagation.scene import Body, Scene, Slab, crossed_slabs, link_response, paths_crossings, segment_crossings
 
 F = np.linspace(3.1e9, 10.6e9, 301)
 C = 299_792_458.0
@@ -13,7 +13,7 @@ C = 299_792_458.0
 
 def test_air_layer_is_transparent_and_lossless_slab_single_pass_is_pure_delay():
     # a lossless dielectric in the single-pass model: |H| = 1, phase = -2 pi f (n - 1) t / c
-    from common import materials
+    from common.propagation import materials
     materials.ITU_P2040["_lossless_test"] = (4.0, 0.0, 0.0, 0.0)
     try:
         h = slab_transmission(F, "_lossless_test", 0.1, multiple_reflections=False)
@@ -38,7 +38,7 @@ def test_thicker_slabs_attenuate_more_and_reference_losses():
 
 @pytest.fixture
 def lossless4():
-    from common import materials
+    from common.propagation import materials
     materials.ITU_P2040["_lossless4"] = (4.0, 0.0, 0.0, 0.0)
     yield "_lossless4"
     del materials.ITU_P2040["_lossless4"]

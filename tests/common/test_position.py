@@ -5,8 +5,8 @@ import itertools
 import numpy as np
 import pytest
 
-from common.bounds import peb_m
-from common.position import (GeometryError, bancroft, bancroft_roots, gauss_newton, gdop, locate,
+from common.estimation.bounds import peb_m
+from common.estimation.position import (GeometryError, bancroft, bancroft_roots, gauss_newton, gdop, locate,
                              solve_known_height)
 
 ATOL_M = 1e-6          # one micrometre

@@ -9,12 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from common.classic_pulses import best_gaussian_derivative
-from common.masks import fcc_indoor, generic_fcc_like
-from common.pulse_cli import main as cli_main
-from common.pulse_cli import pulse_report
-from common.pulse_design import BasisSpec, design_pulses, single_pulse_lp_bound
-from common.spectrum import bin_grid
+from common.pulses.classic_pulses import best_gaussian_derivative
+from common.pulses.masks import fcc_indoor, generic_fcc_like
+from common.edge.pulse_cli import main as cli_main
+from common.edge.pulse_cli import pulse_report
+from common.pulses.pulse_design import BasisSpec, design_pulses, single_pulse_lp_bound
+from common.pulses.spectrum import bin_grid
 
 MASK_TOL_DB = 0.01
 ORTH_TOL = 1e-3

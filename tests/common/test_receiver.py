@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from common.channel import C_M_S, Clock, Room
-from common.position import GeometryError, locate
-from common.pulse_library import load_pulse_set
-from common.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link, toa_context
-from common.receiver import process_epoch, simulate_epoch
-from common.scene import Body, Scene, Slab, link_response, path_response
-from common.toa import ToaEstimate, get_estimator
+from common.propagation.channel import C_M_S, Clock, Room
+from common.estimation.position import GeometryError, locate
+from common.edge.pulse_library import load_pulse_set
+from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link, toa_context
+from common.estimation.receiver import process_epoch, simulate_epoch
+from common.propagation.scene import Body, Scene, Slab, link_response, path_response
+from common.estimation.toa import ToaEstimate, get_estimator
 
 ROOM = Room()
 H = 0.1
@@ -133,8 +133,8 @@ def test_a_wild_link_that_leaves_the_closed_form_without_a_root_is_dropped(rig):
 
 
 def _emulator(seed):
-    from common.robot_model import RobotEmulator
-    from common.scenario import default_scenario
+    from common.emulation.robot_model import RobotEmulator
+    from common.edge.scenario import default_scenario
     sc = default_scenario()
     r = sc.robots[0]
     emu = RobotEmulator(r.path, r.speed_m_s, r.height_m, r.loop, sc.radio.config(), sc.room_(), sc.scene,
@@ -144,7 +144,7 @@ def _emulator(seed):
 
 
 def _views(sc):
-    from common.robot_model import AnchorView, CoefficientPulse
+    from common.emulation.robot_model import AnchorView, CoefficientPulse
     ps = load_pulse_set(4)
     return [AnchorView(a.id, sc.anchor_enu(a), sc.anchor_enu(a),
                        CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s), 1000 + a.pulse)
@@ -168,7 +168,7 @@ def test_a_capture_prepared_ahead_is_the_capture_the_epoch_would_take():
 
 
 def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones():
-    from common.receiver import _smooth_response
+    from common.estimation.receiver import _smooth_response
     scene = Scene(slabs=(Slab(material="brick", p0=(2.3, 3.0), p1=(2.3, 4.4), thickness=0.25),),
                   bodies=body_on_link(0).bodies)
     f = np.fft.rfftfreq(8192, 1 / 40e9)

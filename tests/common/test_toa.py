@@ -5,12 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from common.bounds import crlb_toa_s, effective_bandwidth_hz
-from common.channel import C_M_S, Clock, Link, Room
-from common.pulse_library import load_pulse_set
-from common.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame, n0_for_snr,
+from common.estimation.bounds import crlb_toa_s, effective_bandwidth_hz
+from common.propagation.channel import C_M_S, Clock, Link, Room
+from common.edge.pulse_library import load_pulse_set
+from common.propagation.radio import (AnchorPulse, RadioConfig, anchor_symbols, build_link, frame, n0_for_snr,
                           toa_context)
-from common.toa import (ESTIMATORS, dt_objective, dt_objective_loop, get_estimator, register,
+from common.estimation.toa import (ESTIMATORS, dt_objective, dt_objective_loop, get_estimator, register,
                         symbol_response)
 
 PS = load_pulse_set(4)
@@ -81,7 +81,7 @@ def test_matched_filter_toa_reaches_crlb_on_awgn():
                      for _ in range(300)])
     f = np.fft.rfftfreq(1 << 14, 1 / cfg.fs_hz)
     beta = effective_bandwidth_hz(f, np.abs(PULSE(f) * cfg.front_end.response(f)) ** 2)
-    from common.channel import symbol_energy
+    from common.propagation.channel import symbol_energy
     snr1 = symbol_energy(link, cfg.front_end) * cfg.n_symbols / n0
     bound = crlb_toa_s(beta, snr1)
     rmse = np.sqrt(np.mean(errs ** 2))
@@ -125,11 +125,11 @@ def test_registry():
         register("matched_filter", lambda **kw: None)
     assert get_estimator("dt_leading_edge", threshold=0.5).threshold == 0.5
     # an estimator of one's own, by module path (what a scenario can name for the robot)
-    assert get_estimator("common.toa:MatchedFilterPeak").name == "matched_filter"
+    assert get_estimator("common.estimation.toa:MatchedFilterPeak").name == "matched_filter"
     with pytest.raises(ValueError, match="cannot load"):
         get_estimator("no_such_module:Thing")
     with pytest.raises(ValueError, match="did not build"):
-        get_estimator("common.toa:ToaContext", fs_hz=1, samples_per_symbol=1, symbols=None, template=None,
+        get_estimator("common.estimation.toa:ToaContext", fs_hz=1, samples_per_symbol=1, symbols=None, template=None,
                       template_lead=0)
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from common.bus import make_config
+from common.edge.bus import make_config
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import msgpack
 
-from common import keys
-from common.codec import DecodeError, decode, decode_map
-from common.messages import Fix
-from common.scenario import default_scenario
+from common.edge import keys
+from common.edge.codec import DecodeError, decode, decode_map
+from common.edge.messages import Fix
+from common.edge.scenario import default_scenario
 
 from .conftest import ROOT, free_port, wait_for
 
@@ -208,8 +208,8 @@ def test_bad_detector_model_is_a_clear_error(tmp_path):
 def test_default_site_finds_both_victims(tmp_path):
     # the robots score with a detector model loaded from a file (the shipped one, written
     # out): the --detector-model path from the launcher to every robot is the one used
-    from common.detection import DetectorParams
-    from common.detector_file import save_detector
+    from common.detection.detector import DetectorParams
+    from common.edge.detector_file import save_detector
     save_detector(DetectorParams(), tmp_path / "model.json")
     port = free_port()
     r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80",
@@ -236,7 +236,7 @@ def test_default_site_finds_both_victims(tmp_path):
 
 def test_the_bench_scenarios_are_the_default_site_changed_as_they_say():
     import numpy as np
-    from common.scenario import load_scenario
+    from common.edge.scenario import load_scenario
     conc = load_scenario(ROOT / "bench/scenarios/concrete_partition.toml")
     assert [(s.material, s.thickness) for s in conc.scene.slabs] == [("wood", 0.045), ("concrete", 0.08)]
     assert conc.scene.bodies == SC.scene.bodies and conc.anchors == SC.anchors and conc.robots == SC.robots

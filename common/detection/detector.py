@@ -1,7 +1,7 @@
 """Human-body detection on a link, from received samples only (the paper, sec. III.C).
 
 1. **Direct-path transfer function.**  From the link's ISI-free symbol response
-   (:func:`common.toa.symbol_response`) take a tapered window that starts just
+   (:func:`common.estimation.toa.symbol_response`) take a tapered window that starts just
    before the estimated ToA and holds the direct pulse; divide its spectrum by
    the known received pulse (the anchor's pulse through the front end) over
    the band where the pulse is strong.  The ToA's linear phase is removed.

@@ -1,4 +1,4 @@
-"""Command line for the pulse design: ``uwb-design-pulses`` / ``python -m common.pulse_cli``.
+"""Command line for the pulse design: ``uwb-design-pulses`` / ``python -m common.edge.pulse_cli``.
 
 Designs a set of orthogonal B-spline pulses and writes a JSON report whose
 figures (NESP, mask excess, orthogonality) can be recomputed from the sampled
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .masks import MASKS, get_mask
-from .pulse_design import BasisSpec, PulseSet, design_pulses, single_pulse_lp_bound
-from .spectrum import CONVENTION, bin_grid
+from common.pulses.masks import MASKS, get_mask
+from common.pulses.pulse_design import BasisSpec, PulseSet, design_pulses, single_pulse_lp_bound
+from common.pulses.spectrum import CONVENTION, bin_grid
 
 log = logging.getLogger("uwb.pulses")
 

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.special import eval_hermite, gammaln
 
-from .spectrum import BinGrid, nesp_from_bins
+from common.pulses.spectrum import BinGrid, nesp_from_bins
 
 __all__ = ["gaussian_derivative_energy", "hermite_energy", "hermite_function",
            "best_gaussian_derivative", "best_hermite_set"]

@@ -2,7 +2,7 @@
 
 ``python bench/detection.py --write-model FILE`` writes one; robots load it with
 ``--detector-model FILE`` (``python -m robot``, ``deploy/run_site.py``,
-``bench/victims.py``).  The format is :meth:`common.detection.DetectorParams.to_dict`.
+``bench/victims.py``).  The format is :meth:`common.detection.detector.DetectorParams.to_dict`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .detection import DetectorParams
+from common.detection.detector import DetectorParams
 
 __all__ = ["load_detector", "save_detector"]
 

@@ -3,7 +3,7 @@
 Two mechanisms, combined as in Kirchhoff's diffraction theory:
 
 * **Through the body**: a stack dry skin / muscle / dry skin (Gabriel's Cole-Cole
-  tissues, :mod:`common.materials`) along the chord of the link.  Muscle loses
+  tissues, :mod:`common.propagation.materials`) along the chord of the link.  Muscle loses
   5-26 dB/cm over 3-10 GHz, so this path is almost fully absorbed.
 * **Around the body**: the body is an absorbing screen, a rectangle
   perpendicular to the link.  In Fresnel-Kirchhoff theory the field behind a
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import fresnel
 
-from .materials import Layer, stack_transmission
+from common.propagation.materials import Layer, stack_transmission
 
 __all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "body_transmission", "body_response", "POSTURES"]
 

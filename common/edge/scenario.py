@@ -17,12 +17,12 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .channel import IEEE_802_15_4A, Room
-from .geodesy import Origin, wgs84_to_enu
-from .keys import check_id
-from .radio import RadioConfig
-from .scene import Scene
-from .toa import get_estimator
+from common.propagation.channel import IEEE_802_15_4A, Room
+from common.edge.geodesy import Origin, wgs84_to_enu
+from common.edge.keys import check_id
+from common.propagation.radio import RadioConfig
+from common.propagation.scene import Scene
+from common.estimation.toa import get_estimator
 
 __all__ = ["ScenarioError", "Scenario", "AnchorSpec", "RobotSpec", "load_scenario", "parse_scenario",
            "default_scenario", "DEFAULT_TOML"]

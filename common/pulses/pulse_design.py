@@ -36,9 +36,9 @@ import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import linprog, minimize
 
-from .bspline import gram_matrix, pulse_spectrum, pulse_waveform
-from .masks import Mask, psd_dbm_per_mhz
-from .spectrum import BinGrid, bin_grid, nesp_from_bins
+from common.pulses.bspline import gram_matrix, pulse_spectrum, pulse_waveform
+from common.pulses.masks import Mask, psd_dbm_per_mhz
+from common.pulses.spectrum import BinGrid, bin_grid, nesp_from_bins
 
 __all__ = [
     "BasisSpec",

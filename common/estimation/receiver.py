@@ -18,13 +18,13 @@ from typing import Sequence
 
 import numpy as np
 
-from .channel import C_M_S, Clock, Room
-from .detection import (DetectorParams, LinkFeatures, classify_many, excess_attenuation_db, peak_ratio_db,
+from common.propagation.channel import C_M_S, Clock, Room
+from common.detection.detector import (DetectorParams, LinkFeatures, classify_many, excess_attenuation_db, peak_ratio_db,
                         spectrum_stats, transfer_function)
-from .position import Fix, GeometryError, gauss_newton, locate
-from .radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
-from .scene import Scene, crossings_response, paths_crossings
-from .toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
+from common.estimation.position import Fix, GeometryError, gauss_newton, locate
+from common.propagation.radio import RadioConfig, RxSpectrum, build_link, frame, n0_for_snr
+from common.propagation.scene import Scene, crossings_response, paths_crossings
+from common.estimation.toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
 
 __all__ = ["EpochResult", "process_epoch", "simulate_epoch"]
 
@@ -300,7 +300,7 @@ def _rms(fix: Fix) -> float:
 
 def _rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
     """``f -> Psi(f) H_fe(f)`` of the anchor's pulse as received (cached on the context by
-    :func:`common.radio.toa_context`; built here for a context made another way)."""
+    :func:`common.propagation.radio.toa_context`; built here for a context made another way)."""
     fn = ctx.params.get("rx_spectrum")
     if fn is not None:
         return fn

@@ -19,13 +19,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .bspline import pulse_spectrum
-from .channel import C_M_S, Clock, NoiseBank, Room
-from .detection import DetectorParams
-from .radio import RadioConfig, anchor_symbols, toa_context
-from .receiver import EpochResult, process_epoch, simulate_epoch
-from .scene import Scene
-from .toa import get_estimator
+from common.pulses.bspline import pulse_spectrum
+from common.propagation.channel import C_M_S, Clock, NoiseBank, Room
+from common.detection.detector import DetectorParams
+from common.propagation.radio import RadioConfig, anchor_symbols, toa_context
+from common.estimation.receiver import EpochResult, process_epoch, simulate_epoch
+from common.propagation.scene import Scene
+from common.estimation.toa import get_estimator
 
 __all__ = ["AnchorView", "path_position", "RobotEmulator", "EpochOutput", "GUARD_S"]
 
@@ -175,7 +175,7 @@ class RobotEmulator:
 
     def _n0(self, anchors) -> float:
         """N0 from the link budget: a clear 1 m direct path has Es/N0 = ``snr_1m_db``."""
-        from .radio import build_link, n0_for_snr
+        from common.propagation.radio import build_link, n0_for_snr
         a = anchors[0]
         if hash(a.pulse) in self._n0_cache:
             return self._n0_cache[hash(a.pulse)]

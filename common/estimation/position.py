@@ -9,7 +9,7 @@ clock bias expressed in metres.
   ``x, y, b`` in closed form from 3 or more anchors.
 * :func:`gauss_newton` -- weighted Gauss-Newton refinement (3D or known height),
   returning a covariance.
-* :func:`gdop`, and the position error bound in :mod:`common.bounds`.
+* :func:`gdop`, and the position error bound in :mod:`common.estimation.bounds`.
 
 Degenerate geometry or too few anchors raise :class:`GeometryError`, never NaN.
 """

@@ -1,7 +1,7 @@
 """The site's shipped pulse sets (package data), designed once with ``uwb-design-pulses``.
 
 Designing a set takes tens of seconds, so the anchors and the robot load the
-sets stored in ``common/data/`` instead; ``python -m common.pulse_library``
+sets stored in ``common/data/`` instead; ``python -m common.edge.pulse_library``
 regenerates them.  Loading is I/O, so it lives here and not in the pure core.
 """
 
@@ -14,8 +14,8 @@ from importlib import resources
 
 import numpy as np
 
-from .masks import get_mask
-from .pulse_design import BasisSpec, PulseSet
+from common.pulses.masks import get_mask
+from common.pulses.pulse_design import BasisSpec, PulseSet
 
 __all__ = ["load_pulse_set", "SHIPPED", "pulse_set_to_dict", "pulse_set_from_dict"]
 
@@ -49,9 +49,9 @@ def load_pulse_set(n_pulses: int = 4) -> PulseSet:
 def main(argv=None) -> int:
     from pathlib import Path
 
-    from .masks import fcc_indoor
-    from .pulse_cli import progress_printer
-    from .pulse_design import design_pulses
+    from common.pulses.masks import fcc_indoor
+    from common.edge.pulse_cli import progress_printer
+    from common.pulses.pulse_design import design_pulses
 
     out = Path(__file__).parent / "data"
     for n, name in SHIPPED.items():

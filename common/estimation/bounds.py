@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .channel import C_M_S
-from .position import GeometryError
+from common.propagation.channel import C_M_S
+from common.estimation.position import GeometryError
 
 __all__ = ["effective_bandwidth_hz", "crlb_toa_s", "peb_m"]
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .masks import Mask
+from common.pulses.masks import Mask
 
 __all__ = ["BinGrid", "bin_grid", "nesp_from_bins", "dtft", "nesp_of_samples", "CONVENTION"]
 

@@ -1,6 +1,6 @@
 """The robot's radio: from geometry to received frames to pseudo-ranges.
 
-Glue between :mod:`common.channel` (synthesis) and :mod:`common.toa`
+Glue between :mod:`common.propagation.channel` (synthesis) and :mod:`common.estimation.toa`
 (estimation) that the benchmarks and the robot node share.  Still pure: numpy
 in, numpy out, randomness from an explicit ``rng``.
 """
@@ -12,11 +12,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
+from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
                       direct_path, image_paths, pulse_template, symbol_energy, synthesize_frame,
                       training_symbols)
-from .pulse_design import PulseSet
-from .toa import ToaContext, matched_filter
+from common.pulses.pulse_design import PulseSet
+from common.estimation.toa import ToaContext, matched_filter
 
 __all__ = ["RadioConfig", "AnchorPulse", "RxSpectrum", "anchor_symbols", "build_link", "diffuse_scatterers",
            "toa_context",
@@ -101,7 +101,7 @@ class AnchorPulse:
         self.coefficients = pulse_set.coefficients[index]
 
     def __call__(self, f_hz: np.ndarray) -> np.ndarray:
-        from .bspline import pulse_spectrum
+        from common.pulses.bspline import pulse_spectrum
         b = self.pulse_set.basis
         return pulse_spectrum(f_hz, self.coefficients, b.order, b.knot_s)
 
@@ -254,7 +254,7 @@ def n0_for_snr(link: Link, cfg: RadioConfig, snr_db: float) -> float:
 
 def frame(links: Sequence[Link], cfg: RadioConfig, clock: Clock, n0: float,
           rng: np.random.Generator, noise_bank=None) -> np.ndarray:
-    """Received frame of the given links (see :func:`common.channel.synthesize_frame`)."""
+    """Received frame of the given links (see :func:`common.propagation.channel.synthesize_frame`)."""
     return synthesize_frame(links, cfg.front_end, cfg.frame_samples, cfg.symbol_period_s, clock=clock,
                             n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s, noise_bank=noise_bank)
 

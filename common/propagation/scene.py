@@ -6,11 +6,11 @@ the frequency response of its direct path:
 
 * a slab crossed by the segment multiplies the path by its transmission
   (ITU-R P.2040 at the segment's angle of incidence, refracted inside the
-  slab, for vertical antennas' TE / TM split, :mod:`common.materials`);
-* a body near the segment multiplies it by its shadow (:mod:`common.body`).
+  slab, for vertical antennas' TE / TM split, :mod:`common.propagation.materials`);
+* a body near the segment multiplies it by its shadow (:mod:`common.propagation.body`).
 
 Coordinates are site-local ENU metres.  Pure: no file is read here (see
-:mod:`common.scenario`).
+:mod:`common.edge.scenario`).
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from typing import Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .body import POSTURES, BodyScreen, body_response
-from .materials import ITU_P2040, slab_transmission
+from common.propagation.body import POSTURES, BodyScreen, body_response
+from common.propagation.materials import ITU_P2040, slab_transmission
 
 __all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "paths_crossings",
            "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing"]

@@ -1,6 +1,6 @@
 """Every wire message of the site: one frozen pydantic model each (docs/protocol.md).
 
-Payloads are msgpack maps of these fields (see :mod:`common.codec`); every map
+Payloads are msgpack maps of these fields (see :mod:`common.edge.codec`); every map
 carries ``v``, the schema version, and unknown fields are rejected.
 """
 
@@ -10,7 +10,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from .keys import check_id
+from common.edge.keys import check_id
 
 __all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "Control", "VictimOut",
            "RobotOut", "AnchorOut"]
