@@ -18,8 +18,9 @@ Gaussian per case, trials from --fit-min-snr up; the likelihood ratio of the
 human cases against the others; the offset for 0.1 % false alarms on those
 training trials); the other half (another seed) measure it.  A logistic
 regression on the same features is reported as a baseline.  ``--print-model``
-prints the fitted classes as the block that common/detection.py ships;
-``--write-model FILE`` writes them as a model robots load with ``--detector-model``.
+prints the fitted model as the shipped file ``common/data/detector_default.json``
+holds it (six significant digits); ``--write-model FILE`` writes it at full
+precision as a model robots load with ``--detector-model``.
 
 Also: with five anchors and one link blocked by a body, the robot's position
 error against the same trials without the body.
@@ -44,10 +45,12 @@ from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 from common.propagation.channel import Clock, Room  # noqa: E402
 from common.detection.detector import (FEATURE_HI, FEATURE_LO, DetectorParams, fit_classes,  # noqa: E402
                               log_likelihood_ratio)
-from common.edge.detector_file import save_detector  # noqa: E402
+from common.edge.detector_file import default_detector, save_detector  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context  # noqa: E402
-from common.estimation.receiver import process_epoch, simulate_epoch  # noqa: E402
+from common.emulation.frontend import simulate_epoch  # noqa: E402
+from common.estimation.params import EpochGeometry  # noqa: E402
+from common.estimation.receiver import process_epoch  # noqa: E402
 from common.propagation.scene import Body, Scene, Slab, link_response  # noqa: E402
 from common.estimation.toa import get_estimator  # noqa: E402
 
@@ -167,13 +170,14 @@ class Rig:
         self.codes = [anchor_symbols(cfg.n_symbols, 1000 + i) for i in range(n_anchors)]
         self.ctx = [toa_context(p, c, cfg, ps.basis.duration_s) for p, c in zip(self.pulses, self.codes)]
         self.est = get_estimator("dt_leading_edge")
+        self.geometry = EpochGeometry.of(self.anchors, np.zeros(n_anchors), cfg, H, BOUNDS)
+        self.detector = default_detector()
 
     def epoch(self, rng, robot, scene, snr_db, diffuse_seed):
         clock = Clock(rng.uniform(0, 10e-9), 0.0)
         frames, _ = simulate_epoch(rng, robot, self.anchors, self.pulses, self.codes, self.cfg, ROOM, scene,
                                    clock, snr_db=snr_db, diffuse_seed=diffuse_seed)
-        return process_epoch(frames, self.ctx, self.anchors, np.zeros(len(self.anchors)), self.est,
-                             self.cfg, H, BOUNDS)
+        return process_epoch(frames, self.ctx, self.geometry, self.est, self.cfg, self.detector)
 
 
 def diffuse_seed(seed: int, si: int, ci: int, t: int) -> int:
@@ -272,16 +276,16 @@ def logistic_baseline(rows, min_snr_db: float, features=FEATURES):
     return {"features": list(features), "weights_standardized": w.tolist()}, baseline_scores
 
 
-def model_block(p: DetectorParams) -> str:
-    """The Python block of common/detection.py's default classes."""
-    lines = ["_DEFAULT_CLASSES = ("]
-    for c in p.classes:
-        cov = ", ".join("(" + ", ".join(f"{v:.6g}" for v in row) + ")" for row in c.cov)
-        lines.append(f"    GaussianClass({c.label!r}, {c.human}, ({', '.join(f'{v:.6g}' for v in c.mean)}),")
-        lines.append(f"                  ({cov})),")
-    lines.append(")")
-    lines.append(f"_DEFAULT_OFFSET = {p.offset:.6g}")
-    return "\n".join(lines)
+def model_json(p: DetectorParams) -> str:
+    """The model as the shipped ``common/data/detector_default.json`` holds it: every
+    number to six significant digits (what :meth:`DetectorParams.from_dict` reads)."""
+    def g6(v):
+        return [g6(x) for x in v] if isinstance(v, list) else float(f"{v:.6g}") if isinstance(v, float) else v
+    d = p.to_dict()
+    d["offset"] = g6(d["offset"])
+    for c in d["classes"]:
+        c["mean"], c["cov"] = g6(c["mean"]), g6(c["cov"])
+    return json.dumps(d, indent=1)
 
 
 def roc(s, y) -> dict:
@@ -348,7 +352,7 @@ def main(argv=None) -> int:
                     help="anchors the robot receives (default 4, the corners; 5 adds one at the middle of a "
                          "wall): the leave-one-out references, hence the features, depend on it")
     ap.add_argument("--print-model", action="store_true",
-                    help="print the fitted classes as common/detection.py's default block")
+                    help="print the fitted model as common/data/detector_default.json holds it")
     ap.add_argument("--write-model", type=Path,
                     help="write the rule fitted on the issue's six cases as a detector model (JSON) that "
                          "robots load with --detector-model")
@@ -374,7 +378,8 @@ def main(argv=None) -> int:
     fitted = fit_params(issue_rows, args.fit_min_snr, args.operating_pfa)
     fitted_all = fit_params(train, args.fit_min_snr, args.operating_pfa)
     base_info, base_scores = logistic_baseline(issue_rows, args.fit_min_snr)
-    rules = {"default": lambda rs: scores(rs, DetectorParams()),
+    shipped = default_detector()
+    rules = {"default": lambda rs: scores(rs, shipped),
              "fitted": lambda rs: scores(rs, fitted),
              "fitted_all_materials": lambda rs: scores(rs, fitted_all), "logistic": base_scores}
     out = {"snr_db": snrs, "trials_per_case": trials, "anchors": args.anchors, "slab_draw": args.slab_draw,
@@ -453,7 +458,7 @@ def main(argv=None) -> int:
     print(f"one of five blocked: mean error {b['mean_err_blocked_m'] * 1000:.2f} mm vs "
           f"{b['mean_err_clear_m'] * 1000:.2f} mm clear (ratio {b['ratio']:.2f})")
     if args.print_model:
-        print(model_block(fitted))
+        print(model_json(fitted))
     for path, params in ((args.write_model, fitted), (args.write_model_all, fitted_all)):
         if path is not None:
             save_detector(params, path)

@@ -28,16 +28,13 @@ from common.detection.detector import DetectorParams  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
 from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
-from common.emulation.robot_model import AnchorView, CoefficientPulse, RobotEmulator, path_position  # noqa: E402
+from common.emulation.robot_model import AnchorView, CoefficientPulse, path_position  # noqa: E402
 from common.edge.scenario import default_scenario, load_scenario  # noqa: E402
 from common.propagation.scene import Scene, link_response  # noqa: E402
 
 
-def emulator_for(sc, seed, detector: DetectorParams = DetectorParams()):
-    r = sc.robots[0]
-    return RobotEmulator(r.path, r.speed_m_s, r.height_m, r.loop, sc.radio.config(), sc.room_(), sc.scene,
-                         r.clock_offset_s, r.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
-                         np.random.default_rng(seed), detector=detector)
+def emulator_for(sc, seed, detector: DetectorParams):
+    return sc.emulator(sc.robots[0], np.random.default_rng(seed), detector)
 
 
 def anchor_views(sc):
@@ -96,7 +93,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario) if args.scenario else default_scenario()
     try:
-        detector = load_detector(args.detector_model) if args.detector_model else DetectorParams()
+        detector = load_detector(args.detector_model)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -133,7 +130,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def run_once(sc, seed: int, loops: float, detector: DetectorParams = DetectorParams()) -> dict:
+def run_once(sc, seed: int, loops: float, detector: DetectorParams) -> dict:
     """One traversal: the fusion's victims against the truth, and the error curve."""
     emu = emulator_for(sc, seed, detector)
     views = anchor_views(sc)

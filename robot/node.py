@@ -24,12 +24,11 @@ import zenoh
 from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, make_config, serve_queries
 from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
-from common.detection.detector import DetectorParams
 from common.edge.detector_file import load_detector
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import Announce, Detection, Fix, Truth, TxEvent
 from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
-from common.emulation.robot_model import AnchorView, CoefficientPulse, RobotEmulator
+from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError, default_scenario, load_scenario
 
 HISTORY = 20000
@@ -81,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: robot {args.id!r} is not in the scenario", file=sys.stderr)
         return 2
     try:
-        detector = load_detector(args.detector_model) if args.detector_model else DetectorParams()
+        detector = load_detector(args.detector_model)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -90,9 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("detector model %s: %d classes, offset %.4g", args.detector_model, len(detector.classes),
                  detector.offset)
     site = sc.site_id
-    emu = RobotEmulator(spec.path, spec.speed_m_s, spec.height_m, spec.loop, sc.radio.config(), sc.room_(),
-                        sc.scene, spec.clock_offset_s, spec.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
-                        np.random.default_rng(args.seed), detector=detector)
+    emu = sc.emulator(spec, np.random.default_rng(args.seed), detector)
     origin = sc.origin_()
     simultaneous = sc.timing.mode == "simultaneous"
     table = AnchorTable(sc)

@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
-           "transfer_function", "link_features", "spectrum_stats", "peak_ratio_db", "excess_attenuation_db", "features_from_stats",
+           "transfer_function", "spectrum_stats", "peak_ratio_db", "excess_attenuation_db",
            "classify", "classify_many", "score", "scores"]
 
 
@@ -144,28 +144,6 @@ def _log_mean_exp(a: np.ndarray) -> np.ndarray:
     return m[:, 0] + np.log(np.mean(np.exp(a - m), axis=1))
 
 
-# Fitted by ``python bench/detection.py --max-yaw-deg 60 --print-model`` on its training
-# half from 10 dB up (seed 11, 100 trials per case and SNR in the default room: CM1
-# diffuse multipath, first-order reflections, every path tested against the scene,
-# walls and doors at up to 60 degrees from normal incidence, refracting slabs: a
-# site's walls stand at every angle to its links); the bench prints this block.
-_DEFAULT_CLASSES = (
-    GaussianClass('none', False, (-0.782443, 0.868988, -4.21829e-05, 0.338725),
-                  ((1, -0.12846, -3.18035e-05, -0.233255), (-0.12846, 0.215784, -3.06214e-05, 0.0146303), (-3.18035e-05, -3.06214e-05, 0.0009, 2.51831e-05), (-0.233255, 0.0146303, 2.51831e-05, 1))),
-    GaussianClass('wood_door', False, (2.06278, 0.827547, 0.0237808, 0.265831),
-                  ((1.09533, -0.138245, 0.00151742, -0.164521), (-0.138245, 0.205941, 2.74043e-06, 0.00635849), (0.00151742, 2.74043e-06, 0.0009, -0.000129468), (-0.164521, 0.00635849, -0.000129468, 1))),
-    GaussianClass('brick_wall', False, (7.72456, 0.897556, 0.291535, 0.891126),
-                  ((2.02049, -0.107528, 0.0217258, 0.20453), (-0.107528, 0.219548, 0.000567431, -0.00282781), (0.0217258, 0.000567431, 0.0009, 0.00744286), (0.20453, -0.00282781, 0.00744286, 1.48654))),
-    GaussianClass('human', True, (12.6619, 0.511352, 1.08586, 3.94895),
-                  ((14.4039, 0.648972, -1.82903, 9.49617), (0.648972, 0.261253, -0.173176, 0.625861), (-1.82903, -0.173176, 1.21164, -1.62515), (9.49617, 0.625861, -1.62515, 10.0428))),
-    GaussianClass('human_behind_door', True, (12.6924, 0.392783, 1.30462, 3.60664),
-                  ((16.2519, 0.688032, -1.63069, 10.5838), (0.688032, 0.179055, -0.136511, 0.556641), (-1.63069, -0.136511, 1.07426, -1.20757), (10.5838, 0.556641, -1.20757, 10.4773))),
-    GaussianClass('human_behind_wall', True, (12.3152, 0.21696, 2.03132, 2.83002),
-                  ((13.7708, 0.178163, -0.549541, 8.23789), (0.178163, 0.0263425, -0.0074121, 0.094175), (-0.549541, -0.0074121, 1.31646, -0.309239), (8.23789, 0.094175, -0.309239, 8.41608))),
-)
-_DEFAULT_OFFSET = -3.64242
-
-
 @dataclass(frozen=True)
 class DetectorParams:
     """Likelihood test ``score = log LR(features) + offset``; a body if ``score >= 0``.
@@ -179,7 +157,9 @@ class DetectorParams:
     varies with where it stands: on the bench, walls up to 60 degrees, a logistic
     regression on the same four features finds 0.93 of the bodies at 1 % false
     alarms, this test 0.99 (docs/detection.md).
-    ``offset`` sets the operating point: the default puts 0.1 % of the training
+    The shipped model is the data file ``common/data/detector_default.json``
+    (loaded at the edge by :func:`common.edge.detector_file.default_detector`).
+    ``offset`` sets the operating point: the shipped one puts 0.1 % of the training
     half's not-human links from 10 dB up above 0 (Neyman-Pearson; on a site a
     false blocked link costs the victim fusion more than a missed one).
     ``confidence`` is the logistic of the score, a monotone score in [0, 1], not
@@ -187,8 +167,8 @@ class DetectorParams:
     with measured links refits them the same way (``bench/detection.py``).
     """
 
-    classes: tuple[GaussianClass, ...] = _DEFAULT_CLASSES
-    offset: float = _DEFAULT_OFFSET
+    classes: tuple[GaussianClass, ...]
+    offset: float
     f_lo_hz: float = 3.5e9
     f_hi_hz: float = 10.0e9
     window_s: float = 1.6e-9
@@ -221,9 +201,11 @@ class DetectorParams:
         if "classes" not in d or "offset" not in d:
             raise ValueError("a detector model needs 'classes' and 'offset'")
         optional = ("f_lo_hz", "f_hi_hz", "window_s", "pre_s")
-        unknown = set(d) - {"features", "classes", "offset", *optional}
+        unknown = set(d) - {"features", "classes", "offset", "description", *optional}
         if unknown:
             raise ValueError(f"unknown fields {sorted(unknown)}")
+        if not isinstance(d.get("description", ""), str):
+            raise ValueError("description: must be a string")
         if not isinstance(d["classes"], list):
             raise ValueError("classes: must be a list")
 
@@ -286,7 +268,7 @@ class LinkFeatures:
 
 
 def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectrum,
-                      params: DetectorParams = DetectorParams()) -> tuple[np.ndarray, np.ndarray]:
+                      params: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
     """Direct-path transfer function from a symbol response.
 
     Parameters
@@ -331,7 +313,7 @@ def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
     return float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
 
 
-def scores(x: np.ndarray, params: DetectorParams = DetectorParams()) -> np.ndarray:
+def scores(x: np.ndarray, params: DetectorParams) -> np.ndarray:
     """Scores (log-odds) of a body on many links: ``x`` is (n, 4) in :data:`FEATURES` order."""
     if not params.classes:
         raise ValueError("the detector has no classes (DetectorParams.classes)")
@@ -339,19 +321,19 @@ def scores(x: np.ndarray, params: DetectorParams = DetectorParams()) -> np.ndarr
 
 
 def score(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float,
-          params: DetectorParams = DetectorParams(), peak_ratio_db: float = 0.0) -> float:
+          params: DetectorParams, peak_ratio_db: float = 0.0) -> float:
     """Score (log-odds) of a body on the link: the log likelihood ratio plus the offset."""
     return float(scores(np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]]), params)[0])
 
 
-def classify_many(x: np.ndarray, params: DetectorParams = DetectorParams()) -> tuple[np.ndarray, np.ndarray]:
+def classify_many(x: np.ndarray, params: DetectorParams) -> tuple[np.ndarray, np.ndarray]:
     """:func:`classify` of many links at once: ``x`` is (n, 4) in :data:`FEATURES` order."""
     conf = 1 / (1 + np.exp(-np.clip(scores(x, params), -50, 50)))
     return conf, conf >= 0.5
 
 
-def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float = 0.0,
-             params: DetectorParams = DetectorParams(), peak_ratio_db: float = 0.0) -> tuple[float, bool]:
+def classify(excess_att_db: float, phase_nl_rad: float, excess_delay_m: float,
+             params: DetectorParams, peak_ratio_db: float = 0.0) -> tuple[float, bool]:
     """Confidence of a body on the link (logistic of the score), and the decision."""
     conf, human = classify_many(np.array([[excess_att_db, phase_nl_rad, excess_delay_m, peak_ratio_db]]), params)
     return float(conf[0]), bool(human[0])
@@ -391,25 +373,3 @@ def excess_attenuation_db(att_raw_db: float, expected_gain: float) -> float:
     if expected_gain <= 0:
         raise ValueError("expected_gain must be > 0")
     return att_raw_db + 20 * float(np.log10(expected_gain))
-
-
-def features_from_stats(att_raw_db: float, phase_nl_rad: float, expected_gain: float,
-                        excess_delay_m: float = 0.0, params: DetectorParams = DetectorParams(),
-                        peak_db: float = 0.0) -> LinkFeatures:
-    """Features and decision from :func:`spectrum_stats`, the expected free-space gain,
-    the ToA's lateness and :func:`peak_ratio_db`."""
-    att = excess_attenuation_db(att_raw_db, expected_gain)
-    conf, human = classify(att, phase_nl_rad, excess_delay_m, params, peak_db)
-    return LinkFeatures(att, phase_nl_rad, excess_delay_m, conf, human, peak_db)
-
-
-def link_features(f: np.ndarray, h: np.ndarray, expected_gain: float, excess_delay_m: float = 0.0,
-                  params: DetectorParams = DetectorParams(), peak_db: float = 0.0) -> LinkFeatures:
-    """Features and decision for one link.
-
-    ``expected_gain`` is the free-space amplitude expected at the estimated
-    range (transmit amplitude over distance, same units as ``h``);
-    ``excess_delay_m`` the measured ToA's lateness against that range;
-    ``peak_db`` the link's :func:`peak_ratio_db`.
-    """
-    return features_from_stats(*spectrum_stats(f, h), expected_gain, excess_delay_m, params, peak_db)

@@ -22,6 +22,8 @@ from common.edge.geodesy import Origin, wgs84_to_enu
 from common.edge.keys import check_id
 from common.propagation.radio import RadioConfig
 from common.propagation.scene import Scene
+from common.emulation.robot_model import RobotEmulator
+from common.estimation.params import ReceiverParams
 from common.estimation.toa import get_estimator
 
 __all__ = ["ScenarioError", "Scenario", "AnchorSpec", "RobotSpec", "load_scenario", "parse_scenario",
@@ -183,6 +185,13 @@ class Scenario(_M):
 
     def room_(self) -> Room:
         return Room(tuple(self.room.size_m), (0.0, 0.0, 0.0), dict(self.room.reflection))
+
+    def emulator(self, robot: RobotSpec, rng: np.random.Generator, detector,
+                 params: ReceiverParams = ReceiverParams()) -> RobotEmulator:
+        """The emulated robot ``robot`` of this site (its path, clock and radio) with ``detector``."""
+        return RobotEmulator(robot.path, robot.speed_m_s, robot.height_m, robot.loop, self.radio.config(),
+                             self.room_(), self.scene, robot.clock_offset_s, robot.clock_drift,
+                             self.radio.snr_1m_db, self.radio.estimator, rng, detector, params)
 
     def anchor_enu(self, anchor: AnchorSpec) -> np.ndarray:
         return wgs84_to_enu(anchor.lat_deg, anchor.lon_deg, anchor.alt_m, self.origin_())

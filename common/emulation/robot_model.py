@@ -22,14 +22,15 @@ import numpy as np
 from common.pulses.bspline import pulse_spectrum
 from common.propagation.channel import C_M_S, Clock, NoiseBank, Room
 from common.detection.detector import DetectorParams
-from common.propagation.radio import RadioConfig, anchor_symbols, toa_context
-from common.estimation.receiver import EpochResult, process_epoch, simulate_epoch
+from common.emulation.frontend import simulate_epoch
+from common.estimation.fixing import rms_residual
+from common.estimation.params import EpochGeometry, ReceiverParams
+from common.estimation.receiver import EpochResult, process_epoch
+from common.propagation.radio import RadioConfig, anchor_symbols, build_link, n0_for_snr, toa_context
 from common.propagation.scene import Scene
 from common.estimation.toa import get_estimator
 
-__all__ = ["AnchorView", "path_position", "RobotEmulator", "EpochOutput", "GUARD_S"]
-
-GUARD_S = 3e-9
+__all__ = ["AnchorView", "path_position", "RobotEmulator", "EpochOutput"]
 
 
 class CoefficientPulse:
@@ -103,11 +104,14 @@ class RobotEmulator:
     snr_1m_db : Es/N0 per symbol of a clear direct path at 1 m (link budget)
     estimator : registry name of the ToA estimator
     rng : numpy.random.Generator
+    detector : the likelihood test (the shipped one: ``common.edge.detector_file.default_detector()``)
+    params : the receiver's tuning, acquisition and prior included
     """
 
     def __init__(self, path, speed_m_s: float, height_m: float, loop: bool, cfg: RadioConfig, room: Room,
                  scene: Scene, clock_offset_s: float, clock_drift: float, snr_1m_db: float,
-                 estimator: str, rng: np.random.Generator, detector: DetectorParams = DetectorParams()):
+                 estimator: str, rng: np.random.Generator, detector: DetectorParams,
+                 params: ReceiverParams = ReceiverParams()):
         self.path = np.asarray(path, float)
         self.speed = speed_m_s
         self.height = height_m
@@ -121,12 +125,12 @@ class RobotEmulator:
         self.estimator = get_estimator(estimator)
         self.rng = rng
         self.detector = detector
+        self.params = params
         self.bias_hist: list[tuple[float, float]] = []        # (t, bias_s) of recent fixes
         self.last_fix: tuple[float, np.ndarray] | None = None  # (t, position) of the last good fix
         self._ctx_cache: dict = {}
         self._n0_cache: dict = {}
         self.misses = 0
-        self.search_steps = 8
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
 
@@ -143,21 +147,14 @@ class RobotEmulator:
         rate = (b1 - b0) / (t1 - t0) if t1 > t0 else 0.0
         return b1 + rate * (t_s - t1)
 
-    #: Radius of the prior around the last fix: this much, plus twice the distance the
-    #: robot can have driven since (its commanded speed; a robot knows its own motion).
-    #: It is there to rule out hypotheses metres away (a wild link), not to judge
-    #: decimetres: a wall left in the fix biases it by 0.1-0.4 m, and with 0.25 m such
-    #: a biased fix became the prior and pulled the next epochs' hypotheses to it (two
-    #: loops of the default path, seed 3: fix error mean 21.7 -> 30.2 mm, not down).
-    PRIOR_BASE_M = 1.0
-    #: The prior is dropped once the last good fix is older than this (s).
-    PRIOR_MAX_AGE_S = 2.0
-
     def prior(self, t_s: float) -> tuple[np.ndarray, float] | None:
-        """Where the robot can be at ``t_s``, from its last good fix (None without a recent one)."""
-        if self.last_fix is None or not 0 <= t_s - self.last_fix[0] <= self.PRIOR_MAX_AGE_S:
+        """Where the robot can be at ``t_s``, from its last good fix (None without a recent one):
+        ``params.prior_base_m`` plus twice the distance it can have driven since at its
+        commanded speed (a robot knows its own motion)."""
+        p = self.params
+        if self.last_fix is None or not 0 <= t_s - self.last_fix[0] <= p.prior_max_age_s:
             return None
-        return self.last_fix[1], self.PRIOR_BASE_M + 2 * self.speed * (t_s - self.last_fix[0])
+        return self.last_fix[1], p.prior_base_m + 2 * self.speed * (t_s - self.last_fix[0])
 
     def _contexts(self, anchors, simultaneous):
         key = (tuple(a.anchor_id for a in anchors), tuple(a.code_seed for a in anchors), simultaneous,
@@ -175,7 +172,6 @@ class RobotEmulator:
 
     def _n0(self, anchors) -> float:
         """N0 from the link budget: a clear 1 m direct path has Es/N0 = ``snr_1m_db``."""
-        from common.propagation.radio import build_link, n0_for_snr
         a = anchors[0]
         if hash(a.pulse) in self._n0_cache:
             return self._n0_cache[hash(a.pulse)]
@@ -191,7 +187,7 @@ class RobotEmulator:
         truth = self.true_position(t_s)
         codes, _ = self._contexts(anchors, simultaneous)
         b_true = self.clock[0] + self.clock[1] * t_s
-        clock = Clock(b_true - b_hat + GUARD_S, self.clock[1])
+        clock = Clock(b_true - b_hat + self.params.guard_s, self.clock[1])
         true_pos = np.array([a.true_enu_m for a in anchors])
         frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
                                    self.room, self.scene, clock, n0=self._n0(anchors), simultaneous=simultaneous,
@@ -203,10 +199,10 @@ class RobotEmulator:
         robot's own last fix only."""
         _, ctxs = self._contexts(anchors, simultaneous)
         # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
-        tx_times = np.full(len(anchors), GUARD_S - b_hat)
-        return process_epoch(frames, ctxs, np.array([a.enu_m for a in anchors]), tx_times, self.estimator,
-                             self.cfg, self.height, (self.room.lo, self.room.hi),
-                             tx_gains=np.array([a.tx_gain for a in anchors]), detector=self.detector,
+        geometry = EpochGeometry.of(np.array([a.enu_m for a in anchors]),
+                                    np.full(len(anchors), self.params.guard_s - b_hat), self.cfg, self.height,
+                                    (self.room.lo, self.room.hi), tx_gains=np.array([a.tx_gain for a in anchors]))
+        return process_epoch(frames, ctxs, geometry, self.estimator, self.cfg, self.detector, self.params,
                              prior=self.prior(t_s))
 
     def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
@@ -237,9 +233,8 @@ class RobotEmulator:
         self._prepared = (self._capture_key(t_s, anchors, simultaneous, b_hat),
                           self._capture(t_s, anchors, simultaneous, b_hat))
 
-    @staticmethod
-    def _good(res: EpochResult) -> bool:
-        return res.fix is not None and float(np.sqrt(np.mean(res.fix.residuals_m ** 2))) < 0.3
+    def _good(self, res: EpochResult) -> bool:
+        return res.fix is not None and rms_residual(res.fix) < self.params.good_fix_rms_m
 
     def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> EpochOutput:
         """Receive one epoch's frames and estimate.
@@ -249,15 +244,17 @@ class RobotEmulator:
         transmit time; the clock drifts by well under a picosecond between slots.
 
         Acquisition: until two fixes give the clock's rate, or after two missed
-        epochs, a capture that yields no consistent fix is retried with the window
-        moved by half a symbol at a time, up to ``search_steps`` each way (a
+        epochs (``params.reacquire_after_misses``), a capture that yields no good
+        fix is retried with the window moved by ``params.acquisition_step_symbols``
+        of a symbol at a time, up to ``params.acquisition_steps`` each way (a
         receiver searching a longer recording).
         """
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
-        if not self._good(res) and (len(self.bias_hist) < 2 or self.misses >= 2):
-            step = self.cfg.symbol_period_s / 2
-            for k in sorted(range(-self.search_steps, self.search_steps + 1), key=abs)[1:]:
+        p = self.params
+        if not self._good(res) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
+            step = self.cfg.symbol_period_s * p.acquisition_step_symbols
+            for k in sorted(range(-p.acquisition_steps, p.acquisition_steps + 1), key=abs)[1:]:
                 trial = self._receive(t_s, anchors, simultaneous, b_hat + k * step)
                 if self._good(trial):
                     res = trial

@@ -11,7 +11,10 @@ from common.detection.detector import (DetectorParams, GaussianClass, classify, 
 from common.propagation.materials import slab_transmission
 from common.edge.pulse_library import load_pulse_set
 from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, toa_context
-from common.estimation.receiver import process_epoch, simulate_epoch
+from common.edge.detector_file import default_detector
+from common.emulation.frontend import simulate_epoch
+from common.estimation.params import EpochGeometry
+from common.estimation.receiver import process_epoch
 from common.propagation.scene import Body, Scene, Slab
 from common.estimation.toa import get_estimator
 
@@ -20,6 +23,8 @@ H = 0.1
 ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
 ROBOT = np.array([3.4, 2.6, H])
 FREE = replace(RadioConfig(), channel_model="none", image_order=0)
+DETECTOR = default_detector()
+BOUNDS = (ROOM.lo, ROOM.hi)
 
 
 def rig(cfg):
@@ -34,8 +39,8 @@ def run(cfg, scene, seed=0, room=None, snr_db=None):
     rng = np.random.default_rng(seed)
     frames, _ = simulate_epoch(rng, ROBOT, ANCHORS, pulses, codes, cfg, room, scene, Clock(3e-9, 0.0),
                                snr_db=snr_db, n0=None if snr_db is not None else 0.0, diffuse_seed=seed)
-    return process_epoch(frames, ctx, ANCHORS, np.zeros(4), get_estimator("dt_leading_edge"), cfg, H,
-                         (ROOM.lo, ROOM.hi))
+    geometry = EpochGeometry.of(ANCHORS, np.zeros(4), cfg, H, BOUNDS)
+    return process_epoch(frames, ctx, geometry, get_estimator("dt_leading_edge"), cfg, DETECTOR)
 
 
 def slab_across(k: int, material: str, thickness: float, r: float = 0.8) -> Scene:
@@ -61,7 +66,7 @@ def test_a_slab_on_a_free_space_link_shows_its_loss_and_its_delay():
     # over the detector band and the slab's excess delay; the other links stay clear
     res = run(FREE, slab_across(0, "brick", 0.25))
     ft = res.features[0]
-    p = DetectorParams()
+    p = DETECTOR
     f = np.linspace(p.f_lo_hz, p.f_hi_hz, 400)
     u = ANCHORS[0] - ROBOT
     # the link climbs at the wall's face: it meets it at an angle, mostly TM for vertical antennas
@@ -191,13 +196,13 @@ def run_anchors(keep):
     rng = np.random.default_rng(0)
     frames, _ = simulate_epoch(rng, ROBOT, ANCHORS[keep], [pulses[i] for i in keep], [codes[i] for i in keep],
                                FREE, None, None, Clock(3e-9, 0.0), n0=0.0, diffuse_seed=0)
-    return process_epoch(frames, [ctx[i] for i in keep], ANCHORS[keep], np.zeros(len(keep)),
-                         get_estimator("dt_leading_edge"), FREE, H, (ROOM.lo, ROOM.hi))
+    geometry = EpochGeometry.of(ANCHORS[keep], np.zeros(len(keep)), FREE, H, BOUNDS)
+    return process_epoch(frames, [ctx[i] for i in keep], geometry, get_estimator("dt_leading_edge"), FREE, DETECTOR)
 
 
 def test_detector_model_round_trips_through_a_file(tmp_path):
     from common.edge.detector_file import load_detector, save_detector
-    shipped = DetectorParams()
+    shipped = DETECTOR
     path = tmp_path / "model.json"
     save_detector(shipped, path)
     assert load_detector(path) == shipped
@@ -216,8 +221,8 @@ def test_detector_model_round_trips_through_a_file(tmp_path):
         rng = np.random.default_rng(2)
         frames, _ = simulate_epoch(rng, ROBOT, ANCHORS, pulses, codes, cfg, ROOM, scene, Clock(3e-9, 0.0),
                                    snr_db=20.0, diffuse_seed=2)
-        res = process_epoch(frames, ctx, ANCHORS, np.zeros(4), get_estimator("dt_leading_edge"), cfg, H,
-                            (ROOM.lo, ROOM.hi), detector=det)
+        geometry = EpochGeometry.of(ANCHORS, np.zeros(4), cfg, H, BOUNDS)
+        res = process_epoch(frames, ctx, geometry, get_estimator("dt_leading_edge"), cfg, det)
         calls[name] = res.features[0].human
     assert calls == {"shipped": True, "loaded": False}
 
@@ -240,7 +245,7 @@ def test_detector_model_round_trips_through_a_file(tmp_path):
 def test_a_bad_detector_model_is_a_clear_error(tmp_path, edit, message):
     from common.edge.detector_file import load_detector
     import json
-    d = DetectorParams().to_dict()
+    d = DETECTOR.to_dict()
     edit(d)
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(d))

@@ -7,7 +7,10 @@ from common.propagation.channel import C_M_S, Clock, Room
 from common.estimation.position import GeometryError, locate
 from common.edge.pulse_library import load_pulse_set
 from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link, toa_context
-from common.estimation.receiver import process_epoch, simulate_epoch
+from common.edge.detector_file import default_detector
+from common.emulation.frontend import simulate_epoch
+from common.estimation.params import EpochGeometry
+from common.estimation.receiver import process_epoch
 from common.propagation.scene import Body, Scene, Slab, link_response, path_response
 from common.estimation.toa import ToaEstimate, get_estimator
 
@@ -16,6 +19,9 @@ H = 0.1
 ANCHORS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9], [3.0, 5.9, 2.9]])
 ROBOT = np.array([2.0, 3.6, H])
 CFG = RadioConfig()
+GEO5 = EpochGeometry.of(ANCHORS, np.zeros(5), CFG, H, (ROOM.lo, ROOM.hi))
+GEO4 = EpochGeometry.of(ANCHORS[:4], np.zeros(4), CFG, H, (ROOM.lo, ROOM.hi))
+DETECTOR = default_detector()
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +45,7 @@ def epoch(rig, scene, seed, estimator=None):
     rng = np.random.default_rng(seed)
     frames, _ = simulate_epoch(rng, ROBOT, ANCHORS, pulses, codes, CFG, ROOM, scene, Clock(4e-9, 0.0),
                                snr_db=20.0, diffuse_seed=seed)
-    return process_epoch(frames, ctx, ANCHORS, np.zeros(5), estimator or get_estimator("dt_leading_edge"),
-                         CFG, H, (ROOM.lo, ROOM.hi))
+    return process_epoch(frames, ctx, GEO5, estimator or get_estimator("dt_leading_edge"), CFG, DETECTOR)
 
 
 def test_only_the_blocked_link_is_obstructed_in_the_scene():
@@ -96,8 +101,7 @@ def test_a_wall_on_one_of_four_links_is_the_link_left_out(rig, robot, k, p0, p1)
         rng = np.random.default_rng([seed, k])
         frames, _ = simulate_epoch(rng, robot, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, scene,
                                    Clock(4e-9, 0.0), snr_db=10.0, diffuse_seed=seed)
-        res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), get_estimator("dt_leading_edge"),
-                            CFG, H, (ROOM.lo, ROOM.hi))
+        res = process_epoch(frames, ctx[:4], GEO4, get_estimator("dt_leading_edge"), CFG, DETECTOR)
         assert np.linalg.norm(res.fix.position_m - robot) < 0.01, seed
         assert not res.used[k] and res.used.sum() == 3
         assert not any(f.human for f in res.features), seed
@@ -133,13 +137,10 @@ def test_a_wild_link_that_leaves_the_closed_form_without_a_root_is_dropped(rig):
 
 
 def _emulator(seed):
-    from common.emulation.robot_model import RobotEmulator
     from common.edge.scenario import default_scenario
     sc = default_scenario()
     r = sc.robots[0]
-    emu = RobotEmulator(r.path, r.speed_m_s, r.height_m, r.loop, sc.radio.config(), sc.room_(), sc.scene,
-                        r.clock_offset_s, r.clock_drift, sc.radio.snr_1m_db, sc.radio.estimator,
-                        np.random.default_rng(seed))
+    emu = sc.emulator(r, np.random.default_rng(seed), DETECTOR)
     return sc, emu
 
 
@@ -168,14 +169,14 @@ def test_a_capture_prepared_ahead_is_the_capture_the_epoch_would_take():
 
 
 def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones():
-    from common.estimation.receiver import _smooth_response
+    from common.emulation.frontend import smooth_response
     scene = Scene(slabs=(Slab(material="brick", p0=(2.3, 3.0), p1=(2.3, 4.4), thickness=0.25),),
                   bodies=body_on_link(0).bodies)
     f = np.fft.rfftfreq(8192, 1 / 40e9)
     for pts in ((ANCHORS[0], ROBOT), (ANCHORS[0], np.array([1.9, 3.5, 0.0]), ROBOT)):
         exact = path_response(f, pts, scene)
         assert exact is not None
-        approx = _smooth_response(lambda g: path_response(g, pts, scene), f)
+        approx = smooth_response(lambda g: path_response(g, pts, scene), f)
         band = (f >= 3.1e9) & (f <= 10.6e9)
         err = np.abs(approx[band] - exact[band]) / np.abs(exact[band]).max()
         assert err.max() < 5e-3
@@ -194,8 +195,7 @@ def test_a_wild_link_of_four_is_found_by_its_signal_not_by_its_lateness(rig, lat
         frames, _ = simulate_epoch(rng, ROBOT, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, Scene(),
                                    Clock(4e-9, 0.0), snr_db=20.0, diffuse_seed=seed)
         for k in range(4):
-            res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), _Late(k, late_m, 4), CFG, H,
-                                (ROOM.lo, ROOM.hi))
+            res = process_epoch(frames, ctx[:4], GEO4, _Late(k, late_m, 4), CFG, DETECTOR)
             assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005, (seed, k)
             assert not res.used[k] and res.used.sum() == 3
 
@@ -214,8 +214,7 @@ def test_a_body_that_sends_the_toa_metres_late_does_not_move_the_fix(rig):
     for seed in range(3):
         frames, _ = simulate_epoch(np.random.default_rng(seed), robot, ANCHORS[:4], pulses[:4], codes[:4], CFG,
                                    ROOM, scene, Clock(4e-9, 0.0), snr_db=30.0, diffuse_seed=12002)
-        res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), get_estimator("dt_leading_edge"), CFG, H,
-                            (ROOM.lo, ROOM.hi))
+        res = process_epoch(frames, ctx[:4], GEO4, get_estimator("dt_leading_edge"), CFG, DETECTOR)
         assert res.toa_s[3] * C_M_S - res.toa_s[0] * C_M_S > 5.0      # the situation this test is about
         assert np.linalg.norm(res.fix.position_m - robot) < 0.005
         assert not res.used[3] and res.features[3].human
@@ -246,11 +245,10 @@ def test_a_prior_from_the_last_fix_picks_the_right_link_to_leave_out(rig, robot)
     for k in range(4):
         for late in (1.2, 2.3):
             frames, ctx, est = _echo_locked(rig, robot, k, late)
-            plain = process_epoch(frames, ctx, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi))
+            plain = process_epoch(frames, ctx, GEO4, est, CFG, DETECTOR)
             off.append(float(np.linalg.norm(plain.fix.position_m - robot)))
             frames, ctx, est = _echo_locked(rig, robot, k, late)
-            res = process_epoch(frames, ctx, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi),
-                                prior=(robot + np.array([0.04, -0.03, 0.0]), 0.3))
+            res = process_epoch(frames, ctx, GEO4, est, CFG, DETECTOR, prior=(robot + np.array([0.04, -0.03, 0.0]), 0.3))
             assert np.linalg.norm(res.fix.position_m - robot) < 0.005, (k, late)
             assert not res.used[k] and res.used.sum() == 3, (k, late)
     assert max(off) > 1.0                # the situation this test is about
@@ -264,22 +262,20 @@ def test_a_wrong_prior_does_not_move_a_clean_fix(rig):
     frames, _ = simulate_epoch(rng, ROBOT, ANCHORS[:4], pulses[:4], codes[:4], CFG, ROOM, Scene(),
                                Clock(4e-9, 0.0), snr_db=20.0, diffuse_seed=3)
     est = get_estimator("dt_leading_edge")
-    plain = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi))
-    res = process_epoch(frames, ctx[:4], ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi),
-                        prior=(ROBOT + np.array([2.0, 0.0, 0.0]), 0.3))
+    plain = process_epoch(frames, ctx[:4], GEO4, est, CFG, DETECTOR)
+    res = process_epoch(frames, ctx[:4], GEO4, est, CFG, DETECTOR, prior=(ROBOT + np.array([2.0, 0.0, 0.0]), 0.3))
     assert res.used.all() and np.array_equal(res.fix.position_m, plain.fix.position_m)
     assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005
     # and with a wild link and a wrong prior, no hypothesis is inside it: the plain answer stands
     frames, ctx4, est = _echo_locked(rig, ROBOT, 0, 2.3)
-    plain = process_epoch(frames, ctx4, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi))
+    plain = process_epoch(frames, ctx4, GEO4, est, CFG, DETECTOR)
     frames, ctx4, est = _echo_locked(rig, ROBOT, 0, 2.3)
-    res = process_epoch(frames, ctx4, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi),
-                        prior=(ROBOT + np.array([0.0, 2.5, 0.0]), 0.3))
+    res = process_epoch(frames, ctx4, GEO4, est, CFG, DETECTOR, prior=(ROBOT + np.array([0.0, 2.5, 0.0]), 0.3))
     assert np.array_equal(res.used, plain.used)
     assert np.allclose(res.fix.position_m, plain.fix.position_m, atol=1e-6)
     for bad in ((ROBOT[:2], 0.3), (ROBOT, 0.0), (ROBOT * np.nan, 0.3)):
         with pytest.raises(ValueError, match="prior"):
-            process_epoch(frames, ctx4, ANCHORS[:4], np.zeros(4), est, CFG, H, (ROOM.lo, ROOM.hi), prior=bad)
+            process_epoch(frames, ctx4, GEO4, est, CFG, DETECTOR, prior=bad)
 
 
 def test_the_emulated_robot_takes_its_prior_from_its_last_good_fix():
@@ -290,6 +286,6 @@ def test_the_emulated_robot_takes_its_prior_from_its_last_good_fix():
         out = emu.epoch(0.1 * k, views, False)
     centre, radius = emu.prior(0.3)
     assert np.array_equal(centre, out.result.fix.position_m)
-    assert radius == pytest.approx(emu.PRIOR_BASE_M + 2 * sc.robots[0].speed_m_s * 0.1)
+    assert radius == pytest.approx(emu.params.prior_base_m + 2 * sc.robots[0].speed_m_s * 0.1)
     assert np.linalg.norm(centre - emu.true_position(0.3)) < radius
-    assert emu.prior(0.2 + emu.PRIOR_MAX_AGE_S + 0.01) is None      # too old to bound anything
+    assert emu.prior(0.2 + emu.params.prior_max_age_s + 0.01) is None      # too old to bound anything

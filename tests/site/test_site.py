@@ -208,9 +208,8 @@ def test_bad_detector_model_is_a_clear_error(tmp_path):
 def test_default_site_finds_both_victims(tmp_path):
     # the robots score with a detector model loaded from a file (the shipped one, written
     # out): the --detector-model path from the launcher to every robot is the one used
-    from common.detection.detector import DetectorParams
-    from common.edge.detector_file import save_detector
-    save_detector(DetectorParams(), tmp_path / "model.json")
+    from common.edge.detector_file import default_detector, save_detector
+    save_detector(default_detector(), tmp_path / "model.json")
     port = free_port()
     r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80",
                         "--listen", f"tcp/127.0.0.1:{port}", "--db", str(tmp_path / "cc.sqlite"),

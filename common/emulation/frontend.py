@@ -1,0 +1,137 @@
+"""The emulator's front end: the frames a robot at a true pose receives.
+
+:func:`simulate_epoch` synthesizes, through the site's room, walls, doors and
+bodies, every anchor's frame as the robot's antenna and front end see it,
+with the noise of the link budget.  It is the emulation's only view of the
+truth; the receiver (:mod:`common.estimation.receiver`) sees its output only.
+Pure: numpy in, numpy out.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Sequence
+
+import numpy as np
+
+from common.propagation.channel import Clock, Room
+from common.propagation.radio import RadioConfig, build_link, frame, n0_for_snr
+from common.propagation.scene import Scene, crossings_response, paths_crossings
+
+__all__ = ["simulate_epoch", "smooth_response"]
+
+
+def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.ndarray, pulses: Sequence,
+                   symbols: Sequence[np.ndarray], cfg: RadioConfig, room: Room | None, scene: Scene | None,
+                   clock: Clock, snr_db: float | None = None, n0: float | None = None,
+                   simultaneous: bool = False, diffuse_seed: int | None = None,
+                   noise_bank=None) -> tuple[list, np.ndarray]:
+    """Frames a robot at ``robot_m`` receives from every anchor through the scene.
+
+    Noise: ``n0`` directly, or ``snr_db`` (Es/N0 per symbol of the weakest link
+    without obstruction).  Returns (frames, true direct-path delays in s).
+    """
+    links = []
+    obstruction = None
+    if scene is not None and (scene.slabs or scene.bodies):
+        def obstruction(polylines):
+            return _scene_responses(polylines, scene)
+    for i, a in enumerate(np.asarray(anchors_m, float)):
+        drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
+        links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
+                                obstruction=obstruction, diffuse_rng=drng))
+    if n0 is None:
+        if snr_db is None:
+            raise ValueError("give snr_db or n0")
+        clear = [build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, None)
+                 for i, a in enumerate(np.asarray(anchors_m, float))]
+        n0 = min(n0_for_snr(lk, cfg, snr_db) for lk in clear)
+    if simultaneous:
+        fr = frame(links, cfg, clock, n0, rng, noise_bank)
+        frames = [fr] * len(links)
+    else:
+        frames = [frame([lk], cfg, clock, n0, rng, noise_bank) for lk in links]
+    return frames, np.array([lk.paths[0].delay_s for lk in links])
+
+
+def _scene_responses(polylines, scene: Scene) -> list:
+    """Response callable of the scene along each polyline (None where it crosses nothing).
+    The responses of one link's paths are evaluated together (:class:`_BatchResponse`)."""
+    crossings = paths_crossings(polylines, scene)
+    active = [k for k, c in enumerate(crossings) if c]
+    out = [None] * len(polylines)
+    if active:
+        batch = _BatchResponse([crossings[k] for k in active])
+        for row, k in enumerate(active):
+            out[k] = _Row(batch, row)
+    return out
+
+
+class _BatchResponse:
+    """The scene's responses of several paths, ``f -> (n_paths, n_f)``, computed once per grid
+    (every path of a link asks for the same synthesis grid)."""
+
+    def __init__(self, crossings: list):
+        self.crossings = crossings
+        self._last = (None, None)
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        f = np.asarray(f, float)
+        key = (f.shape, float(f.flat[0]), float(f.flat[-1]))
+        if self._last[0] == key:
+            return self._last[1]
+        h = smooth_response(lambda g: np.stack([crossings_response(g, c) for c in self.crossings]), f)
+        self._last = (key, h)
+        return h
+
+
+class _Row:
+    """One path's response out of a :class:`_BatchResponse`."""
+
+    def __init__(self, batch: _BatchResponse, row: int):
+        self.batch, self.row = batch, row
+
+    def __call__(self, f: np.ndarray) -> np.ndarray:
+        return self.batch(f)[self.row]
+
+
+def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
+    """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
+    uniform grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
+    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
+    that band (where the front end has cut the signal by 20-50 dB) the edge values
+    are held.  A short grid is evaluated directly.  ``fn`` may return several
+    responses, shape (..., n_f)."""
+    if f.ndim != 1 or f.size < 64 * step:
+        return fn(f)
+    idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
+    n_sub = -(-(idx[-1] - idx[0]) // step) + 1 if idx.size else 0
+    if n_sub < 8 or idx[0] + (n_sub - 1) * step >= f.size:
+        return fn(f)
+    sub = idx[0] + step * np.arange(n_sub)
+    hs = fn(f[sub])
+    if hs is None:
+        return None
+    lead = hs.shape[:-1]
+    hs = hs.reshape(-1, n_sub)
+    y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
+    # uniform Catmull-Rom: every coarse interval holds ``step`` fine bins at the same
+    # fractions t, so the spline is one small product with precomputed weights
+    ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
+    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2 m, n_sub - 1, 4)
+    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), -1), y[:, -1:]], axis=1)
+    val = val[:, :idx.size]
+    m = len(hs)
+    out = np.empty((m, f.size), complex)
+    out[:, idx[0]:idx[-1] + 1] = val[:m] * np.exp(1j * val[m:])
+    out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
+    out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
+    return out.reshape(*lead, f.size)
+
+
+@lru_cache(maxsize=4)
+def _catmull_rom_weights(step: int) -> np.ndarray:
+    """(4, step) weights of p0..p3 at t = 0, 1/step, ..., (step - 1)/step."""
+    t = np.arange(step) / step
+    return 0.5 * np.array([-t + 2 * t ** 2 - t ** 3, 2 - 5 * t ** 2 + 3 * t ** 3,
+                           t + 4 * t ** 2 - 3 * t ** 3, -t ** 2 + t ** 3])

@@ -1,0 +1,155 @@
+"""Stages 2-3 of the receiver: the first fix, and the search for a wild link.
+
+A link whose direct path a body hides can lock its ToA on a ray metres late.
+The fix of all links then fits nobody (or the closed form has no root), and
+the link has to leave the fix before any link can be judged against it.
+:class:`Solver` fits subsets of an epoch's links; :func:`first_fix` is the fix
+of all links, or of all but the wild one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from common.detection.detector import excess_attenuation_db
+from common.estimation.links import LinkMeasurements
+from common.estimation.params import EpochGeometry, Prior, ReceiverParams
+from common.estimation.position import Fix, GeometryError, gauss_newton, locate
+
+__all__ = ["Solver", "FirstFix", "first_fix", "best_inside_prior", "rms_residual"]
+
+
+def rms_residual(fix: Fix) -> float:
+    """RMS range residual of a fix (m)."""
+    return float(np.sqrt(np.mean(fix.residuals_m ** 2)))
+
+
+class Solver:
+    """Fixes of subsets (boolean masks) of one epoch's links."""
+
+    def __init__(self, geometry: EpochGeometry, pseudoranges_m: np.ndarray, params: ReceiverParams):
+        self.geometry = geometry
+        self.rho = np.asarray(pseudoranges_m, float)
+        self.params = params
+
+    @property
+    def n(self) -> int:
+        return self.geometry.n
+
+    def solve(self, mask: np.ndarray) -> Fix:
+        """The closed-form fix of the links in ``mask`` (``GeometryError`` without a root)."""
+        g = self.geometry
+        return locate(g.anchors_m[mask], self.rho[mask], known_height_m=g.known_height_m, bounds=g.bounds,
+                      sigma_m=self.params.range_sigma_m)
+
+    def solve_from(self, mask: np.ndarray, start: Fix, warm_first: bool = False) -> Fix:
+        """A subset's fix: the closed form, or Gauss-Newton started at a fix of a
+        superset (first, with ``warm_first``: a subset without one link is close to
+        it and needs no root selection); ``start`` itself if both fail."""
+        g = self.geometry
+        p0 = start.position_m.copy()
+        if g.known_height_m is not None:
+            p0[2] = g.known_height_m
+
+        def warm():
+            return gauss_newton(g.anchors_m[mask], self.rho[mask], p0, start.bias_m, self.params.range_sigma_m,
+                                known_height=g.known_height_m is not None, tol_m=self.params.reference_tol_m)
+
+        tries = [lambda: self.solve(mask), warm]
+        for attempt in (tries[::-1] if warm_first else tries):
+            try:
+                return attempt()
+            except GeometryError:
+                continue
+        return start
+
+    def one_link_out(self) -> Iterator[tuple[int, np.ndarray, Fix]]:
+        """Each fix of all links but one: ``(i, mask, fix)`` for the link ``i`` left out
+        (none with no link to spare; a subset without a root is skipped)."""
+        if self.n - 1 < self.geometry.need:
+            return
+        for i in range(self.n):
+            m = np.ones(self.n, bool)
+            m[i] = False
+            try:
+                yield i, m, self.solve(m)
+            except GeometryError:
+                continue
+
+
+@dataclass(frozen=True)
+class FirstFix:
+    """Stages 2-3's output: the fix to judge the links against (None: no fix this epoch)."""
+
+    fix: Fix | None
+    used: np.ndarray            # bool per link
+    wild_link: int | None       # the link left out as wild, if any
+    error: str | None = None
+
+
+def first_fix(solver: Solver, links: LinkMeasurements, prior: Prior | None) -> FirstFix:
+    """The fix of all links, or, when it holds a wild link, of all but the culprit."""
+    n, params = solver.n, solver.params
+    used = np.ones(n, bool)
+    try:
+        fix0 = solver.solve(used)
+        wild = rms_residual(fix0) > params.wild_rms_m
+    except GeometryError as e:
+        # one wild link (a body hiding the direct path by metres) can leave the closed
+        # form without a valid root
+        fix0, wild, no_root = None, True, str(e)
+    if not wild:
+        return FirstFix(fix0, used, None)
+    # or give a root that fits nobody: the attenuation of the links read against such
+    # a fix points at the wrong one, so each one-link-out hypothesis is read instead
+    pick = _without_culprit(solver, links, prior)
+    if pick is not None:
+        fix0, worst = pick
+        used[worst] = False
+        return FirstFix(fix0, used, worst)
+    if fix0 is None:
+        return FirstFix(None, np.zeros(n, bool), None, no_root)
+    return FirstFix(fix0, used, None)
+
+
+def _without_culprit(solver: Solver, links: LinkMeasurements, prior: Prior | None):
+    """``(fix, i)`` without the wild link ``i``, or None.
+
+    With one link to spare every subset fits exactly, so ranges alone cannot tell
+    which link is wrong; they only rule out a link that would have to be early (an
+    obstruction only ever delays the first arrival).  Which link is latest is no
+    evidence: it follows from the geometry, not from the error.  Of the links that
+    would be late, the one whose signal is most attenuated against the fix of the
+    others is taken (the body hiding its direct path leaves its first arrival
+    weak); a link with no usable signal, or when no signal is usable at all, by its
+    lateness.  With a ``prior``, the hypotheses whose fix is inside it come first.
+    """
+    params, g = solver.params, solver.geometry
+    best, pick = (False, -np.inf, -np.inf), None
+    for i, _, cand in solver.one_link_out():
+        d_hat, amp = g.expected_amplitude(i, cand.position_m)
+        late = solver.rho[i] - d_hat - cand.bias_m
+        if late < -params.early_m:
+            continue
+        st = links.stats[i]
+        att = excess_attenuation_db(st.att_raw_db, amp) if st is not None else np.inf
+        merit = (prior is None or prior.holds(cand.position_m), att,
+                 late - params.culprit_rms_weight * rms_residual(cand))
+        if merit > best:
+            best, pick = merit, (cand, i)
+    return pick
+
+
+def best_inside_prior(solver: Solver, prior: Prior) -> np.ndarray | None:
+    """The links of the best one-link-out fix inside the prior (None if none is):
+    nearest the prior's centre plus its RMS residual (with five links or more, a
+    hypothesis that kept a wild link fits badly)."""
+    best, pick = np.inf, None
+    for _, m, cand in solver.one_link_out():
+        d = float(np.linalg.norm(cand.position_m - prior.centre))
+        if d <= prior.radius_m and d + rms_residual(cand) < best:
+            best, pick = d + rms_residual(cand), m
+    return pick

@@ -1,0 +1,80 @@
+"""Stage 1 of the receiver: measure every link of an epoch.
+
+One ISI-free symbol response per link serves both the time of arrival (the
+chosen :class:`~common.estimation.toa.ToaEstimator`) and the detection: the
+link's direct-path transfer function, reduced to its raw attenuation, its
+phase non-linearity and the ratio of its strongest to its first peak.  None of
+this depends on where the robot is, so it is done once per link and epoch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from common.detection.detector import DetectorParams, peak_ratio_db, spectrum_stats, transfer_function
+from common.estimation.toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
+from common.propagation.channel import C_M_S
+from common.propagation.radio import RadioConfig, RxSpectrum
+
+__all__ = ["LinkStats", "LinkMeasurements", "measure_links", "rx_pulse_spectrum_fn"]
+
+
+class LinkStats(NamedTuple):
+    """What a link's transfer function says, before any fix."""
+
+    att_raw_db: float           # attenuation against a unit-gain path at 1 m (dB)
+    phase_nl_rad: float         # RMS phase residual after the best linear phase (rad)
+    peak_ratio_db: float        # strongest peak over the first arrival's (dB)
+
+
+@dataclass(frozen=True)
+class LinkMeasurements:
+    """Stage 1's output: per link, its ToA and (None where it had no usable response) its stats."""
+
+    toas_s: np.ndarray
+    stats: tuple[LinkStats | None, ...]
+
+    def pseudoranges_m(self, tx_times_s: np.ndarray) -> np.ndarray:
+        """``c (toa - tx)`` of each link (m)."""
+        return (self.toas_s - np.asarray(tx_times_s)) * C_M_S
+
+
+def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], estimator: ToaEstimator,
+                  cfg: RadioConfig, detector: DetectorParams) -> LinkMeasurements:
+    """ToA and transfer-function statistics of every link (one frame and context per anchor)."""
+    responses = []
+    for fr, ctx in zip(frames, contexts):
+        try:
+            responses.append(context_response(fr, ctx))
+        except ValueError:
+            responses.append(None)
+    toas = np.array([estimator.estimate(fr, ctx, response=r).toa_s
+                     for fr, ctx, r in zip(frames, contexts, responses)])
+    stats = []
+    for ctx, r, toa in zip(contexts, responses, toas):
+        try:
+            if r is None:
+                raise ValueError("no symbol response")
+            y = r[0]
+            f, h = transfer_function(y, ctx.fs_hz, float(toa), rx_pulse_spectrum_fn(ctx, cfg), detector)
+            z = y if ctx.prefiltered else matched_filter(y, ctx.template)
+            stats.append(LinkStats(*spectrum_stats(f, h),
+                                   peak_ratio_db(envelope(z), ctx.fs_hz, ctx.template_lead, float(toa))))
+        except ValueError:
+            stats.append(None)
+    return LinkMeasurements(toas, tuple(stats))
+
+
+def rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
+    """``f -> Psi(f) H_fe(f)`` of the anchor's pulse as received (cached on the context by
+    :func:`common.propagation.radio.toa_context`; built here for a context made another way)."""
+    fn = ctx.params.get("rx_spectrum")
+    if fn is not None:
+        return fn
+    pulse = ctx.params.get("pulse")
+    if pulse is None:
+        raise ValueError("the ToA context carries no pulse (params['pulse'])")
+    return RxSpectrum(pulse, cfg.front_end)
