@@ -19,13 +19,13 @@ import numpy as np
 import zenoh
 
 from common.edge import keys
-from common.edge.bus import Inbox, add_zenoh_args, make_config, serve_queries
+from common.edge.bus import Inbox, add_zenoh_args, node_session, serve_queries
 from common.edge.codec import DecodeError, decode, encode
-from common.edge.geodesy import wgs84_to_enu
+from common.edge.geodesy import enu_to_wgs84, wgs84_to_enu
 from common.edge.messages import Announce, Control, TxEvent
-from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
+from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
 from common.edge.pulse_library import load_pulse_set
-from common.edge.scenario import ScenarioError, default_scenario, load_scenario
+from common.edge.scenario import ScenarioError
 
 CODE_SEED_BASE = 1000
 
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(f"anchor:{args.id}", args.verbose)
     try:
-        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        sc = node_scenario(args.scenario)
         site = keys.check_id(args.site or sc.site_id, "site id")
         keys.check_id(args.id, "anchor id")
         ps = load_pulse_set(args.pulse + 1)
@@ -76,7 +76,6 @@ def main(argv: list[str] | None = None) -> int:
     origin = sc.origin_()
     enu_true = wgs84_to_enu(lat, lon, alt, origin)
     enu_meas = enu_true + rng.normal(0, args.gps_sigma, 3) if args.gps_sigma > 0 else enu_true
-    from common.edge.geodesy import enu_to_wgs84
     lat_m, lon_m, alt_m = enu_to_wgs84(enu_meas, origin)
     b = ps.basis
     e_s = float(ps.energy_v2s()[args.pulse])
@@ -87,19 +86,19 @@ def main(argv: list[str] | None = None) -> int:
                    code_seed=CODE_SEED_BASE + args.pulse, period_s=period, tx_gain=1.0, tx_energy_j=e_s)
     payload = encode(ann)
     stop = StopFlag()
-    conf = make_config(args)
-    with zenoh.open(conf) as session:
+    with node_session(args) as (session, decl):
         alive_key = keys.alive(site, "anchor", args.id)
         taken = [r for r in session.liveliness().get(alive_key, timeout=1.0) if r.ok is not None]
         if taken:
             log.error("anchor id %r is already on site %r; choose another id", args.id, site)
             return 3
-        token = session.liveliness().declare_token(alive_key)
+        decl.add(session.liveliness().declare_token(alive_key))
         inbox = Inbox(64)
-        ctl = session.declare_subscriber(keys.control(site, args.id), inbox.callback("control"))
-        qbl = session.declare_queryable(keys.announce(site, args.id), handler=zenoh.handlers.FifoChannel(64))
-        pub_ann = session.declare_publisher(keys.announce(site, args.id))
-        pub_tx = session.declare_publisher(keys.tx(site, args.id))
+        decl.add(session.declare_subscriber(keys.control(site, args.id), inbox.callback("control")))
+        qbl = decl.add(session.declare_queryable(keys.announce(site, args.id),
+                                                 handler=zenoh.handlers.FifoChannel(64)))
+        pub_ann = decl.add(session.declare_publisher(keys.announce(site, args.id)))
+        pub_tx = decl.add(session.declare_publisher(keys.tx(site, args.id)))
 
         threading.Thread(target=serve_queries, daemon=True, name="announce-queryable",
                          args=(qbl, stop, lambda q: q.reply(keys.announce(site, args.id), payload))).start()
@@ -130,11 +129,6 @@ def main(argv: list[str] | None = None) -> int:
                 if cmd.cmd == "stop":
                     log.info("stop command received")
                     stop.set()
-        for ent in (ctl, qbl, pub_ann, pub_tx, token):
-            try:
-                ent.undeclare()
-            except Exception:
-                pass
     log.info("down after %d transmissions", seq)
     return code
 

@@ -26,12 +26,12 @@ import zenoh
 from command_center.localizer import Localizer
 from command_center.store import Store
 from common.edge import keys
-from common.edge.bus import Inbox, add_zenoh_args, make_config
+from common.edge.bus import Inbox, add_zenoh_args, node_session
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
-from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
-from common.edge.scenario import ScenarioError, default_scenario, load_scenario
+from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
+from common.edge.scenario import ScenarioError
 
 
 def _reply(model) -> dict:
@@ -168,12 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def query(args) -> int:
     try:
-        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        sc = node_scenario(args.scenario)
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
     site = args.site or sc.site_id
-    with zenoh.open(make_config(args)) as session:
+    with node_session(args) as (session, _):
         replies = [r for r in session.get(keys.cc(site, args.what), timeout=args.timeout) if r.ok is not None]
     if not replies:
         print(f"error: no command center answered on {keys.cc(site, args.what)}", file=sys.stderr)
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         return query(args)
     log = setup_logging("cc", args.verbose)
     try:
-        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        sc = node_scenario(args.scenario)
     except ScenarioError as exc:
         log.error("%s", exc)
         return 2
@@ -226,14 +226,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     inbox = Inbox(50000)
     alive = {"robot": set(), "anchor": set()}
-    with zenoh.open(make_config(args)) as session:
-        token = session.liveliness().declare_token(keys.alive(site, "cc", "cc"))
-        subs = [session.declare_subscriber(keys.fix(site), inbox.callback("fix")),
-                session.declare_subscriber(keys.detection(site), inbox.callback("detection")),
-                session.declare_subscriber(keys.announce(site), inbox.callback("announce")),
-                session.liveliness().declare_subscriber(f"uwb/{site}/alive/*/*", inbox.callback("alive"),
-                                                        history=True)]
-        qbls = {w: session.declare_queryable(keys.cc(site, w), handler=zenoh.handlers.FifoChannel(64))
+    with node_session(args) as (session, decl):
+        decl.add(session.liveliness().declare_token(keys.alive(site, "cc", "cc")))
+        decl.add(session.declare_subscriber(keys.fix(site), inbox.callback("fix")))
+        decl.add(session.declare_subscriber(keys.detection(site), inbox.callback("detection")))
+        decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
+        decl.add(session.liveliness().declare_subscriber(keys.alive_all(site), inbox.callback("alive"),
+                                                         history=True))
+        qbls = {w: decl.add(session.declare_queryable(keys.cc(site, w), handler=zenoh.handlers.FifoChannel(64)))
                 for w in ("victims", "robots", "anchors")}
 
         def serve():
@@ -289,8 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                     elif tag == "announce":
                         state.add_anchor(decode_keyed(data, Announce, key, "anchor_id"), data)
                     elif tag == "alive":
-                        parts = key.split("/")
-                        role, nid = parts[3], parts[4]
+                        _, role, nid = keys.parse_alive(key)
                         if role in alive:
                             (alive[role].discard if kind == zenoh.SampleKind.DELETE else alive[role].add)(nid)
                         if role == "robot" and kind == zenoh.SampleKind.DELETE:
@@ -321,11 +320,6 @@ def main(argv: list[str] | None = None) -> int:
                         log.warning("bad history reply from %s: %s", rid, exc)
                 if got:
                     log.info("fetched %d messages robot %s published since epoch %d", got, rid, since)
-        for ent in [*subs, *qbls.values(), token]:
-            try:
-                ent.undeclare()
-            except Exception:
-                pass
     state.localizer.close()
     f1, d1 = store.counts()
     store.close()

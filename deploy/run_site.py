@@ -34,11 +34,12 @@ sys.path.insert(0, str(ROOT))
 import zenoh  # noqa: E402
 
 from common.edge import keys  # noqa: E402
-from common.edge.bus import make_config  # noqa: E402
+from common.edge.bus import Declarations, make_config  # noqa: E402
 from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E402
 from common.edge.messages import Control, Fix, Truth  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
-from common.edge.scenario import ScenarioError, default_scenario, load_scenario  # noqa: E402
+from common.edge.node_util import node_scenario  # noqa: E402
+from common.edge.scenario import ScenarioError  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -138,7 +139,7 @@ def run(argv) -> int:
                     help="detector model JSON for every robot (bench/detection.py --write-model)")
     args = ap.parse_args(argv)
     try:
-        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        sc = node_scenario(args.scenario)
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
@@ -201,12 +202,16 @@ def run(argv) -> int:
             truths.pop(next(iter(truths)))
 
     def on_alive(sample):
-        aid = str(sample.key_expr).split("/")[-1]
+        try:
+            aid = keys.parse_alive(str(sample.key_expr))[2]
+        except ValueError:
+            return
         (alive_anchors.discard if sample.kind == zenoh.SampleKind.DELETE else alive_anchors.add)(aid)
 
-    subs = [monitor.declare_subscriber(keys.truth(site), on_truth),
-            monitor.declare_subscriber(keys.fix(site), on_fix),
-            monitor.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), on_alive, history=True)]
+    decl = Declarations()
+    decl.add(monitor.declare_subscriber(keys.truth(site), on_truth))
+    decl.add(monitor.declare_subscriber(keys.fix(site), on_fix))
+    decl.add(monitor.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), on_alive, history=True))
     t0 = time.monotonic()
     last_status = t0
     summary = {}
@@ -245,11 +250,7 @@ def run(argv) -> int:
         deadline = time.monotonic() + 5
         for ch in children:
             ch.reap(deadline)
-        for s in subs:
-            try:
-                s.undeclare()
-            except Exception:
-                pass
+        decl.close()
         monitor.close()
         if router is not None:
             router.close()
@@ -280,7 +281,7 @@ def remove_anchor(argv) -> int:
     ap.add_argument("--timeout", type=float, default=5.0)
     args = ap.parse_args(argv)
     try:
-        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        sc = node_scenario(args.scenario)
         site = args.site or sc.site_id
         alive_key = keys.alive(site, "anchor", args.id)
     except (ScenarioError, ValueError) as exc:

@@ -22,14 +22,14 @@ import numpy as np
 import zenoh
 
 from common.edge import keys
-from common.edge.bus import Inbox, add_zenoh_args, make_config, serve_queries
+from common.edge.bus import Inbox, add_zenoh_args, node_session, serve_queries
 from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
 from common.edge.detector_file import load_detector
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import Announce, Detection, Fix, Truth, TxEvent
-from common.edge.node_util import StopFlag, gps_now_ns, setup_logging
+from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
 from common.emulation.robot_model import AnchorView, CoefficientPulse
-from common.edge.scenario import ScenarioError, default_scenario, load_scenario
+from common.edge.scenario import ScenarioError
 
 HISTORY = 20000
 
@@ -71,7 +71,7 @@ class AnchorTable:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        sc = load_scenario(args.scenario) if args.scenario else default_scenario()
+        sc = node_scenario(args.scenario)
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
@@ -101,18 +101,17 @@ def main(argv: list[str] | None = None) -> int:
     t_start_ns = None
     need = 3
 
-    with zenoh.open(make_config(args)) as session:
-        token = session.liveliness().declare_token(keys.alive(site, "robot", spec.id))
-        subs = [
-            session.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), inbox.callback("alive"),
-                                                    history=True),
-            session.declare_subscriber(keys.announce(site), inbox.callback("announce")),
-            session.declare_subscriber(keys.tx(site), inbox.callback("tx")),
-        ]
-        pub_fix = session.declare_publisher(keys.fix(site, spec.id))
-        pub_det = session.declare_publisher(keys.detection(site, spec.id))
-        pub_truth = session.declare_publisher(keys.truth(site, spec.id)) if args.publish_truth else None
-        qbl = session.declare_queryable(keys.history(site, spec.id), handler=zenoh.handlers.FifoChannel(32))
+    with node_session(args) as (session, decl):
+        decl.add(session.liveliness().declare_token(keys.alive(site, "robot", spec.id)))
+        decl.add(session.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), inbox.callback("alive"),
+                                                         history=True))
+        decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
+        decl.add(session.declare_subscriber(keys.tx(site), inbox.callback("tx")))
+        pub_fix = decl.add(session.declare_publisher(keys.fix(site, spec.id)))
+        pub_det = decl.add(session.declare_publisher(keys.detection(site, spec.id)))
+        pub_truth = decl.add(session.declare_publisher(keys.truth(site, spec.id))) if args.publish_truth else None
+        qbl = decl.add(session.declare_queryable(keys.history(site, spec.id),
+                                                 handler=zenoh.handlers.FifoChannel(32)))
 
         def answer_history(q):
             try:
@@ -137,7 +136,12 @@ def main(argv: list[str] | None = None) -> int:
             while item is not None:
                 tag, key, data, kind = item
                 if tag == "alive":
-                    aid = keys.parse_id(key, 4)
+                    try:
+                        aid = keys.parse_alive(key)[2]
+                    except ValueError as exc:
+                        log.warning("dropped message on %s: %s", key, exc)
+                        item = inbox.get(0.0)
+                        continue
                     if kind == zenoh.SampleKind.DELETE:
                         if aid in table.alive:
                             log.info("anchor %s left", aid)
@@ -234,11 +238,6 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() - last_report > 10:
                 log.info("%d fixes so far; anchors in use %s", n_fix, table.usable())
                 last_report = time.monotonic()
-        for ent in [*subs, pub_fix, pub_det, qbl, token] + ([pub_truth] if pub_truth else []):
-            try:
-                ent.undeclare()
-            except Exception:
-                pass
     log.info("down after %d fixes", n_fix)
     return 0
 

@@ -1,7 +1,9 @@
 """Zenoh at the edge: shared CLI options, session configuration, and a callback inbox.
 
 Callbacks run on Zenoh's threads; they only push ``(key, payload, kind)`` into an
-:class:`Inbox` that the node's own thread drains (reference.md sec. 8).
+:class:`Inbox` that the node's own thread drains, so a slow or failing handler
+never blocks Zenoh's threads.  :func:`node_session` opens a node's session with
+its :class:`Declarations`, undeclared in reverse order when the node stops.
 """
 
 from __future__ import annotations
@@ -11,11 +13,12 @@ import json
 import logging
 import queue
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import zenoh
 
-__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS", "serve_queries"]
+__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS", "serve_queries", "Declarations", "node_session"]
 
 #: Liveliness lease: a hung (SIGSTOPped) node disappears after about 0.75 s.
 LEASE_MS = 1000
@@ -90,3 +93,44 @@ def serve_queries(queryable, stop, answer, idle_s: float = 0.01) -> None:
             time.sleep(idle_s)
             continue
         answer(q)
+
+
+class Declarations:
+    """What a node declared (publishers, subscribers, queryables, liveliness tokens),
+    undeclared in reverse order when the ``with`` block ends, whatever ended it.
+
+    An entity that fails to undeclare (its session is already closing) is logged at
+    debug level and the rest are still undeclared.
+    """
+
+    def __init__(self):
+        self._items: list = []
+
+    def add(self, entity):
+        """Keep ``entity`` for undeclaring and return it."""
+        self._items.append(entity)
+        return entity
+
+    def __enter__(self) -> "Declarations":
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self.close()
+        return False
+
+    def close(self) -> None:
+        """Undeclare everything kept, newest first."""
+        while self._items:
+            ent = self._items.pop()
+            try:
+                ent.undeclare()
+            except Exception as e:          # noqa: BLE001 - closing: nothing else to do
+                log.debug("undeclaring %s: %s", type(ent).__name__, e)
+
+
+@contextmanager
+def node_session(args=None, **kw):
+    """``(session, declarations)``: a node's Zenoh session from its CLI ``args`` (or
+    :func:`make_config`'s keywords), its declarations undeclared before it closes."""
+    with zenoh.open(make_config(args, **kw)) as session, Declarations() as decl:
+        yield session, decl

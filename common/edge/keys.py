@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 __all__ = ["ROLES", "check_id", "alive", "alive_all", "announce", "tx", "control", "fix", "detection",
-           "truth", "history", "cc", "parse_id"]
+           "truth", "history", "cc", "parse_id", "parse_alive"]
 
 ROLES = ("anchor", "robot", "cc")
 _ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -80,3 +80,15 @@ def parse_id(key: str, position: int = 3) -> str:
     if len(parts) <= position:
         raise ValueError(f"key {key!r} has no segment {position}")
     return parts[position]
+
+
+def parse_alive(key: str) -> tuple[str, str, str]:
+    """``(site, role, id)`` of a liveliness key ``uwb/<site>/alive/<role>/<id>``;
+    ``ValueError`` for any other key, an unknown role or an invalid id."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != "uwb" or parts[2] != "alive":
+        raise ValueError(f"{key!r} is not a liveliness key uwb/<site>/alive/<role>/<id>")
+    site, role, node_id = parts[1], parts[3], parts[4]
+    if role not in ROLES:
+        raise ValueError(f"{key!r}: unknown role {role!r}")
+    return check_id(site, "site id"), role, check_id(node_id)

@@ -1,4 +1,4 @@
-"""Small helpers every node process shares: logging, signals, wall clock (the edge)."""
+"""Small helpers every node process shares: the scenario, logging, signals, wall clock (the edge)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,20 @@ import logging
 import signal
 import threading
 import time
+from pathlib import Path
 
-__all__ = ["setup_logging", "StopFlag", "gps_now_ns"]
+from common.edge.scenario import Scenario, default_scenario, load_scenario
+
+__all__ = ["node_scenario", "setup_logging", "StopFlag", "gps_now_ns"]
 
 #: GPS time runs ahead of UTC by the leap seconds since 1980 (18 s since 2017).
 GPS_MINUS_UTC_S = 18
+
+
+def node_scenario(path: str | Path | None) -> Scenario:
+    """The scenario a node runs: the file given (``--scenario``), or the embedded default.
+    ``ScenarioError`` names the file, the field and the reason."""
+    return load_scenario(path) if path else default_scenario()
 
 
 def setup_logging(name: str, verbose: bool = False) -> logging.Logger:

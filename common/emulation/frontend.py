@@ -9,7 +9,7 @@ Pure: numpy in, numpy out.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import Sequence
 
 import numpy as np
@@ -32,10 +32,7 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     without obstruction).  Returns (frames, true direct-path delays in s).
     """
     links = []
-    obstruction = None
-    if scene is not None and (scene.slabs or scene.bodies):
-        def obstruction(polylines):
-            return _scene_responses(polylines, scene)
+    obstruction = partial(_scene_responses, scene=scene) if scene is not None and (scene.slabs or scene.bodies) else None
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,

@@ -298,7 +298,7 @@ class DirtyTemplate(ToaEstimator):
 class _AveragedMF(ToaEstimator):
     """Shared steps: symbol average, matched filter, envelope."""
 
-    def _mf(self, frame, ctx, extra, with_noise=False, response=None):
+    def _mf(self, frame, ctx, with_noise=False, response=None):
         """Matched filter of the symbol response; with ``with_noise`` also its noise std."""
         if response is None:
             response = context_response(frame, ctx)
@@ -317,7 +317,7 @@ class MatchedFilterPeak(_AveragedMF):
     name = "matched_filter"
 
     def estimate(self, frame, ctx, response=None):
-        z, lead = self._mf(frame, ctx, ctx.template.size, response=response)
+        z, lead = self._mf(frame, ctx, response=response)
         i = int(np.argmax(z))
         t = (_interp_peak(z, i) + lead) / ctx.fs_hz
         return ToaEstimate(t, t, float(z[i]))
@@ -354,7 +354,7 @@ class DtLeadingEdge(_AveragedMF):
         n_c = self.dt.coarse(frame, ctx)
         if ctx.prefiltered:
             n_c += ctx.template_lead
-        z, lead, sigma = self._mf(frame, ctx, ctx.template.size, with_noise=True, response=response)
+        z, lead, sigma = self._mf(frame, ctx, with_noise=True, response=response)
         env = envelope(z)
         # search window: around the coarse estimate, and before the strongest
         # matched-filter peak (the direct path is never after it)
@@ -469,7 +469,7 @@ class DtLeadingEdgeML(DtLeadingEdge):
             response = context_response(frame, ctx)
         base = super().estimate(frame, ctx, response)
         fs = ctx.fs_hz
-        z, lead = self._mf(frame, ctx, ctx.template.size, response=response)
+        z, lead = self._mf(frame, ctx, response=response)
         i0 = base.toa_s * fs - lead                            # fractional index of the first path
         a = max(int(np.floor(i0 - self.before_s * fs)), 0)
         b = min(int(np.ceil(i0 + self.after_s * fs)) + 1, z.size)

@@ -7,15 +7,24 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from common.edge import keys
 from common.edge.bus import make_config
+from common.edge.codec import DecodeError, decode, decode_map
+from common.edge.messages import Fix
+from common.edge.scenario import default_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
+SITE = "demo"
+SC = default_scenario()
 
 
 def free_port() -> int:
@@ -90,3 +99,93 @@ def procs(tmp_path):
     pr = Procs(tmp_path)
     yield pr
     pr.stop_all()
+
+
+def anchor_args(a, ep, extra=()):
+    return ["-m", "anchors", "--id", a.id, "--lat", repr(a.lat_deg), "--lon", repr(a.lon_deg),
+            "--alt", repr(a.alt_m), "--pulse", str(a.pulse), "--connect", ep, *extra]
+
+
+class FixWatch:
+    """Collects the fixes published on the bus."""
+
+    def __init__(self, session):
+        self.fixes: list[Fix] = []
+        self.lock = threading.Lock()
+        self.sub = session.declare_subscriber(keys.fix(SITE), self._on)
+
+    def _on(self, sample):
+        try:
+            f = decode(sample.payload.to_bytes(), Fix)
+        except DecodeError:
+            return                      # the garbage a test puts on the fix key
+        with self.lock:
+            self.fixes.append(f)
+
+    def since(self, n: int) -> list[Fix]:
+        with self.lock:
+            return list(self.fixes[n:])
+
+    def count(self) -> int:
+        with self.lock:
+            return len(self.fixes)
+
+    def wait_without(self, anchor_id: str, count: int, timeout: float) -> bool:
+        """At least ``count`` new fixes that do not use ``anchor_id`` within ``timeout`` s."""
+        n = self.count()
+        return bool(wait_for(lambda: len([f for f in self.since(n) if anchor_id not in f.anchors]) >= count,
+                             timeout))
+
+
+def query(client, what):
+    """A command center queryable's answer (None if none answered)."""
+    reps = [r for r in client.get(keys.cc(SITE, what), timeout=2.0) if r.ok is not None]
+    return decode_map(reps[0].ok.payload.to_bytes()) if reps else None
+
+
+@dataclass
+class Site:
+    """A running default site: router endpoint, a client session, the node processes, the fixes."""
+
+    router: str
+    client: object
+    procs: Procs
+    watch: FixWatch
+    db: Path
+
+
+@contextmanager
+def running_site(logdir: Path):
+    """The default site's command center, anchors and robot on a fresh loopback router,
+    up once the robot has published ten fixes; every process is reaped at the end."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(make_config(mode="router", listen=[ep]))
+    client = zenoh.open(make_config(mode="client", connect=[ep]))
+    procs = Procs(logdir)
+    try:
+        watch = FixWatch(client)
+        db = logdir / "cc.sqlite"
+        procs.start("cc", ["-m", "command_center", "--db", str(db), "--connect", ep])
+        for a in SC.anchors:
+            procs.start(f"anchor-{a.id}", anchor_args(a, ep))
+        procs.start("robot", ["-m", "robot", "--connect", ep])
+        assert wait_for(lambda: watch.count() >= 10, 30), procs.log("robot")
+        yield Site(ep, client, procs, watch, db)
+    finally:
+        procs.stop_all()
+        client.close()
+        router.close()
+
+
+@pytest.fixture(scope="module")
+def shared_site(tmp_path_factory):
+    """One running site for the tests that only observe it."""
+    with running_site(tmp_path_factory.mktemp("shared_site")) as site:
+        yield site
+
+
+@pytest.fixture
+def site(tmp_path):
+    """A running site of its own, for a test that kills, stops or changes nodes."""
+    with running_site(tmp_path) as s:
+        yield s

@@ -1,4 +1,8 @@
-"""End-to-end: anchors, robot and command center as real processes on a loopback router."""
+"""End-to-end: anchors, robot and command center as real processes on a loopback router.
+
+Tests that only observe share one running site (``shared_site``); tests that kill,
+stop or change nodes get a site of their own (``site``).
+"""
 
 from __future__ import annotations
 
@@ -8,161 +12,131 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import msgpack
 
 from common.edge import keys
-from common.edge.codec import DecodeError, decode, decode_map
-from common.edge.messages import Fix
-from common.edge.scenario import default_scenario
 
-from .conftest import ROOT, free_port, wait_for
+from .conftest import ROOT, SC, SITE, free_port, query, wait_for
 
-SITE = "demo"
-SC = default_scenario()
+A5 = ["-m", "anchors", "--id", "A5", "--lat", "48.398053058", "--lon", "-4.502959487", "--alt", "52.9",
+      "--pulse", "4"]
+ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 
 
-def anchor_args(a, ep, extra=()):
-    return ["-m", "anchors", "--id", a.id, "--lat", repr(a.lat_deg), "--lon", repr(a.lon_deg),
-            "--alt", repr(a.alt_m), "--pulse", str(a.pulse), "--connect", ep, *extra]
+def test_the_robot_fixes_with_every_scenario_anchor(shared_site):
+    last = shared_site.watch.since(shared_site.watch.count() - 1)[0]
+    assert set(last.anchors) == {a.id for a in SC.anchors}
 
 
-class FixWatch:
-    """Collects fixes published on the bus."""
-
-    def __init__(self, session):
-        self.fixes: list[Fix] = []
-        self.lock = threading.Lock()
-        self.sub = session.declare_subscriber(keys.fix(SITE), self._on)
-
-    def _on(self, sample):
-        try:
-            f = decode(sample.payload.to_bytes(), Fix)
-        except DecodeError:
-            return                      # the garbage this test puts on the fix key
-        with self.lock:
-            self.fixes.append(f)
-
-    def since(self, n: int) -> list[Fix]:
-        with self.lock:
-            return list(self.fixes[n:])
-
-    def count(self) -> int:
-        with self.lock:
-            return len(self.fixes)
-
-
-def start_site(procs, ep, db):
-    procs.start("cc", ["-m", "command_center", "--db", str(db), "--connect", ep])
-    for a in SC.anchors:
-        procs.start(f"anchor-{a.id}", anchor_args(a, ep))
-    procs.start("robot", ["-m", "robot", "--connect", ep])
-
-
-def query(client, what):
-    reps = [r for r in client.get(keys.cc(SITE, what), timeout=2.0) if r.ok is not None]
-    return decode_map(reps[0].ok.payload.to_bytes()) if reps else None
-
-
-def test_membership_garbage_and_command_center_restart(router, client, procs, tmp_path):
-    db = tmp_path / "cc.sqlite"
-    watch = FixWatch(client)
-    start_site(procs, router, db)
-    assert wait_for(lambda: watch.count() >= 10, 30), procs.log("robot")
-    assert set(watch.since(watch.count() - 1)[0].anchors) == {"A1", "A2", "A3", "A4"}
-
-    # garbage on every key the nodes listen to: they log it and carry on
+def test_garbage_on_every_key_is_logged_and_the_nodes_carry_on(shared_site):
+    site = shared_site
     junk = [b"", b"\xff\xfe", msgpack.packb([1, 2, 3]), msgpack.packb({"v": 99}),
             msgpack.packb({"v": 1, "anchor_id": "A1", "seq": -5, "epoch": 1, "t_tx_ns": 1})]
     for key in (keys.tx(SITE, "A1"), keys.announce(SITE, "A2"), keys.fix(SITE, "R1"), keys.detection(SITE, "R1"),
-                keys.control(SITE, "A3"), keys.tx(SITE, "ZZ"), keys.announce(SITE, "ZZ")):
+                keys.control(SITE, "A3"), keys.tx(SITE, "ZZ"), keys.announce(SITE, "ZZ"),
+                f"uwb/{SITE}/alive/robot"):
         for j in junk:
-            client.put(key, j)
-    n = watch.count()
-    assert wait_for(lambda: watch.count() >= n + 10, 10)
-    assert all(p.poll() is None for p in procs.items.values())
-    assert "dropped message on uwb/demo/anchor/A1/tx" in procs.log("robot")
-    assert "dropped message on" in procs.log("cc")
+            site.client.put(key, j)
+    n = site.watch.count()
+    assert wait_for(lambda: site.watch.count() >= n + 10, 10)
+    assert all(p.poll() is None for p in site.procs.items.values())
+    assert "dropped message on uwb/demo/anchor/A1/tx" in site.procs.log("robot")
+    assert "dropped message on" in site.procs.log("cc")
 
-    # an anchor added at run time (the launcher's add-anchor) is used by the robot
-    a5 = ["-m", "anchors", "--id", "A5", "--lat", "48.398053058", "--lon", "-4.502959487", "--alt", "52.9",
-          "--pulse", "4", "--connect", router]
-    procs.start("anchor-A5", [str(ROOT / "deploy/run_site.py"), "add-anchor", *a5[2:]])
-    assert wait_for(lambda: any("A5" in f.anchors for f in watch.since(n)), 15), procs.log("anchor-A5")
-    # the same id again is refused with a clear error
-    dup = subprocess.run([sys.executable, *a5], cwd=str(ROOT), env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                         capture_output=True, text=True, timeout=30)
+
+def test_an_anchor_id_already_on_the_site_is_refused(shared_site):
+    a1 = SC.anchors[0]
+    dup = subprocess.run([sys.executable, "-m", "anchors", "--id", a1.id, "--lat", repr(a1.lat_deg),
+                          "--lon", repr(a1.lon_deg), "--alt", repr(a1.alt_m), "--pulse", "5",
+                          "--connect", shared_site.router],
+                         cwd=str(ROOT), env=ENV, capture_output=True, text=True, timeout=30)
     assert dup.returncode == 3 and "already on site" in dup.stderr
 
-    # SIGKILL an anchor: it is dropped within 2 s and fixes continue without it
-    os.kill(procs.items["anchor-A2"].pid, signal.SIGKILL)
-    n = watch.count()
-    late = wait_for(lambda: [f for f in watch.since(n) if "A2" not in f.anchors], 5)
-    assert late
-    m = watch.count()
-    assert wait_for(lambda: len([f for f in watch.since(m) if "A2" not in f.anchors]) >= 10, 5)
 
-    # SIGSTOP an anchor: the 1 s lease notices the hung node and fixes go on without it
-    hung = procs.items["anchor-A3"]
+def test_the_query_command_prints_json_or_a_table(shared_site):
+    q = subprocess.run([sys.executable, "-m", "command_center", "query", "robots", "--json", "--connect",
+                        shared_site.router], capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=ENV)
+    assert q.returncode == 0, q.stderr
+    assert json.loads(q.stdout)["robots"][0]["robot_id"] == "R1"
+    q = subprocess.run([sys.executable, "-m", "command_center", "query", "victims", "--connect",
+                        shared_site.router], capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=ENV)
+    assert q.returncode == 0 and "sigma m" in q.stdout
+
+
+def test_an_anchor_added_at_run_time_is_used_and_remove_anchor_stops_it(site):
+    n = site.watch.count()
+    site.procs.start("anchor-A5", [str(ROOT / "deploy/run_site.py"), "add-anchor", *A5[2:], "--connect", site.router])
+    assert wait_for(lambda: any("A5" in f.anchors for f in site.watch.since(n)), 15), site.procs.log("anchor-A5")
+    rm = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "remove-anchor", "--id", "A5",
+                         "--connect", site.router], capture_output=True, text=True, timeout=30)
+    assert rm.returncode == 0 and "removed" in rm.stdout, rm.stderr
+    assert site.procs.items["anchor-A5"].wait(10) == 0
+    assert site.watch.wait_without("A5", 5, 5)
+    anchors = wait_for(lambda: query(site.client, "anchors"), 5)["anchors"]
+    assert {a["anchor_id"] for a in anchors} >= {"A1", "A2", "A3", "A4", "A5"}
+    assert wait_for(lambda: not [a for a in query(site.client, "anchors")["anchors"]
+                                 if a["anchor_id"] == "A5"][0]["alive"], 5)
+
+
+def test_a_killed_anchor_is_dropped_and_the_fixes_go_on(site):
+    # with five anchors, one killed leaves four: the fix needs three at known height
+    site.procs.start("anchor-A5", [*A5, "--connect", site.router])
+    assert wait_for(lambda: any("A5" in f.anchors for f in site.watch.since(0)), 15)
+    os.kill(site.procs.items["anchor-A2"].pid, signal.SIGKILL)
+    assert site.watch.wait_without("A2", 1, 5)          # dropped within the lease
+    assert site.watch.wait_without("A2", 10, 5)
+    assert wait_for(lambda: not [a for a in query(site.client, "anchors")["anchors"]
+                                 if a["anchor_id"] == "A2"][0]["alive"], 5)
+
+
+def test_a_hung_anchor_is_dropped_by_its_lease(site):
+    hung = site.procs.items["anchor-A3"]
     os.kill(hung.pid, signal.SIGSTOP)
     try:
-        n = watch.count()
-        assert wait_for(lambda: len([f for f in watch.since(n) if "A3" not in f.anchors]) >= 5, 6)
+        assert site.watch.wait_without("A3", 5, 6)
     finally:
         os.kill(hung.pid, signal.SIGCONT)
+    # and once it runs again it is used again
+    n = site.watch.count()
+    assert wait_for(lambda: any("A3" in f.anchors for f in site.watch.since(n)), 10)
 
-    # remove-anchor stops it; the robot stops using it
-    rm = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "remove-anchor", "--id", "A5",
-                         "--connect", router], capture_output=True, text=True, timeout=30)
-    assert rm.returncode == 0 and "removed" in rm.stdout, rm.stderr
-    assert procs.items["anchor-A5"].wait(10) == 0
-    n = watch.count()
-    assert wait_for(lambda: len([f for f in watch.since(n) if "A5" not in f.anchors]) >= 5, 5)
 
-    # kill -9 the command center, restart it: nothing stored is lost, victims come back at once
-    before = wait_for(lambda: query(client, "robots"), 5)
+def test_a_killed_command_center_restarts_with_nothing_lost(site):
+    before = wait_for(lambda: query(site.client, "robots"), 5)
     assert before and before["robots"][0]["fixes"] > 0
-    victims_before = query(client, "victims")
-    cc_children = _children(procs.items["cc"].pid)
+    victims_before = query(site.client, "victims")
+    cc = site.procs.items["cc"]
+    cc_children = _children(cc.pid)
     assert cc_children, "the command center runs its localization in a child process"
-    os.kill(procs.items["cc"].pid, signal.SIGKILL)
-    procs.items["cc"].wait()
+    os.kill(cc.pid, signal.SIGKILL)
+    cc.wait()
     # its localization worker does not outlive it
     assert wait_for(lambda: not any(Path(f"/proc/{c}").exists() for c in cc_children), 15)
-    with sqlite3.connect(db) as con:
+    with sqlite3.connect(site.db) as con:
         stored = con.execute("SELECT COUNT(*) FROM fixes").fetchone()[0]
         stored_det = con.execute("SELECT COUNT(*) FROM detections").fetchone()[0]
     assert stored > 0 and stored_det > 0
-    epoch_down = watch.since(watch.count() - 1)[0].epoch
-    procs.start("cc2", ["-m", "command_center", "--db", str(db), "--connect", router])
-    after = wait_for(lambda: query(client, "robots"), 10)
+    epoch_down = site.watch.since(site.watch.count() - 1)[0].epoch
+    site.procs.start("cc2", ["-m", "command_center", "--db", str(site.db), "--connect", site.router])
+    after = wait_for(lambda: query(site.client, "robots"), 10)
     assert after["robots"][0]["fixes"] >= stored
-    victims_after = query(client, "victims")
+    victims_after = query(site.client, "victims")
     assert victims_after is not None and (victims_after["victims"] or not victims_before["victims"])
-    # a localization worker that dies is replaced, and the command center goes on
-    workers = wait_for(lambda: _children(procs.items["cc2"].pid), 10)
+    # what the robot published while the command center was down is fetched from its history
+    assert wait_for(lambda: len(sqlite3.connect(site.db).execute(
+        "SELECT epoch FROM fixes WHERE epoch = ?", (epoch_down,)).fetchall()) == 1, 10)
+
+
+def test_a_dead_localization_worker_is_replaced(site):
+    cc = site.procs.items["cc"]
+    workers = wait_for(lambda: _children(cc.pid), 10)
     for w in workers:
         os.kill(w, signal.SIGKILL)
-    assert wait_for(lambda: set(_children(procs.items["cc2"].pid)) - set(workers), 15)
-    assert procs.items["cc2"].poll() is None and query(client, "robots") is not None
-    # what the robot published while the command center was down is fetched from its history
-    assert wait_for(lambda: len(sqlite3.connect(db).execute(
-        "SELECT epoch FROM fixes WHERE epoch = ?", (epoch_down,)).fetchall()) == 1, 10)
-    anchors = query(client, "anchors")["anchors"]
-    assert {a["anchor_id"] for a in anchors} >= {"A1", "A2", "A3", "A4", "A5"}
-    assert not [a for a in anchors if a["anchor_id"] == "A2"][0]["alive"]
-
-    # the query command prints JSON, or a table
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    q = subprocess.run([sys.executable, "-m", "command_center", "query", "robots", "--json", "--connect", router],
-                       capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=env)
-    assert q.returncode == 0, q.stderr
-    assert json.loads(q.stdout)["robots"][0]["robot_id"] == "R1"
-    q = subprocess.run([sys.executable, "-m", "command_center", "query", "victims", "--connect", router],
-                       capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=env)
-    assert q.returncode == 0 and "sigma m" in q.stdout
+    assert wait_for(lambda: set(_children(cc.pid)) - set(workers), 15)
+    assert cc.poll() is None and query(site.client, "robots") is not None
+    assert "localization worker died" in site.procs.log("cc")
 
 
 def _children(pid: int) -> list[int]:
