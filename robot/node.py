@@ -5,8 +5,12 @@ anchors' announcements (a ``get`` at start, then the subscription).  Each epoch,
 once every live announced anchor's transmit event is in (or 60 % of the period
 has passed), the emulated front end synthesizes the frames through the channel
 and scene and :class:`common.emulation.robot_model.RobotEmulator` estimates from them.
-Fixes and per-link detections are published, and kept in a history that a
-restarted command center can fetch (``uwb/<site>/robot/<id>/history?since=E``).
+The robot runs in real time (:mod:`robot.schedule`): it reads every message
+before it starts an epoch, starts only the newest ready epoch, drops and counts
+the ones it cannot start in time, and bounds the work an epoch may spend on
+acquisition.  Fixes and per-link detections are published, and kept in a
+history that a restarted command center can fetch
+(``uwb/<site>/robot/<id>/history?since=E``).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from common.edge.messages import Announce, Detection, Fix, Truth, TxEvent
 from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
 from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
+from robot.schedule import EpochScheduler
 
 HISTORY = 20000
 
@@ -68,6 +73,148 @@ class AnchorTable:
         return sorted(self.alive & set(self.ann))
 
 
+class RobotNode:
+    """One robot process's state: what it knows of the anchors, its epochs, what it published."""
+
+    def __init__(self, sc, spec, emu, log, session, decl, publish_truth: bool):
+        self.sc, self.spec, self.emu, self.log = sc, spec, emu, log
+        self.site = sc.site_id
+        self.origin = sc.origin_()
+        self.simultaneous = sc.timing.mode == "simultaneous"
+        self.table = AnchorTable(sc)
+        self.period_ns = int(round(1e9 / sc.timing.rate_hz))
+        self.schedule = EpochScheduler(self.period_ns)
+        self.need = 3                                   # the robot knows its antenna height
+        self.hist: deque = deque(maxlen=HISTORY)        # (epoch, kind, payload)
+        self.hist_lock = threading.Lock()
+        self.t_start_ns: int | None = None
+        self.n_fix = self.n_nofix = 0
+        self.prepared_epoch, self.last_epoch = None, -1
+        k = keys
+        self.pub_fix = decl.add(session.declare_publisher(k.fix(self.site, spec.id)))
+        self.pub_det = decl.add(session.declare_publisher(k.detection(self.site, spec.id)))
+        self.pub_truth = decl.add(session.declare_publisher(k.truth(self.site, spec.id))) if publish_truth else None
+
+    # -- messages ---------------------------------------------------------------------------
+    def on_message(self, tag: str, key: str, data: bytes, kind) -> None:
+        """One inbox item; a bad one is logged with its key and dropped."""
+        try:
+            if tag == "alive":
+                self._on_alive(keys.parse_alive(key)[2], kind == zenoh.SampleKind.DELETE)
+            elif tag == "announce":
+                ann = decode_keyed(data, Announce, key, "anchor_id")
+                if ann.site != self.site:
+                    raise DecodeError("Announce", f"site {ann.site!r} is not {self.site!r}")
+                if ann.anchor_id not in self.table.ann:
+                    self.log.info("anchor %s announced at ENU %s", ann.anchor_id, np.round(ann.enu_m, 3))
+                self.table.ann[ann.anchor_id] = ann
+            elif tag == "tx":
+                ev = decode_keyed(data, TxEvent, key, "anchor_id")
+                self.schedule.add(ev.epoch, ev.anchor_id, ev)
+        except (DecodeError, ValueError) as exc:
+            self.log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
+
+    def _on_alive(self, aid: str, gone: bool) -> None:
+        if gone:
+            if aid in self.table.alive:
+                self.log.info("anchor %s left", aid)
+            self.table.alive.discard(aid)
+        else:
+            if aid not in self.table.alive:
+                self.log.info("anchor %s alive", aid)
+            self.table.alive.add(aid)
+
+    def answer_history(self, q) -> None:
+        try:
+            since = int(q.parameters.get("since") or -1)
+        except (ValueError, TypeError):
+            since = -1
+        with self.hist_lock:
+            items = [[k, p] for e, k, p in self.hist if e > since]
+        q.reply(keys.history(self.site, self.spec.id), encode_map({"items": items}))
+
+    # -- epochs -----------------------------------------------------------------------------
+    def step(self) -> bool:
+        """Process the newest ready epoch, if any (True if one was processed)."""
+        usable = self.table.usable()
+        got = self.schedule.next_epoch(gps_now_ns(), set(usable), self.need)
+        if got is None:
+            return False
+        epoch, evs = got
+        self.last_epoch = max(self.last_epoch, epoch)
+        ids = [a for a in usable if a in evs]
+        if self.t_start_ns is None:
+            self.t_start_ns = epoch * self.period_ns
+        t_s = (epoch * self.period_ns - self.t_start_ns) / 1e9
+        views = [self.table.view(a) for a in ids]
+        t_proc = time.perf_counter()
+        deadline = self.schedule.work_deadline_ns(epoch)
+        out = self.emu.epoch(t_s, views, self.simultaneous, out_of_time=lambda: gps_now_ns() > deadline)
+        res = out.result
+        if res.fix is None:
+            self.n_nofix += 1
+            self.log.debug("epoch %d: no fix (%s)", epoch, res.error)
+            return True
+        self.publish(epoch, evs[ids[0]].t_tx_ns, ids, views, out)
+        self.log.debug("epoch %d: %.1f ms after the first transmission, %.1f ms of processing", epoch,
+                       (gps_now_ns() - evs[ids[0]].t_tx_ns) / 1e6, 1e3 * (time.perf_counter() - t_proc))
+        return True
+
+    def publish(self, epoch: int, t_tx_ns: int, ids: list[str], views, out) -> None:
+        res, spec = out.result, self.spec
+        enu = res.fix.position_m
+        lat, lon, alt = enu_to_wgs84(enu, self.origin)
+        cov = tuple(tuple(float(x) for x in row) for row in res.fix.cov_m2)
+        t_now = gps_now_ns() / 1e9
+        fix = Fix(robot_id=spec.id, t=t_now, epoch=int(epoch), t_tx_ns=int(t_tx_ns),
+                  enu_m=tuple(float(x) for x in enu), lat_deg=lat, lon_deg=lon, alt_m=alt, cov_m2=cov,
+                  bias_m=float(res.fix.bias_m), anchors=tuple(a for a, u in zip(ids, res.used) if u),
+                  residuals_m=tuple(float(x) for x in res.fix.residuals_m),
+                  excluded=tuple(a for a, u in zip(ids, res.used) if not u),
+                  estimator=self.emu.estimator_name, solver=res.fix.method)
+        payload = encode(fix)
+        self.pub_fix.put(payload)
+        records = [(int(epoch), "fix", payload)]
+        for v, ft in zip(views, res.features):
+            if ft is None:
+                continue
+            det = Detection(robot_id=spec.id, t=t_now, epoch=int(epoch), anchor_id=v.anchor_id,
+                            anchor_enu_m=tuple(float(x) for x in v.enu_m),
+                            robot_enu_m=tuple(float(x) for x in enu), robot_cov_m2=cov,
+                            excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
+                            excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
+                            peak_ratio_db=ft.peak_ratio_db, confidence=ft.confidence, human=ft.human)
+            dp = encode(det)
+            self.pub_det.put(dp)
+            records.append((int(epoch), "detection", dp))
+        with self.hist_lock:
+            self.hist.extend(records)
+        if self.pub_truth is not None:
+            self.pub_truth.put(encode(Truth(robot_id=spec.id, epoch=int(epoch),
+                                            enu_m=tuple(float(x) for x in out.truth_m))))
+        self.n_fix += 1
+
+    def prepare_next(self) -> None:
+        """Idle: synthesize the next epoch's capture now (emulator time, not receiver latency)."""
+        if self.t_start_ns is None or self.schedule.pending:
+            return
+        # the epoch after the last one processed; one whose start has passed and whose
+        # transmissions are still in flight comes first
+        nxt = max(self.last_epoch + 1, gps_now_ns() // self.period_ns)
+        usable = self.table.usable()
+        if nxt != self.prepared_epoch and len(usable) >= self.need:
+            self.emu.prepare((nxt * self.period_ns - self.t_start_ns) / 1e9, [self.table.view(a) for a in usable],
+                             self.simultaneous)
+            self.prepared_epoch = nxt
+
+    def report(self) -> str:
+        c = self.schedule.counts
+        return (f"{self.n_fix} fixes, {self.n_nofix} epochs without a fix, {c.dropped_late} dropped late, "
+                f"{c.dropped_superseded} superseded, {c.too_few_anchors} with too few anchors, "
+                f"{self.emu.budget_stops} acquisition searches cut at their deadline; "
+                f"anchors in use {self.table.usable()}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -90,155 +237,36 @@ def main(argv: list[str] | None = None) -> int:
                  detector.offset)
     site = sc.site_id
     emu = sc.emulator(spec, np.random.default_rng(args.seed), detector)
-    origin = sc.origin_()
-    simultaneous = sc.timing.mode == "simultaneous"
-    table = AnchorTable(sc)
-    pending: dict[int, dict[str, TxEvent]] = {}
-    hist: deque = deque(maxlen=HISTORY)        # (epoch, kind, payload)
-    hist_lock = threading.Lock()
     stop = StopFlag()
     inbox = Inbox(20000)
-    t_start_ns = None
-    need = 3
-
     with node_session(args) as (session, decl):
         decl.add(session.liveliness().declare_token(keys.alive(site, "robot", spec.id)))
+        node = RobotNode(sc, spec, emu, log, session, decl, args.publish_truth)
         decl.add(session.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), inbox.callback("alive"),
                                                          history=True))
         decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
         decl.add(session.declare_subscriber(keys.tx(site), inbox.callback("tx")))
-        pub_fix = decl.add(session.declare_publisher(keys.fix(site, spec.id)))
-        pub_det = decl.add(session.declare_publisher(keys.detection(site, spec.id)))
-        pub_truth = decl.add(session.declare_publisher(keys.truth(site, spec.id))) if args.publish_truth else None
         qbl = decl.add(session.declare_queryable(keys.history(site, spec.id),
                                                  handler=zenoh.handlers.FifoChannel(32)))
-
-        def answer_history(q):
-            try:
-                since = int(q.parameters.get("since") or -1)
-            except (ValueError, TypeError):
-                since = -1
-            with hist_lock:
-                items = [[k, p] for e, k, p in hist if e > since]
-            q.reply(keys.history(site, spec.id), encode_map({"items": items}))
-
-        threading.Thread(target=serve_queries, args=(qbl, stop, answer_history, 0.02), daemon=True,
+        threading.Thread(target=serve_queries, args=(qbl, stop, node.answer_history, 0.02), daemon=True,
                          name="history").start()
         for rep in session.get(keys.announce(site), timeout=2.0):
             if rep.ok is not None:
                 inbox.callback("announce")(rep.ok)
         log.info("up on site %s, %s mode; path of %d points", site, sc.timing.mode, len(spec.path))
-        n_fix, last_report = 0, time.monotonic()
-        prepared_epoch, last_epoch = None, -1
-        period_ns = int(round(1e9 / sc.timing.rate_hz))
+        last_report = time.monotonic()
         while not stop.is_set():
-            item = inbox.get(0.02)
+            # every message (membership included) is read before the next epoch starts
+            item = inbox.get(0.005)
             while item is not None:
-                tag, key, data, kind = item
-                if tag == "alive":
-                    try:
-                        aid = keys.parse_alive(key)[2]
-                    except ValueError as exc:
-                        log.warning("dropped message on %s: %s", key, exc)
-                        item = inbox.get(0.0)
-                        continue
-                    if kind == zenoh.SampleKind.DELETE:
-                        if aid in table.alive:
-                            log.info("anchor %s left", aid)
-                        table.alive.discard(aid)
-                    else:
-                        if aid not in table.alive:
-                            log.info("anchor %s alive", aid)
-                        table.alive.add(aid)
-                elif tag == "announce":
-                    try:
-                        ann = decode_keyed(data, Announce, key, "anchor_id")
-                        if ann.site != site:
-                            raise DecodeError("Announce", f"site {ann.site!r} is not {site!r}")
-                    except (DecodeError, ValueError) as exc:
-                        log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
-                    else:
-                        if ann.anchor_id not in table.ann:
-                            log.info("anchor %s announced at ENU %s", ann.anchor_id, np.round(ann.enu_m, 3))
-                        table.ann[ann.anchor_id] = ann
-                elif tag == "tx":
-                    try:
-                        ev = decode_keyed(data, TxEvent, key, "anchor_id")
-                    except (DecodeError, ValueError) as exc:
-                        log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
-                    else:
-                        pending.setdefault(ev.epoch, {})[ev.anchor_id] = ev
+                node.on_message(*item)
                 item = inbox.get(0.0)
-            # process complete or overdue epochs, oldest first
-            now = gps_now_ns()
-            for epoch in sorted(pending):
-                evs = pending[epoch]
-                usable = [a for a in table.usable() if a in evs]
-                complete = set(table.usable()) <= set(evs)
-                overdue = now > epoch * period_ns + 0.6 * period_ns
-                if not (complete or overdue):
-                    break
-                del pending[epoch]
-                last_epoch = max(last_epoch, epoch)
-                if len(usable) < need:
-                    continue
-                if t_start_ns is None:
-                    t_start_ns = epoch * period_ns
-                t_s = (epoch * period_ns - t_start_ns) / 1e9
-                views = [table.view(a) for a in usable]
-                t_proc = time.perf_counter()
-                out = emu.epoch(t_s, views, simultaneous)
-                res = out.result
-                if res.fix is None:
-                    log.debug("epoch %d: no fix (%s)", epoch, res.error)
-                    continue
-                enu = res.fix.position_m
-                lat, lon, alt = enu_to_wgs84(enu, origin)
-                cov = tuple(tuple(float(x) for x in row) for row in res.fix.cov_m2)
-                t_now = gps_now_ns() / 1e9
-                used_ids = tuple(a for a, u in zip(usable, res.used) if u)
-                fix = Fix(robot_id=spec.id, t=t_now, epoch=int(epoch), t_tx_ns=int(evs[usable[0]].t_tx_ns),
-                          enu_m=tuple(float(x) for x in enu), lat_deg=lat, lon_deg=lon, alt_m=alt, cov_m2=cov,
-                          bias_m=float(res.fix.bias_m), anchors=used_ids,
-                          residuals_m=tuple(float(x) for x in res.fix.residuals_m),
-                          excluded=tuple(a for a, u in zip(usable, res.used) if not u),
-                          estimator=emu.estimator_name, solver=res.fix.method)
-                payload = encode(fix)
-                pub_fix.put(payload)
-                records = [(int(epoch), "fix", payload)]
-                for v, ft in zip(views, res.features):
-                    if ft is None:
-                        continue
-                    det = Detection(robot_id=spec.id, t=t_now, epoch=int(epoch), anchor_id=v.anchor_id,
-                                    anchor_enu_m=tuple(float(x) for x in v.enu_m),
-                                    robot_enu_m=tuple(float(x) for x in enu), robot_cov_m2=cov,
-                                    excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
-                                    excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m, peak_ratio_db=ft.peak_ratio_db,
-                                    confidence=ft.confidence, human=ft.human)
-                    dp = encode(det)
-                    pub_det.put(dp)
-                    records.append((int(epoch), "detection", dp))
-                with hist_lock:
-                    hist.extend(records)
-                if pub_truth is not None:
-                    pub_truth.put(encode(Truth(robot_id=spec.id, epoch=int(epoch),
-                                               enu_m=tuple(float(x) for x in out.truth_m))))
-                n_fix += 1
-                log.debug("epoch %d: %.1f ms after the first transmission, %.1f ms of processing", epoch,
-                          (gps_now_ns() - evs[usable[0]].t_tx_ns) / 1e6, 1e3 * (time.perf_counter() - t_proc))
-            # idle: synthesize the next epoch's capture now (emulator time, not receiver latency)
-            if t_start_ns is not None and not pending:
-                # the epoch after the last one processed; one whose start has passed
-                # and whose transmissions are still in flight comes first
-                nxt = max(last_epoch + 1, gps_now_ns() // period_ns)
-                if nxt != prepared_epoch and len(table.usable()) >= need:
-                    emu.prepare((nxt * period_ns - t_start_ns) / 1e9, [table.view(a) for a in table.usable()],
-                                simultaneous)
-                    prepared_epoch = nxt
+            if not node.step():
+                node.prepare_next()
             if time.monotonic() - last_report > 10:
-                log.info("%d fixes so far; anchors in use %s", n_fix, table.usable())
+                log.info("%s", node.report())
                 last_report = time.monotonic()
-    log.info("down after %d fixes", n_fix)
+        log.info("down: %s", node.report())
     return 0
 
 

@@ -16,6 +16,7 @@ that arrivals fall inside the first symbol; the pseudo-range is then
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
@@ -131,6 +132,7 @@ class RobotEmulator:
         self._ctx_cache: dict = {}
         self._n0_cache: dict = {}
         self.misses = 0
+        self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
 
@@ -236,7 +238,8 @@ class RobotEmulator:
     def _good(self, res: EpochResult) -> bool:
         return res.fix is not None and rms_residual(res.fix) < self.params.good_fix_rms_m
 
-    def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> EpochOutput:
+    def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool,
+              out_of_time: Callable[[], bool] | None = None) -> EpochOutput:
         """Receive one epoch's frames and estimate.
 
         ``t_s``: time of the epoch since the robot started (s).  In TDMA mode each
@@ -247,7 +250,10 @@ class RobotEmulator:
         epochs (``params.reacquire_after_misses``), a capture that yields no good
         fix is retried with the window moved by ``params.acquisition_step_symbols``
         of a symbol at a time, up to ``params.acquisition_steps`` each way (a
-        receiver searching a longer recording).
+        receiver searching a longer recording).  ``out_of_time()``, when given, is
+        asked before each retry: once it says True the search stops and the epoch
+        returns what it has (the real-time robot bounds the work an epoch may spend
+        on recovery; offline runs leave it unbounded).
         """
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
@@ -255,6 +261,9 @@ class RobotEmulator:
         if not self._good(res) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
             step = self.cfg.symbol_period_s * p.acquisition_step_symbols
             for k in sorted(range(-p.acquisition_steps, p.acquisition_steps + 1), key=abs)[1:]:
+                if out_of_time is not None and out_of_time():
+                    self.budget_stops += 1
+                    break
                 trial = self._receive(t_s, anchors, simultaneous, b_hat + k * step)
                 if self._good(trial):
                     res = trial

@@ -289,3 +289,21 @@ def test_the_emulated_robot_takes_its_prior_from_its_last_good_fix():
     assert radius == pytest.approx(emu.params.prior_base_m + 2 * sc.robots[0].speed_m_s * 0.1)
     assert np.linalg.norm(centre - emu.true_position(0.3)) < radius
     assert emu.prior(0.2 + emu.params.prior_max_age_s + 0.01) is None      # too old to bound anything
+
+
+def test_acquisition_stops_when_the_epoch_is_out_of_time():
+    # a cold robot whose clock is 200 ns off finds no fix in its first capture window
+    # and searches shifted windows; the real-time robot lets an epoch search only
+    # until its work deadline
+    from common.edge.scenario import default_scenario
+    sc = default_scenario()
+    views = _views(sc)
+    robot = sc.robots[0].model_copy(update={"clock_offset_s": 200e-9})
+    asked = []
+    free = sc.emulator(robot, np.random.default_rng(1), DETECTOR)
+    out = free.epoch(0.0, views, False, out_of_time=lambda: asked.append(1) and False)
+    assert free._good(out.result) and free.budget_stops == 0 and len(asked) >= 1   # it had to search
+    cut = sc.emulator(robot, np.random.default_rng(1), DETECTOR)
+    out = cut.epoch(0.0, views, False, out_of_time=lambda: True)
+    assert not cut._good(out.result)
+    assert cut.budget_stops == 1 and cut.misses == 1
