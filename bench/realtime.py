@@ -1,0 +1,175 @@
+"""Real-time headroom: what one robot epoch costs against a yardstick of this machine,
+and whether whole sites keep up at 10 Hz.
+
+    python bench/realtime.py --json out/realtime.json [--quick] [--anchors 4 8 16 32]
+                             [--repeat 15] [--site-duration 30] [--no-sites]
+
+Measured in one run, so that the ratios hold on any machine of the kind:
+
+- the yardstick: the median time of one 156 000-sample real FFT with numpy
+  (``numpy.fft.rfft``), as in the issue that set the targets;
+- the epoch cost of the default room with ``n`` anchors (the default site's door,
+  wall and victims; 4 = the default site itself, more around the ceiling edge with
+  pulses reused in TDMA slots): synthesis of the captured frames (the emulator's
+  front end) and estimation (the receiver) separately, medians over ``--repeat``
+  epochs along the robot's path after acquisition, in ms and in yardsticks, and a
+  least-squares line ``cost = a + b n`` over the anchor counts;
+- sites through ``deploy/run_site.py`` (unless ``--no-sites``): the 16-anchor room
+  and ``bench/scenarios/eight_anchors_three_robots.toml``, each for
+  ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
+  robot, latency from transmission to stored fix, robot CPU and peak memory.
+
+Targets (the real-time issue): a 16-anchor epoch in at most 6 yardsticks and a
+4-anchor one in at most 2; the 16-anchor site with at least 99.5 % of epochs fixed
+and a median latency under 50 ms; every robot of the 8-anchor, 3-robot site at
+least 99 %; a robot process under 300 MB at 16 anchors.  The JSON says which hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
+from _siterun import ROOT, run_site, scenario_text  # noqa: E402
+
+from common.edge.detector_file import default_detector  # noqa: E402
+from common.edge.pulse_library import load_pulse_set  # noqa: E402
+from common.edge.scenario import parse_scenario  # noqa: E402
+from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
+
+YARDSTICK_SAMPLES = 156_000
+MULTI_ROBOT_SCENARIO = ROOT / "bench/scenarios/eight_anchors_three_robots.toml"
+TARGETS = {"epoch_16_yardsticks_max": 6.0, "epoch_4_yardsticks_max": 2.0, "site_16_fix_fraction_min": 0.995,
+           "site_16_latency_ms_median_max": 50.0, "site_multi_robot_fix_fraction_min": 0.99,
+           "robot_rss_mb_16_max": 300.0}
+
+
+def yardstick_s(repeat: int = 51) -> float:
+    """Median time of one real FFT of :data:`YARDSTICK_SAMPLES` samples (numpy)."""
+    x = np.random.default_rng(0).normal(size=YARDSTICK_SAMPLES)
+    np.fft.rfft(x)
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        np.fft.rfft(x)
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def views_of(sc) -> list[AnchorView]:
+    """The scenario's anchors as the robot knows them (announced = true positions)."""
+    ps = load_pulse_set(max(a.pulse for a in sc.anchors) + 1)
+    out = []
+    for a in sc.anchors:
+        enu = sc.anchor_enu(a)
+        pulse = CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s)
+        out.append(AnchorView(a.id, enu, enu, pulse, 1000 + a.pulse))
+    return out
+
+
+def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3) -> dict:
+    """Median synthesis and estimation time of one epoch of the ``n``-anchor room (s)."""
+    sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
+    emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
+    views = views_of(sc)
+    period = 1.0 / sc.timing.rate_hz
+    for k in range(warmup):                              # acquisition and clock tracking
+        emu.epoch(k * period, views, False)
+    synth, est, fixed = [], [], 0
+    for k in range(warmup, warmup + repeat):
+        t = k * period
+        b = emu.bias_estimate(t)
+        t0 = time.perf_counter()
+        frames = emu._capture(t, views, False, b)
+        t1 = time.perf_counter()
+        res = emu._estimate(frames, views, False, b, t)
+        t2 = time.perf_counter()
+        synth.append(t1 - t0)
+        est.append(t2 - t1)
+        fixed += res.fix is not None
+        bar.step(f"{n} anchors")
+    return {"anchors": n, "synthesis_s": float(np.median(synth)), "estimation_s": float(np.median(est)),
+            "total_s": float(np.median(np.add(synth, est))), "epochs": repeat, "fixed": fixed,
+            "frame_samples": sc.radio.config().frame_samples}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, required=True)
+    ap.add_argument("--quick", action="store_true", help="fewer epochs, short site runs")
+    ap.add_argument("--anchors", type=int, nargs="+", default=[4, 8, 16, 32])
+    ap.add_argument("--repeat", type=int, help="epochs timed per anchor count (default 15, quick 5)")
+    ap.add_argument("--site-duration", type=float, help="measurement window of each site run (s; default 30, quick 10)")
+    ap.add_argument("--no-sites", action="store_true", help="offline epoch costs only")
+    ap.add_argument("--port", type=int, default=17800)
+    args = ap.parse_args(argv)
+    if any(n < 4 or n % 4 for n in args.anchors):
+        ap.error("--anchors: multiples of 4, at least 4 (anchors go around the ceiling edge)")
+    repeat = args.repeat or (5 if args.quick else 15)
+    duration = args.site_duration or (10.0 if args.quick else 30.0)
+    if repeat < 1 or duration <= 0:
+        ap.error("--repeat and --site-duration must be positive")
+
+    y0 = yardstick_s()
+    bar = Bar(repeat * len(args.anchors))
+    costs = [epoch_cost(n, repeat, bar) for n in sorted(args.anchors)]
+    bar.close()
+    y1 = yardstick_s()
+    yard = float(np.median([y0, y1]))                   # before and after: the machine's noise shows
+    for c in costs:
+        for k in ("synthesis", "estimation", "total"):
+            c[f"{k}_yardsticks"] = c[f"{k}_s"] / yard
+    ns = np.array([c["anchors"] for c in costs], float)
+    fit = {}
+    if len(ns) >= 2:
+        for k in ("synthesis_s", "estimation_s", "total_s"):
+            b, a = np.polyfit(ns, [c[k] for c in costs], 1)
+            fit[k] = {"a_s": float(a), "b_s_per_anchor": float(b)}
+    out = {"yardstick": {"what": f"median numpy.fft.rfft of {YARDSTICK_SAMPLES} samples", "s": yard,
+                         "before_s": y0, "after_s": y1},
+           "epoch_cost": costs, "cost_fit_linear": fit, "targets": TARGETS, "sites": {}}
+    by_n = {c["anchors"]: c for c in costs}
+    checks = {}
+    if 16 in by_n:
+        checks["epoch_16_yardsticks"] = by_n[16]["total_yardsticks"] <= TARGETS["epoch_16_yardsticks_max"]
+    if 4 in by_n:
+        checks["epoch_4_yardsticks"] = by_n[4]["total_yardsticks"] <= TARGETS["epoch_4_yardsticks_max"]
+    for c in costs:
+        print(f"{c['anchors']:>2} anchors: synthesis {1e3 * c['synthesis_s']:6.1f} ms, estimation "
+              f"{1e3 * c['estimation_s']:6.1f} ms, total {c['total_yardsticks']:5.1f} yardsticks "
+              f"({1e3 * yard:.2f} ms each)")
+
+    if not args.no_sites:
+        runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
+        for i, (name, text) in enumerate(runs.items()):
+            print(f"running the site {name} for {duration:g} s ...", file=sys.stderr)
+            r = run_site(text, duration, args.port + i)
+            out["sites"][name] = r
+            fr = {rid: round(v["fix_fraction"], 4) for rid, v in r["per_robot"].items()}
+            print(f"site {name}: fix fraction {fr}, latency median {r['latency_ms_median']} ms, "
+                  f"robot peak RSS {r['robot_peak_rss_mb']} MB, robot CPU {r['robot_cpu_fraction']:.2f}")
+        s16 = out["sites"]["16_anchors"]
+        checks["site_16_fix_fraction"] = s16["fix_fraction"] >= TARGETS["site_16_fix_fraction_min"]
+        checks["site_16_latency"] = (s16["latency_ms_median"] or np.inf) < TARGETS["site_16_latency_ms_median_max"]
+        checks["robot_rss_16"] = max(s16["robot_peak_rss_mb"].values()) < TARGETS["robot_rss_mb_16_max"]
+        multi = out["sites"]["8_anchors_3_robots"]["per_robot"]
+        checks["site_multi_robot_fix_fraction"] = min(v["fix_fraction"] for v in multi.values()) >= \
+            TARGETS["site_multi_robot_fix_fraction_min"]
+    out["targets_met"] = checks
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=1))
+    print("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in checks.items()))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
