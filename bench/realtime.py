@@ -40,10 +40,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 from _siterun import ROOT, run_site, scenario_text  # noqa: E402
 
+from victims import anchor_views  # noqa: E402
+
 from common.edge.detector_file import default_detector  # noqa: E402
-from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.edge.scenario import parse_scenario  # noqa: E402
-from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
 
 YARDSTICK_SAMPLES = 156_000
 MULTI_ROBOT_SCENARIO = ROOT / "bench/scenarios/eight_anchors_three_robots.toml"
@@ -64,22 +64,11 @@ def yardstick_s(repeat: int = 51) -> float:
     return float(np.median(ts))
 
 
-def views_of(sc) -> list[AnchorView]:
-    """The scenario's anchors as the robot knows them (announced = true positions)."""
-    ps = load_pulse_set(max(a.pulse for a in sc.anchors) + 1)
-    out = []
-    for a in sc.anchors:
-        enu = sc.anchor_enu(a)
-        pulse = CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s)
-        out.append(AnchorView(a.id, enu, enu, pulse, 1000 + a.pulse))
-    return out
-
-
 def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3) -> dict:
     """Median synthesis and estimation time of one epoch of the ``n``-anchor room (s)."""
     sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
     emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
-    views = views_of(sc)
+    views = anchor_views(sc)
     period = 1.0 / sc.timing.rate_hz
     for k in range(warmup):                              # acquisition and clock tracking
         emu.epoch(k * period, views, False)
