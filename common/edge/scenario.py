@@ -39,15 +39,21 @@ class _M(BaseModel):
 
 
 class OriginSpec(_M):
-    lat_deg: float = Field(ge=-90, le=90)
-    lon_deg: float = Field(ge=-180, le=180)
-    alt_m: float = Field(ge=-500, le=9000)
+    """The site's ENU origin: the room's (0, 0, 0) corner, in WGS84."""
+
+    lat_deg: float = Field(ge=-90, le=90, description="latitude (deg)")
+    lon_deg: float = Field(ge=-180, le=180, description="longitude (deg)")
+    alt_m: float = Field(ge=-500, le=9000, description="height above the WGS84 ellipsoid (m), not above sea level")
 
 
 class RoomSpec(_M):
-    size_m: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    """The box the image method reflects in: east, north, up from the origin."""
+
+    size_m: tuple[float, float, float] = Field((6.0, 6.0, 3.0), description="east, north, up sides (m), each in (0, 200]")
     reflection: dict[str, float] = Field(default_factory=lambda: {
-        "x0": -0.4, "x1": -0.4, "y0": -0.4, "y1": -0.4, "z0": -0.5, "z1": -0.4})
+        "x0": -0.4, "x1": -0.4, "y0": -0.4, "y1": -0.4, "z0": -0.5, "z1": -0.4},
+        description="amplitude reflection coefficient of each surface (x0 west wall ... z0 floor, z1 ceiling), "
+                    "frequency-flat, in [-1, 1]")
 
     @field_validator("size_m")
     @classmethod
@@ -68,13 +74,21 @@ class RoomSpec(_M):
 
 
 class RadioSpec(_M):
-    fs_hz: float = Field(40e9, ge=22e9, le=100e9)
-    symbol_period_s: float = Field(60e-9, gt=10e-9, le=1e-6)
-    n_symbols: int = Field(32, ge=8, le=1024)
-    channel_model: str = "CM1"
-    diffuse_to_direct_db: float = Field(-3.0, ge=-40, le=10)
-    snr_1m_db: float = Field(50.0, ge=-10, le=120)
-    estimator: str = "dt_leading_edge"
+    """The physical layer every node of the site shares."""
+
+    fs_hz: float = Field(40e9, ge=22e9, le=100e9, description="receiver sampling rate (Hz); "
+                         "symbol_period_s * fs_hz must be a whole number")
+    symbol_period_s: float = Field(60e-9, gt=10e-9, le=1e-6, description="symbol period Ts (s): bounds the "
+                                   "unambiguous range (c Ts) and the multipath a symbol holds")
+    n_symbols: int = Field(32, ge=8, le=1024, description="training symbols per frame (pair-coded)")
+    channel_model: str = Field("CM1", description="IEEE 802.15.4a diffuse multipath: CM1-CM8, or none")
+    diffuse_to_direct_db: float = Field(-3.0, ge=-40, le=10, description="diffuse energy over the direct "
+                                        "path's (dB)")
+    snr_1m_db: float = Field(50.0, ge=-10, le=120, description="link budget: Es/N0 per symbol of a clear "
+                             "direct path at 1 m (dB)")
+    estimator: str = Field("dt_leading_edge", description="ToA estimator: a registered name (dirty_template, "
+                           "dirty_template_da, dt_leading_edge, dt_leading_edge_ml, matched_filter) or "
+                           "package.module:factory")
 
     @field_validator("channel_model")
     @classmethod
@@ -102,18 +116,25 @@ class RadioSpec(_M):
 
 
 class TimingSpec(_M):
-    mode: Literal["tdma", "simultaneous"] = "tdma"
-    rate_hz: float = Field(10.0, gt=0, le=100)
+    """When the anchors transmit."""
+
+    mode: Literal["tdma", "simultaneous"] = Field("tdma", description="tdma: each anchor in its own slot; "
+                                                  "simultaneous: all at once, told apart by their pulses")
+    rate_hz: float = Field(10.0, gt=0, le=100, description="epochs per second (Hz)")
 
 
 class AnchorSpec(_M):
-    id: str
-    lat_deg: float = Field(ge=-90, le=90)
-    lon_deg: float = Field(ge=-180, le=180)
-    alt_m: float
-    pulse: int = Field(ge=0, lt=8)
-    slot: int | None = Field(None, ge=0, le=1000)
-    gps_sigma_m: float = Field(0.0, ge=0, le=10)
+    """A reference node at a known GPS position (``[[anchors]]``, one table each)."""
+
+    id: str = Field(description="1-64 characters of A-Z a-z 0-9 _ . -, unique")
+    lat_deg: float = Field(ge=-90, le=90, description="latitude (deg)")
+    lon_deg: float = Field(ge=-180, le=180, description="longitude (deg)")
+    alt_m: float = Field(description="height above the WGS84 ellipsoid (m); within 1 km of the origin")
+    pulse: int = Field(ge=0, lt=8, description="index of its pulse in the site's orthogonal set")
+    slot: int | None = Field(None, ge=0, le=1000, description="TDMA slot (default: the pulse index); unique "
+                             "in TDMA mode")
+    gps_sigma_m: float = Field(0.0, ge=0, le=10, description="standard deviation of the error of the "
+                               "position it announces (m)")
 
     @field_validator("id")
     @classmethod
@@ -122,13 +143,18 @@ class AnchorSpec(_M):
 
 
 class RobotSpec(_M):
-    id: str
-    path: tuple[tuple[float, float], ...] = Field(min_length=2)
-    speed_m_s: float = Field(0.3, gt=0, le=5)
-    height_m: float = Field(0.1, ge=0, le=2)
-    clock_offset_s: float = Field(3e-9, ge=-20e-9, le=20e-9)
-    clock_drift: float = Field(0.05e-6, ge=-0.5e-6, le=0.5e-6)   # acquisition is tested to +-0.5 ppm
-    loop: bool = True
+    """A rescue robot (``[[robots]]``, one table each; at least one)."""
+
+    id: str = Field(description="1-64 characters of A-Z a-z 0-9 _ . -, unique")
+    path: tuple[tuple[float, float], ...] = Field(min_length=2, description="floor polyline [[east, north], "
+                                                  "...] (m), inside the room")
+    speed_m_s: float = Field(0.3, gt=0, le=5, description="speed along the path (m/s)")
+    height_m: float = Field(0.1, ge=0, le=2, description="antenna height (m), known to the receiver")
+    clock_offset_s: float = Field(3e-9, ge=-20e-9, le=20e-9, description="true clock offset at start (s), "
+                                  "unknown to the receiver")
+    # acquisition is tested to +-0.5 ppm
+    clock_drift: float = Field(0.05e-6, ge=-0.5e-6, le=0.5e-6, description="true clock drift (s/s)")
+    loop: bool = Field(True, description="start the path again at its end (else stop there)")
 
     @field_validator("id")
     @classmethod
@@ -137,14 +163,16 @@ class RobotSpec(_M):
 
 
 class Scenario(_M):
-    site_id: str = "demo"
-    origin: OriginSpec
-    room: RoomSpec = RoomSpec()
-    radio: RadioSpec = RadioSpec()
-    timing: TimingSpec = TimingSpec()
-    anchors: tuple[AnchorSpec, ...] = ()
-    robots: tuple[RobotSpec, ...] = Field(min_length=1)
-    scene: Scene = Scene()
+    """A site file (TOML): top-level keys and tables."""
+
+    site_id: str = Field("demo", description="the site's id in every Zenoh key (uwb/<site>/...)")
+    origin: OriginSpec = Field(description="the ENU origin ([origin] table)")
+    room: RoomSpec = Field(RoomSpec(), description="[room] table")
+    radio: RadioSpec = Field(RadioSpec(), description="[radio] table")
+    timing: TimingSpec = Field(TimingSpec(), description="[timing] table")
+    anchors: tuple[AnchorSpec, ...] = Field((), description="[[anchors]] tables")
+    robots: tuple[RobotSpec, ...] = Field(min_length=1, description="[[robots]] tables")
+    scene: Scene = Field(Scene(), description="walls, doors and bodies: [[scene.slabs]] and [[scene.bodies]]")
 
     @field_validator("site_id")
     @classmethod

@@ -1,11 +1,11 @@
-"""Cramer-Rao bound of the ToA and the position error bound (reference.md sec. 7).
+"""Cramer-Rao bound of the ToA and the position error bound ([Sahinoglu], docs/references.md).
 
 * ToA: ``var(tau) >= 1 / (8 pi^2 beta^2 SNR)`` with the effective bandwidth
   ``beta^2 = int f^2 |P(f)|^2 df / int |P(f)|^2 df`` and ``SNR = E / N0`` of the
   first path (E its energy over the whole observation, N0 the one-sided noise
   PSD).  The Fisher information of a delay in white noise of two-sided PSD
   ``N0 / 2`` is ``(2 / N0) int (2 pi f)^2 |P(f)|^2 df = 8 pi^2 beta^2 E / N0``.
-  (reference.md sec. 7 writes ``SNR = 2 E / N0`` in the same formula; that is a
+  (Writing ``SNR = 2 E / N0`` in the same formula, as some texts do, is a
   factor 2 too optimistic, and our matched-filter test lands 1.4x above it at
   every SNR, which is the square root of that 2.)
 * Position (Shen & Win 2010): ``J = sum_k (8 pi^2 beta^2 SNR_k / c^2) u_k u_k^T``

@@ -72,7 +72,7 @@ def _check(anchors: np.ndarray, rho: np.ndarray, n_min: int) -> tuple[np.ndarray
 def bancroft_roots(anchors: np.ndarray, rho: np.ndarray) -> list[tuple[np.ndarray, float]]:
     """Both candidate solutions ``(position, bias)`` of Bancroft's equation.
 
-    Steps (reference.md sec. 6): rows ``B = [x_i, y_i, z_i, rho_i]``; ``B+`` its
+    Steps ([Bancroft], docs/references.md): rows ``B = [x_i, y_i, z_i, rho_i]``; ``B+`` its
     (pseudo-)inverse; with ``alpha_i = <b_i, b_i> / 2``:
     ``a = <B+ e, B+ e>``, ``b = <B+ e, B+ alpha> - 1``, ``c = <B+ alpha, B+ alpha>``;
     roots of ``a L^2 + 2 b L + c = 0`` give ``y = L B+ e + B+ alpha = (p, -bias)``.

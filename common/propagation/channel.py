@@ -106,7 +106,7 @@ class Path:
 
 @dataclass(frozen=True)
 class CM:
-    """IEEE 802.15.4a channel-model parameters (reference.md sec. 4).
+    """IEEE 802.15.4a channel-model parameters ([802.15.4a], docs/references.md).
 
     Rates in 1/s, decays in s, path loss ``pl0_db`` at 1 m with exponent ``n``.
     """
@@ -340,8 +340,8 @@ class Link:
 def training_symbols(n_symbols: int, kind: str = "da", rng: np.random.Generator | None = None) -> np.ndarray:
     """Symbol sequence of a frame.
 
-    ``"da"``: the dirty-template training pattern -1 +1 +1 -1 repeated (reference.md
-    sec. 3); ``"random"``: i.i.d. +-1 from ``rng``.
+    ``"da"``: the dirty-template training pattern -1 +1 +1 -1 repeated
+    ([Yang-Giannakis], docs/references.md); ``"random"``: i.i.d. +-1 from ``rng``.
     """
     if kind == "da":
         return np.resize(np.array([-1.0, 1.0, 1.0, -1.0]), n_symbols)

@@ -1,7 +1,7 @@
 """Building materials and human tissue as lossy dielectrics, and slab transmission.
 
 * ITU-R P.2040-1 building materials: ``eps_r' = a f^b`` and ``sigma = c f^d``
-  (f in GHz, sigma in S/m); coefficients in :data:`ITU_P2040` (reference.md sec. 5).
+  (f in GHz, sigma in S/m); coefficients in :data:`ITU_P2040` ([P.2040], docs/references.md).
 * Human tissue, Gabriel et al. (1996) four-pole Cole-Cole model:
   ``eps(w) = eps_inf + sum_n d_eps_n / (1 + (j w tau_n)^(1 - alpha_n)) + sigma_i / (j w eps0)``.
 * Slab transmission with the interface reflections and the multiple internal

@@ -35,13 +35,13 @@ class _Model(BaseModel):
 class Slab(_Model):
     """A vertical wall or door: a floor segment ``p0 -> p1``, a height and a thickness."""
 
-    kind: Literal["wall", "door"] = "wall"
-    material: str
-    p0: tuple[float, float]
-    p1: tuple[float, float]
-    z0: float = 0.0
-    height: float = Field(2.5, gt=0)
-    thickness: float = Field(gt=0, le=1.0)
+    kind: Literal["wall", "door"] = Field("wall", description="what it is (a label: the physics is the material's)")
+    material: str = Field(description="an ITU-R P.2040 material: " + ", ".join(sorted(ITU_P2040)))
+    p0: tuple[float, float] = Field(description="one end on the floor [east, north] (m)")
+    p1: tuple[float, float] = Field(description="the other end (m), at least 1 mm from p0")
+    z0: float = Field(0.0, description="height of its bottom edge (m)")
+    height: float = Field(2.5, gt=0, description="height from z0 (m)")
+    thickness: float = Field(gt=0, le=1.0, description="thickness (m)")
 
     @field_validator("material")
     @classmethod
@@ -60,11 +60,11 @@ class Slab(_Model):
 class Body(_Model):
     """A human body: floor position (m), posture, heading (deg from +x), size scale."""
 
-    id: str
-    position: tuple[float, float]
-    posture: Literal["standing", "sitting", "lying"] = "lying"
-    heading_deg: float = 0.0
-    scale: float = Field(1.0, gt=0.3, le=1.5)
+    id: str = Field(description="the victim's id (for the benchmarks' truth)")
+    position: tuple[float, float] = Field(description="floor position of its centre [east, north] (m)")
+    posture: Literal["standing", "sitting", "lying"] = Field("lying", description="standing, sitting or lying")
+    heading_deg: float = Field(0.0, description="direction it faces, degrees from east towards north")
+    scale: float = Field(1.0, gt=0.3, le=1.5, description="size relative to an adult")
 
     def box(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """Centre (3,), unit axes along and across the heading (2,) each, and height."""
@@ -78,8 +78,8 @@ class Body(_Model):
 class Scene(_Model):
     """Walls, doors and bodies of a site."""
 
-    slabs: tuple[Slab, ...] = ()
-    bodies: tuple[Body, ...] = ()
+    slabs: tuple[Slab, ...] = Field((), description="[[scene.slabs]] tables")
+    bodies: tuple[Body, ...] = Field((), description="[[scene.bodies]] tables")
 
 
 def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, SlabCrossing]]:

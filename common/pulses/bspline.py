@@ -3,7 +3,7 @@
 ``phi_m(t)`` is the cardinal B-spline of order ``m`` (degree ``m - 1``) with knot
 spacing ``T``, supported on ``[0, m T]``.  Its Fourier transform is
 
-    Phi_m(f) = T * sinc(f T)**m * exp(-j pi f m T)          (reference.md, sec. 2)
+    Phi_m(f) = T * sinc(f T)**m * exp(-j pi f m T)          ([Matsuo], docs/references.md)
 
 with ``sinc(x) = sin(pi x) / (pi x)``.  A pulse ``sum_k c_k phi_m(t - k T)`` has the
 spectrum ``Phi_m(f) * C(f)`` with ``C(f) = sum_k c_k exp(-j 2 pi f k T)``.

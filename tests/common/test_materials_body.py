@@ -30,7 +30,7 @@ def test_thicker_slabs_attenuate_more_and_reference_losses():
     for m in ("wood", "brick", "concrete"):
         a = [np.mean(-20 * np.log10(np.abs(slab_transmission(F, m, t)))) for t in (0.05, 0.1, 0.2)]
         assert a[0] < a[1] < a[2]
-    # reference.md sec. 5: 10 cm concrete ~10/16/21 dB at 3.5/6.5/10 GHz (single-pass slab loss)
+    # ITU-R P.2040 ([P.2040]): 10 cm concrete ~10/16/21 dB at 3.5/6.5/10 GHz (single-pass slab loss)
     for f, ref in ((3.5e9, 10), (6.5e9, 16), (10e9, 21)):
         att = -20 * np.log10(np.abs(slab_transmission(np.array([f]), "concrete", 0.1)))[0]
         assert att == pytest.approx(ref, abs=2.5)
@@ -90,7 +90,7 @@ def test_incidence_polarization_split_of_vertical_antennas():
 def test_tissue_permittivity_and_muscle_loss():
     eps = cole_cole("muscle", np.array([3.1e9, 6.5e9, 10e9]))
     assert np.all(eps.real > 40) and np.all(eps.real < 60) and np.all(eps.imag < 0)
-    # reference.md: about 5, 14, 26 dB/cm at 3.1, 6.5, 10 GHz
+    # Gabriel et al. 1996 muscle ([Gabriel]): about 5, 14, 26 dB/cm at 3.1, 6.5, 10 GHz
     per_cm = [-20 * np.log10(np.abs(stack_transmission(np.array([f]), [Layer("muscle", 0.01)],
                                                        multiple_reflections=False)))[0]
               for f in (3.1e9, 6.5e9, 10e9)]

@@ -13,7 +13,7 @@ ATOL_M = 1e-6          # one micrometre
 ROOM = (np.zeros(3), np.array([6.0, 6.0, 3.0]))
 CORNERS = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.9], [0.1, 5.9, 2.9], [5.9, 5.9, 2.9]])
 
-# Borre's bancroft.m test vector (reference.md sec. 6): rows [x, y, z, pseudo-range] (m)
+# Borre's bancroft.m test vector ([Borre], docs/references.md): rows [x, y, z, pseudo-range] (m)
 BORRE = np.array([
     [-11716227.778, -10118754.628, 21741083.973, 22163882.029],
     [-12082643.974, -20428242.179, 11741374.154, 21492579.823],

@@ -101,7 +101,7 @@ def test_bad_design_requests_raise():
 
 def test_gaussian_fifth_derivative_reference():
     sigma, nesp = best_gaussian_derivative(bin_grid(fcc_indoor()), 5)
-    assert nesp == pytest.approx(0.443, abs=0.005)      # reference.md sec. 2
+    assert nesp == pytest.approx(0.443, abs=0.005)      # the 5th Gaussian derivative's NESP under the FCC indoor mask ([Matsuo])
     assert 45e-12 < sigma < 57e-12
 
 
