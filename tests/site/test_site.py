@@ -14,9 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common.edge import keys
 
-from .conftest import ROOT, SC, SITE, free_port, query, wait_for
+from .conftest import ROOT, SC, free_port, query, wait_for
 
 A5 = ["-m", "anchors", "--id", "A5", "--lat", "48.398053058", "--lon", "-4.502959487", "--alt", "52.9",
       "--pulse", "4"]
