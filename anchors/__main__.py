@@ -1,3 +1,4 @@
+import common.edge.one_thread  # noqa: F401  (before numpy: one BLAS thread per node process)
 import sys
 
 from anchors.node import main

@@ -68,7 +68,7 @@ class Setup:
                         for p, s in zip(self.pulses, self.coded)]
         self.dt = get_estimator("dirty_template")
         self.le = get_estimator("dt_leading_edge")
-        f = np.fft.rfftfreq(1 << 14, 1 / cfg.fs_hz)
+        f = cfg.kept_band()                                  # what the receiver's samples hold
         e = np.abs(self.ps.spectrum(f)[0] * cfg.front_end.response(f)) ** 2
         self.beta_hz = effective_bandwidth_hz(f, e)
 
@@ -336,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
                              "the front-end band-pass) over the one-sided noise PSD",
            "crlb_definition": "sqrt(mean over links of 1/(8 pi^2 beta^2 SNR1)), SNR1 = E1 K / N0 of the "
                               "direct path over the K symbols of the frame (N0 one-sided)",
-           "radio": {"fs_hz": st.cfg.fs_hz, "symbol_period_s": st.cfg.symbol_period_s,
+           "radio": {"fs_hz": st.cfg.fs_hz, "sampling": st.cfg.sampling, "carrier_hz": st.cfg.carrier_hz,
+                     "response_fs_hz": st.cfg.response_fs_hz, "symbol_period_s": st.cfg.symbol_period_s,
                      "n_symbols": st.cfg.n_symbols, "channel_model": st.cfg.channel_model,
                      "diffuse_to_direct_db": st.cfg.diffuse_to_direct_db, "beta_hz": st.beta_hz,
                      "drift_sigma": DRIFT_SIGMA, "robot_height_m": H_ROBOT},

@@ -76,8 +76,13 @@ class RoomSpec(_M):
 class RadioSpec(_M):
     """The physical layer every node of the site shares."""
 
-    fs_hz: float = Field(40e9, ge=22e9, le=100e9, description="receiver sampling rate (Hz); "
-                         "symbol_period_s * fs_hz must be a whole number")
+    fs_hz: float = Field(10e9, ge=5e9, le=100e9, description="receiver sampling rate (Hz): complex samples "
+                         "per second in baseband (must cover the 3.1-10.6 GHz band around the carrier), real "
+                         "ones in passband (more than twice 10.6 GHz); symbol_period_s * fs_hz must be whole")
+    sampling: Literal["baseband", "passband"] = Field("baseband", description="complex I/Q samples around a "
+                                                      "carrier (as a real receiver), or real passband samples")
+    carrier_hz: float | None = Field(None, gt=0, le=20e9, description="baseband carrier (Hz); default: the "
+                                     "band's centre rounded to whole cycles per symbol")
     symbol_period_s: float = Field(60e-9, gt=10e-9, le=1e-6, description="symbol period Ts (s): bounds the "
                                    "unambiguous range (c Ts) and the multipath a symbol holds")
     n_symbols: int = Field(32, ge=8, le=1024, description="training symbols per frame (pair-coded)")
@@ -108,11 +113,13 @@ class RadioSpec(_M):
         ns = self.symbol_period_s * self.fs_hz
         if abs(ns - round(ns)) > 1e-6:
             raise ValueError("symbol_period_s * fs_hz must be a whole number of samples")
+        self.config()                     # the radio's own checks (band coverage, carrier cycles)
         return self
 
     def config(self) -> RadioConfig:
         return RadioConfig(fs_hz=self.fs_hz, symbol_period_s=self.symbol_period_s, n_symbols=self.n_symbols,
-                           channel_model=self.channel_model, diffuse_to_direct_db=self.diffuse_to_direct_db)
+                           channel_model=self.channel_model, diffuse_to_direct_db=self.diffuse_to_direct_db,
+                           sampling=self.sampling, carrier_hz=self.carrier_hz)
 
 
 class TimingSpec(_M):

@@ -94,7 +94,7 @@ class _Row:
 
 def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
     """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
-    uniform grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
+    uniform increasing grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
     and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
     that band (where the front end has cut the signal by 20-50 dB) the edge values
     are held.  A short grid is evaluated directly.  ``fn`` may return several
@@ -103,10 +103,15 @@ def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0
         return fn(f)
     idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
     n_sub = -(-(idx[-1] - idx[0]) // step) + 1 if idx.size else 0
-    if n_sub < 8 or idx[0] + (n_sub - 1) * step >= f.size:
+    if n_sub < 8:
         return fn(f)
     sub = idx[0] + step * np.arange(n_sub)
-    hs = fn(f[sub])
+    # the last coarse point may lie past the grid's end (a baseband grid is all band):
+    # the response is defined there too
+    f_sub = f[idx[0]] + (f[1] - f[0]) * (sub - idx[0])
+    inside = sub < f.size
+    f_sub[inside] = f[sub[inside]]
+    hs = fn(f_sub)
     if hs is None:
         return None
     lead = hs.shape[:-1]

@@ -15,7 +15,8 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from common.detection.detector import DetectorParams, peak_ratio_db, spectrum_stats, transfer_function
-from common.estimation.toa import ToaContext, ToaEstimator, context_response, envelope, matched_filter
+from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, context_response, envelope,
+                                   matched_filter)
 from common.propagation.channel import C_M_S
 from common.propagation.radio import RadioConfig, RxSpectrum
 
@@ -60,9 +61,14 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 raise ValueError("no symbol response")
             y = r[0]
             f, h = transfer_function(y, ctx.fs_hz, float(toa), rx_pulse_spectrum_fn(ctx, cfg), detector)
-            z = y if ctx.prefiltered else matched_filter(y, ctx.template)
+            if ctx.prefiltered:
+                env = envelope(y)
+            elif isinstance(r, SymbolResponse):
+                env = r.envelope(ctx.template)          # the estimator's, already computed
+            else:
+                env = envelope(matched_filter(y, ctx.template))
             stats.append(LinkStats(*spectrum_stats(f, h),
-                                   peak_ratio_db(envelope(z), ctx.fs_hz, ctx.template_lead, float(toa))))
+                                   peak_ratio_db(env, ctx.fs_hz, ctx.template_lead, float(toa))))
         except ValueError:
             stats.append(None)
     return LinkMeasurements(toas, tuple(stats))

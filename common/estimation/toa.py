@@ -36,8 +36,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
+
+from common.propagation.channel import passband_equivalent
 
 __all__ = [
     "ToaContext",
@@ -62,8 +65,10 @@ class ToaContext:
     Attributes
     ----------
     fs_hz : float
+        Sample rate of the symbol response, the template and every time the
+        estimators return (s from the frame's first sample).
     samples_per_symbol : int
-        ``Ns = Ts * fs``.
+        ``Ns = Ts * fs`` of the *frame* (``fs_hz / upsample``).
     symbols : ndarray, shape (n_symbols,)
         The anchor's training symbols (+-1).
     template : ndarray, shape (n_t,)
@@ -76,6 +81,13 @@ class ToaContext:
     co_channel : tuple of ndarray
         Symbol sequences of the other anchors sharing the frame (simultaneous
         mode); the symbol-response estimate separates them jointly.
+    upsample : int
+        The frame's samples are ``upsample`` times coarser than the response's.
+    carrier_hz : float
+        Carrier of complex baseband frames (0: real passband frames).  The symbol
+        response of a baseband frame is turned into its band-limited passband
+        equivalent at ``fs_hz`` (:func:`common.propagation.channel.passband_equivalent`),
+        so the fine stages work as on a passband receiver.
     """
 
     fs_hz: float
@@ -86,6 +98,12 @@ class ToaContext:
     prefiltered: bool = False
     co_channel: tuple = ()
     params: dict = field(default_factory=dict)
+    upsample: int = 1
+    carrier_hz: float = 0.0
+
+    @property
+    def frame_fs_hz(self) -> float:
+        return self.fs_hz / self.upsample
 
 
 @dataclass(frozen=True)
@@ -120,10 +138,13 @@ def dt_objective(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool,
     -------
     ndarray, shape (n_offsets,)
     """
-    r = np.asarray(r, float)
+    r = np.asarray(r)
+    if not np.iscomplexobj(r):
+        r = r.astype(float, copy=False)
     q = np.empty(r.size)
     q[:ns] = 0.0
-    q[ns:] = r[ns:] * r[:-ns]
+    # complex baseband: Re{r(t) r*(t - Ts)} is the passband product without its 2 f_c term
+    q[ns:] = (r[ns:] * np.conj(r[:-ns])).real if np.iscomplexobj(r) else r[ns:] * r[:-ns]
     c = np.concatenate([[0.0], np.cumsum(q)])             # c[i] = sum q[:i]
     n = np.arange(n_offsets)
     k_max = (r.size - n_offsets - ns) // (2 * ns)
@@ -190,45 +211,117 @@ def symbol_response(r: np.ndarray, ns: int, symbols: np.ndarray, extra: int,
         combination of frame rows orthogonal to the symbol matrix, scaled to
         the norm of the LS row.
     """
-    r = np.asarray(r, float)
+    r = np.asarray(r)
+    if not np.iscomplexobj(r):
+        r = r.astype(float, copy=False)
     n_rows = (r.size - extra) // ns
-    S = np.hstack([_symbol_matrix(s, n_rows, n_blocks) for s in (symbols, *co_channel)])
-    if n_rows <= S.shape[1] or np.linalg.matrix_rank(S) < S.shape[1]:
-        raise ValueError("training symbols cannot separate the inter-symbol interference "
-                         "(use pair-coded symbols, fewer ISI blocks, or a longer frame)")
+    sp0, wn = _ls_rows(n_rows, n_blocks, tuple(np.asarray(x, float).tobytes() for x in (symbols, *co_channel)))
     # row k: samples [k Ns, k Ns + Ns + extra); the same model holds past Ns
     idx = np.arange(n_rows)[:, None] * ns + np.arange(ns + extra)[None, :]
     R = r[idx]
-    Sp = np.linalg.pinv(S)
-    y = Sp[0] @ R
+    y = sp0 @ R
     if not with_noise:
         return y
+    if wn is None:
+        raise ValueError("frame has no degrees of freedom left to measure the noise")
+    return y, wn @ R
+
+
+@lru_cache(maxsize=128)
+def _ls_rows(n_rows: int, n_blocks: int, codes: tuple[bytes, ...]):
+    """The row weights of the symbol response's LS estimate and of its noise record for
+    one set of training codes (the same every epoch of an anchor): ``pinv(S)[0]``, and
+    a combination of frame rows orthogonal to every symbol column, scaled to its norm
+    (None if none is left)."""
+    seqs = [np.frombuffer(c, float) for c in codes]
+    S = np.hstack([_symbol_matrix(s, n_rows, n_blocks) for s in seqs])
+    if n_rows <= S.shape[1] or np.linalg.matrix_rank(S) < S.shape[1]:
+        raise ValueError("training symbols cannot separate the inter-symbol interference "
+                         "(use pair-coded symbols, fewer ISI blocks, or a longer frame)")
+    Sp = np.linalg.pinv(S)
     # a combination of frame rows orthogonal to every symbol column cancels the
     # signal exactly and leaves noise with the statistics of the noise in y
     u = 1.0 - 2.0 * (np.array([bin(i).count("1") for i in range(n_rows)]) % 2)   # Thue-Morse +-1
     w = u - S @ (Sp @ u)
+    sp0 = Sp[0].copy()
+    sp0.setflags(write=False)
     if np.linalg.norm(w) < 1e-9:
-        raise ValueError("frame has no degrees of freedom left to measure the noise")
-    noise = (w @ R) * (np.linalg.norm(Sp[0]) / np.linalg.norm(w))
-    return y, noise
+        return sp0, None
+    wn = w * (np.linalg.norm(Sp[0]) / np.linalg.norm(w))
+    wn.setflags(write=False)
+    return sp0, wn
 
 
 def context_response(frame: np.ndarray, ctx: "ToaContext"):
     """:func:`symbol_response` of ``frame`` as ``ctx`` describes it, with its noise record.
 
     ``extra`` is the template length (room for the matched filter), and the
-    co-channel anchors and ISI depth come from the context.
+    co-channel anchors and ISI depth come from the context.  A complex baseband
+    frame's response (and noise record) comes back as its band-limited passband
+    equivalent at the context's rate ``fs_hz``.
     """
-    return symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, ctx.template.size,
-                           ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
+    extra = ctx.template.size if ctx.upsample == 1 else -(-ctx.template.size // ctx.upsample) + 1
+    y, noise = symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, extra,
+                               ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
+    if np.iscomplexobj(y):
+        y = passband_equivalent(y, ctx.frame_fs_hz, ctx.carrier_hz, ctx.upsample)
+        noise = passband_equivalent(noise, ctx.frame_fs_hz, ctx.carrier_hz, ctx.upsample)
+    return SymbolResponse(y, noise)
+
+
+class SymbolResponse(tuple):
+    """``(y, noise)`` of :func:`context_response`, remembering the matched-filter outputs
+    and envelope computed from it, so that the stages of an epoch (the ToA estimator,
+    the detector's features) share them instead of filtering the same samples again.
+    Unpacks like the pair it is."""
+
+    def __new__(cls, y: np.ndarray, noise: np.ndarray):
+        obj = super().__new__(cls, (y, noise))
+        obj._memo = {}
+        return obj
+
+    def _get(self, key, make):
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
+
+    def matched(self, template: np.ndarray, noise: bool = False) -> np.ndarray:
+        """:func:`matched_filter` of the response (or of its noise record) with ``template``."""
+        return self._get(("mf", id(template), noise), lambda: matched_filter(self[1 if noise else 0], template))
+
+    def envelope(self, template: np.ndarray) -> np.ndarray:
+        """:func:`envelope` of the matched-filter output."""
+        return self._get(("env", id(template)), lambda: envelope(self.matched(template)))
 
 
 def matched_filter(y: np.ndarray, template: np.ndarray) -> np.ndarray:
-    """``z[n] = sum_m y[n + m] template[m]`` for every ``n`` with full overlap."""
+    """``z[n] = sum_m y[n + m] conj(template[m])`` for every ``n`` with full overlap."""
     n = y.size + template.size
     nfft = 1 << int(np.ceil(np.log2(n)))
-    z = np.fft.irfft(np.fft.rfft(y, nfft) * np.conj(np.fft.rfft(template, nfft)), nfft)
+    cplx = np.iscomplexobj(y) or np.iscomplexobj(template)
+    t_spec = _template_spectrum(template, nfft, cplx)
+    if cplx:
+        z = np.fft.ifft(np.fft.fft(y, nfft) * t_spec, nfft)
+    else:
+        z = np.fft.irfft(np.fft.rfft(y, nfft) * t_spec, nfft)
     return z[: y.size - template.size + 1]
+
+
+_TEMPLATE_SPECTRA: dict = {}
+
+
+def _template_spectrum(template: np.ndarray, nfft: int, cplx: bool) -> np.ndarray:
+    """``conj(DFT(template, nfft))``, remembered per template array (a context's template
+    is filtered against every epoch's responses)."""
+    key = (id(template), nfft, cplx)
+    hit = _TEMPLATE_SPECTRA.get(key)
+    if hit is not None and hit[0] is template:
+        return hit[1]
+    spec = np.conj(np.fft.fft(template, nfft) if cplx else np.fft.rfft(template, nfft))
+    if len(_TEMPLATE_SPECTRA) > 256:
+        _TEMPLATE_SPECTRA.clear()
+    _TEMPLATE_SPECTRA[key] = (template, spec)
+    return spec
 
 
 def envelope(z: np.ndarray) -> np.ndarray:
@@ -284,9 +377,10 @@ class DirtyTemplate(ToaEstimator):
         self.name = "dirty_template_da" if data_aided else "dirty_template"
 
     def coarse(self, frame: np.ndarray, ctx: ToaContext) -> int:
+        """The argmax of the objective, in samples of the response rate ``ctx.fs_hz``."""
         ns = ctx.samples_per_symbol
         j = dt_objective(frame, ns, ns, self.data_aided, ctx.symbols if self.data_aided else None)
-        return int(np.argmax(j))
+        return int(np.argmax(j)) * ctx.upsample
 
     def estimate(self, frame, ctx, response=None):
         n = self.coarse(frame, ctx)
@@ -304,8 +398,10 @@ class _AveragedMF(ToaEstimator):
             response = context_response(frame, ctx)
         y, noise = response
         if not ctx.prefiltered:
-            y = matched_filter(y, ctx.template)
-            noise = matched_filter(noise, ctx.template) if with_noise else None
+            shared = isinstance(response, SymbolResponse)
+            y = response.matched(ctx.template) if shared else matched_filter(y, ctx.template)
+            if with_noise:
+                noise = response.matched(ctx.template, noise=True) if shared else matched_filter(noise, ctx.template)
         if with_noise:
             return y, ctx.template_lead, float(np.std(noise))
         return y, ctx.template_lead
@@ -354,8 +450,11 @@ class DtLeadingEdge(_AveragedMF):
         n_c = self.dt.coarse(frame, ctx)
         if ctx.prefiltered:
             n_c += ctx.template_lead
+        if response is None:
+            response = context_response(frame, ctx)
         z, lead, sigma = self._mf(frame, ctx, with_noise=True, response=response)
-        env = envelope(z)
+        shared = isinstance(response, SymbolResponse) and not ctx.prefiltered
+        env = response.envelope(ctx.template) if shared else envelope(z)
         # search window: around the coarse estimate, and before the strongest
         # matched-filter peak (the direct path is never after it)
         c_idx = n_c - lead

@@ -16,7 +16,13 @@ detection issue), given as a callable ``H(f_hz) -> complex``.
 
 The receiver samples the sum of all links at ``fs_hz`` after a zero-phase
 front-end band-pass, adds white Gaussian noise shaped by the same band-pass, and
-optionally quantizes.  Its clock has an offset and a drift: a symbol sent at
+optionally quantizes.  With ``FrontEnd.carrier_hz > 0`` (the default radio) the
+samples are **complex baseband**, as a real receiver's I/Q mixer and ADCs give
+them: ``x(t) = 2 Re{x_b(t) exp(j 2 pi f_c t)}``, ``x_b`` the complex envelope of
+the analytic signal, so that ``X_b(f) = X(f_c + f)`` and every spectrum keeps its
+passband value; ``fs_hz`` is then the complex sample rate, which only has to
+cover the band and its skirts (10 GSa/s for 3.1-10.6 GHz instead of 40 GSa/s
+real).  With ``carrier_hz = 0`` the samples are real passband.  Its clock has an offset and a drift: a symbol sent at
 true time ``t`` is seen at receiver time ``t + offset + drift * (t - t_ref)``.
 
 SNR convention (used throughout the project): **Es/N0 per symbol**, where ``Es``
@@ -25,7 +31,7 @@ front-end filter) and ``N0`` the one-sided noise PSD; the sampled noise has
 variance ``N0 / 2 * fs`` before the front-end filter.
 
 Diffuse rays are placed on the sample grid (their delays are random anyway, and
-the mean ray spacing, >0.5 ns, is twenty samples at 40 GSa/s); the direct and
+the mean ray spacing, >0.5 ns, is five samples at 10 GSa/s); the direct and
 specular paths keep their exact fractional delays.
 
 Pure: numpy in, numpy out; randomness only from an explicit ``rng``.
@@ -56,6 +62,9 @@ __all__ = [
     "synthesize_frame",
     "training_symbols",
     "NoiseBank",
+    "passband_equivalent",
+    "pulse_template",
+    "symbol_energy",
 ]
 
 #: Speed of light in vacuum (m/s).
@@ -284,7 +293,9 @@ class FrontEnd:
     """Receiver front end: sampling rate, band-pass, optional ADC.
 
     The band-pass is zero phase, with Butterworth-like skirts of order ``order``
-    around ``[f_lo_hz, f_hi_hz]``.
+    around ``[f_lo_hz, f_hi_hz]``.  ``carrier_hz > 0``: complex baseband samples
+    at ``fs_hz`` around that carrier (the I/Q receiver; its decimation filter keeps
+    ``carrier_hz +- fs_hz / 2``); 0: real passband samples.
     """
 
     fs_hz: float = 40e9
@@ -293,13 +304,53 @@ class FrontEnd:
     order: int = 8
     adc_bits: int | None = None
     adc_full_scale_sigma: float = 4.0
+    carrier_hz: float = 0.0
+
+    def __post_init__(self):
+        if self.carrier_hz < 0:
+            raise ValueError("carrier_hz must be >= 0")
+        if self.carrier_hz > 0 and not (self.carrier_hz - self.fs_hz / 2 < self.f_lo_hz
+                                        and self.carrier_hz + self.fs_hz / 2 > self.f_hi_hz):
+            raise ValueError(f"complex sampling at {self.fs_hz / 1e9:g} GSa/s around {self.carrier_hz / 1e9:g} GHz "
+                             f"does not cover the band {self.f_lo_hz / 1e9:g}-{self.f_hi_hz / 1e9:g} GHz")
+        if self.carrier_hz == 0 and self.fs_hz / 2 <= self.f_hi_hz:
+            raise ValueError(f"real sampling at {self.fs_hz / 1e9:g} GSa/s does not reach {self.f_hi_hz / 1e9:g} GHz")
+
+    @property
+    def baseband(self) -> bool:
+        return self.carrier_hz > 0
+
+    def grid(self, n: int) -> np.ndarray:
+        """Absolute frequencies (Hz) of the DFT bins of an ``n``-sample record:
+        ``rfftfreq`` in passband, ``carrier + fftfreq`` (in FFT order) in baseband."""
+        if self.baseband:
+            return self.carrier_hz + np.fft.fftfreq(n, 1 / self.fs_hz)
+        return np.fft.rfftfreq(n, 1 / self.fs_hz)
+
+    def to_time(self, spec: np.ndarray, n: int) -> np.ndarray:
+        """Samples of the record whose DFT on :meth:`grid` is ``spec``."""
+        return np.fft.ifft(spec, n) if self.baseband else np.fft.irfft(spec, n)
+
+    def to_freq(self, x: np.ndarray, n: int | None = None) -> np.ndarray:
+        """DFT of ``x`` on :meth:`grid`."""
+        return np.fft.fft(x, n) if self.baseband else np.fft.rfft(x, n)
+
+    def energy(self, x: np.ndarray) -> float:
+        """Energy of the real passband signal the samples stand for (V^2 s into 1 ohm)."""
+        e = float(np.sum(np.abs(x) ** 2) / self.fs_hz)
+        return 2 * e if self.baseband else e
 
     def response(self, f_hz: np.ndarray) -> np.ndarray:
         f = np.abs(np.asarray(f_hz, float))
         with np.errstate(divide="ignore"):
             hp = 1 / np.sqrt(1 + (self.f_lo_hz / np.maximum(f, 1e-3)) ** (2 * self.order))
         lp = 1 / np.sqrt(1 + (f / self.f_hi_hz) ** (2 * self.order))
-        return hp * lp
+        if not self.baseband:
+            return hp * lp
+        # the I/Q receiver's anti-alias (decimation) filter: flat to 0.4 fs from the
+        # carrier, a raised-cosine roll-off to zero at the edges of the sampled band
+        x = np.clip((np.abs(f - self.carrier_hz) / self.fs_hz - 0.4) / 0.1, 0.0, 1.0)
+        return hp * lp * (0.5 + 0.5 * np.cos(np.pi * x))
 
 
 @dataclass(frozen=True)
@@ -354,12 +405,12 @@ def training_symbols(n_symbols: int, kind: str = "da", rng: np.random.Generator 
 
 @lru_cache(maxsize=64)
 def _rx_pulse_spectrum(pulse_spectrum, fe: "FrontEnd", n_fft: int) -> np.ndarray:
-    """``Psi(f) H_fe(f) fs`` on the rfft grid; cached per (pulse, front end, length).
+    """``Psi(f) H_fe(f) fs`` on the front end's DFT grid; cached per (pulse, front end, length).
 
     The pulse spectrum callable must be a persistent object (not a new lambda per
     call) for the cache to help; results are read-only.
     """
-    f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
+    f = fe.grid(n_fft)
     out = pulse_spectrum(f) * fe.response(f) * fe.fs_hz
     out.setflags(write=False)
     return out
@@ -367,15 +418,15 @@ def _rx_pulse_spectrum(pulse_spectrum, fe: "FrontEnd", n_fft: int) -> np.ndarray
 
 @lru_cache(maxsize=16)
 def _fe_response(fe: "FrontEnd", n: int) -> np.ndarray:
-    out = fe.response(np.fft.rfftfreq(n, 1 / fe.fs_hz))
+    out = fe.response(fe.grid(n))
     out.setflags(write=False)
     return out
 
 
 def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) -> np.ndarray:
-    """``sum_p g_p H_p(f) exp(-j 2 pi f (tau_p - base))`` on a uniform grid ``f = k df``.
+    """``sum_p g_p H_p(f) exp(-j 2 pi f (tau_p - base))`` on a uniform grid ``f = f0 + k df``.
 
-    The phasor of bin ``b block + k`` factors as ``exp(-j 2 pi b block df tau)
+    The phasor of bin ``b block + k`` factors as ``exp(-j 2 pi (f0 + b block df) tau)
     exp(-j 2 pi k df tau)``, so the paths without a response of their own sum as
     one small matrix product instead of ``n_paths x n_f`` complex exponentials
     (exact to rounding, ~1e-13).
@@ -399,32 +450,52 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
 
 
 def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:
-    """Spectrum of one received symbol waveform on the rfft grid of ``n_fft`` samples.
+    """Spectrum of one received symbol waveform on the front end's DFT grid of ``n_fft``
+    samples (:meth:`FrontEnd.grid`).
 
     The waveform is expressed relative to ``base_delay_s`` (so that it starts near
-    sample 0); shape (n_fft // 2 + 1,).
+    sample 0).  In baseband the grid is evaluated in increasing frequency and
+    returned in FFT order; a diffuse ray on sample ``m`` carries its carrier phase
+    ``exp(-j 2 pi f_c m / fs)`` (the whole ray is delayed by ``m / fs``).
     """
-    f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
-    spec = _delay_sum(link, f, base_delay_s)
+    f = fe.grid(n_fft)
+    if fe.baseband:
+        spec = np.fft.ifftshift(_delay_sum(link, np.fft.fftshift(f), base_delay_s))
+    else:
+        spec = _delay_sum(link, f, base_delay_s)
     if link.diffuse_delays_s.size:
         idx = np.round((link.diffuse_delays_s - base_delay_s) * fe.fs_hz).astype(int)
         keep = (idx >= 0) & (idx < n_fft)
-        h = np.zeros(n_fft)
-        np.add.at(h, idx[keep], link.diffuse_gains[keep])
-        spec += np.fft.rfft(h)
+        if fe.baseband:
+            h = np.zeros(n_fft, complex)
+            np.add.at(h, idx[keep], link.diffuse_gains[keep] * np.exp(-2j * np.pi * fe.carrier_hz * idx[keep]
+                                                                        / fe.fs_hz))
+        else:
+            h = np.zeros(n_fft)
+            np.add.at(h, idx[keep], link.diffuse_gains[keep])
+        spec += fe.to_freq(h)
     return spec * _rx_pulse_spectrum(link.pulse_spectrum, fe, n_fft)   # samples: x[n] = p(n / fs)
+
+
+def _span_samples(fe: FrontEnd, channel_span_s: float) -> int:
+    """Length of one symbol waveform's DFT: the channel span and 64 samples of lead,
+    rounded up to a power of two (passband) or to a fast DFT length (baseband)."""
+    n = int(np.ceil(channel_span_s * fe.fs_hz)) + 64
+    return sfft.next_fast_len(n) if fe.baseband else 1 << int(np.ceil(np.log2(n)))
 
 
 def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol_period_s: float,
                      *, clock: Clock = Clock(), n0_w_per_hz: float = 0.0,
                      rng: np.random.Generator | None = None, channel_span_s: float = 200e-9,
-                     phases: int = 32, noise_bank: "NoiseBank | None" = None) -> np.ndarray:
-    """Received samples of one frame (volts), shape (n_samples,).
+                     delay_resolution_s: float = 0.1e-12, noise_bank: "NoiseBank | None" = None) -> np.ndarray:
+    """Received samples of one frame (volts; complex in baseband), shape (n_samples,).
 
     Each link's symbol ``k`` is sent at true time ``tx_offset_s + k * Ts`` after the
     receiver's frame start and arrives, through the link's paths, at receiver time
-    ``(t + clock.offset_s) + clock.drift * t``.  Drift is applied per symbol with
-    fractional-delay resolution ``1 / (phases * fs)``.
+    ``(t + clock.offset_s) + clock.drift * t``.  The start of each symbol's waveform
+    (the first path's delay, the clock offset and the drift) is placed to within
+    ``delay_resolution_s`` (a fractional delay in the frequency domain; a frame has
+    one or two distinct ones); in baseband the same delay turns the carrier phase.
 
     Parameters
     ----------
@@ -443,15 +514,15 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
         Draw the noise from a pre-generated record (fast) instead of new FFTs.
     """
     fs = fe.fs_hz
-    n_span = int(np.ceil(channel_span_s * fs))
-    n_fft = 1 << int(np.ceil(np.log2(n_span + 64)))
-    out = np.zeros(n_samples + n_fft)
+    phases = max(1, int(np.ceil(1 / (delay_resolution_s * fs))))
+    n_fft = _span_samples(fe, channel_span_s)
+    out = np.zeros(n_samples + n_fft, complex if fe.baseband else float)
     lead = 32                                               # samples kept before the first path
+    f = fe.grid(n_fft)
     for link in links:
         first = min([p.delay_s for p in link.paths] or [0.0])
         base = first - lead / fs
         spec = link_symbol_spectrum(link, fe, n_fft, base)
-        f = np.fft.rfftfreq(n_fft, 1 / fs)
         k = np.arange(link.symbols.size)
         t_sym = link.tx_offset_s + k * symbol_period_s     # true send times after frame start
         t_rx = t_sym + base + clock.offset_s + clock.drift * t_sym
@@ -462,8 +533,10 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
         frac %= phases
         waves = {}
         for ph in np.unique(frac):
-            waves[ph] = np.fft.irfft(spec * np.exp(-2j * np.pi * f * ph / (phases * fs)), n_fft)
-        for s, i0, ph in zip(link.symbols, ipos, frac):
+            waves[ph] = fe.to_time(spec * np.exp(-2j * np.pi * f * ph / (phases * fs)), n_fft)
+        # in baseband a whole-sample delay also turns the carrier: exp(-j 2 pi f_c i0 / fs)
+        weights = link.symbols * (np.exp(-2j * np.pi * fe.carrier_hz * ipos / fs) if fe.baseband else 1.0)
+        for s, i0, ph in zip(weights, ipos, frac):
             if i0 >= n_samples or i0 + n_fft <= 0:
                 continue
             w = waves[ph]
@@ -483,9 +556,18 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
 
 
 def filtered_noise(rng: np.random.Generator, n: int, fe: FrontEnd, n0_w_per_hz: float) -> np.ndarray:
-    """White Gaussian noise of one-sided PSD ``N0`` shaped by the front-end filter."""
-    m = n // 2 + 1
+    """White Gaussian noise of one-sided PSD ``N0`` shaped by the front-end filter.
+
+    Passband: real samples of variance ``N0 / 2 fs``.  Baseband: the complex envelope
+    of that noise, circular, of variance ``N0 / 2 fs`` (two-sided PSD ``N0 / 2`` over
+    the complex band), so that Es/N0 means the same in both.
+    """
     sigma = np.sqrt(n0_w_per_hz / 2 * fe.fs_hz)
+    if fe.baseband:
+        g = rng.standard_normal((2, n))
+        spec = (g[0] + 1j * g[1]) * (np.sqrt(n / 2) * sigma)      # DFT bins of variance n sigma^2
+        return sfft.ifft(spec * _fe_response(fe, n), n, workers=1)
+    m = n // 2 + 1
     # rfft of white noise of variance s^2: bins of variance n s^2 (real and imag halves)
     g = rng.standard_normal((2, m))
     spec = (g[0] + 1j * g[1]) * (np.sqrt(n / 2) * sigma)
@@ -507,7 +589,7 @@ class NoiseBank:
     within a frame of each other.
     """
 
-    def __init__(self, rng: np.random.Generator, fe: FrontEnd, length: int = 1 << 21):
+    def __init__(self, rng: np.random.Generator, fe: FrontEnd, length: int = 1 << 20):
         self.fe = fe
         self.buf = filtered_noise(rng, length, fe, 1.0)
 
@@ -520,7 +602,10 @@ class NoiseBank:
 
 
 def quantize(x: np.ndarray, bits: int, full_scale_sigma: float) -> np.ndarray:
-    """Mid-rise uniform ADC with full scale ``full_scale_sigma`` times the RMS of ``x`` (AGC)."""
+    """Mid-rise uniform ADC with full scale ``full_scale_sigma`` times the RMS of ``x`` (AGC);
+    complex samples go through two such ADCs (I and Q)."""
+    if np.iscomplexobj(x):
+        return quantize(x.real, bits, full_scale_sigma) + 1j * quantize(x.imag, bits, full_scale_sigma)
     fs = full_scale_sigma * max(float(np.sqrt(np.mean(x ** 2))), 1e-300)
     step = 2 * fs / 2 ** bits
     q = (np.floor(x / step) + 0.5) * step
@@ -528,22 +613,59 @@ def quantize(x: np.ndarray, bits: int, full_scale_sigma: float) -> np.ndarray:
 
 
 def symbol_energy(link: Link, fe: FrontEnd, channel_span_s: float = 200e-9) -> float:
-    """Energy of one received symbol waveform of ``link`` (V^2 s into 1 ohm)."""
-    n_fft = 1 << int(np.ceil(np.log2(channel_span_s * fe.fs_hz + 64)))
+    """Energy of one received symbol waveform of ``link`` (V^2 s into 1 ohm, passband)."""
+    n_fft = _span_samples(fe, channel_span_s)
     first = min([p.delay_s for p in link.paths] or [0.0])
-    w = np.fft.irfft(link_symbol_spectrum(link, fe, n_fft, first - 32 / fe.fs_hz), n_fft)
-    return float(np.sum(w ** 2) / fe.fs_hz)
+    w = fe.to_time(link_symbol_spectrum(link, fe, n_fft, first - 32 / fe.fs_hz), n_fft)
+    return fe.energy(w)
 
 
 def pulse_template(pulse_spectrum: Callable[[np.ndarray], np.ndarray], fe: FrontEnd,
                    duration_s: float, lead: int = 16) -> np.ndarray:
-    """The pulse as the front end passes it, sampled at ``fs``, origin at sample ``lead``.
+    """The pulse as the front end passes it, sampled at ``fs``, origin at sample ``lead``
+    (in baseband its complex envelope, carrier phase included).
 
     Length covers ``duration_s`` plus ``lead`` samples either side (the zero-phase
     filter spreads the pulse slightly both ways).
     """
     n = int(np.ceil(duration_s * fe.fs_hz)) + 2 * lead
     n_fft = 1 << int(np.ceil(np.log2(4 * n)))
-    f = np.fft.rfftfreq(n_fft, 1 / fe.fs_hz)
+    f = fe.grid(n_fft)
     spec = pulse_spectrum(f) * fe.response(f) * fe.fs_hz * np.exp(-2j * np.pi * f * lead / fe.fs_hz)
-    return np.fft.irfft(spec, n_fft)[:n]
+    return fe.to_time(spec, n_fft)[:n]
+
+
+def passband_equivalent(x: np.ndarray, fs_hz: float, carrier_hz: float, up: int, taper: float = 0.08) -> np.ndarray:
+    """The real passband signal at ``up * fs_hz`` that complex baseband samples ``x``
+    stand for: ``2 Re{x_up(t) exp(j 2 pi f_c t)}``, ``x_up`` the band-limited
+    (DFT zero-padding) interpolation of ``x``; ``t = 0`` at sample 0.
+
+    The last ``taper`` of the record is tapered (raised cosine) and the record is
+    zero-padded by a quarter before the DFT, so the cut at its end does not ring
+    into its start.  Real ``x`` (already passband) is returned as it is.
+    """
+    if not np.iscomplexobj(x):
+        return np.asarray(x, float)
+    n = x.size
+    w, carrier = _reconstruction_tables(n, float(fs_hz), float(carrier_hz), int(up), float(taper))
+    n_pad = n + n // 4
+    spec = sfft.fft(x * w, n_pad)
+    big = np.zeros(n_pad * up, complex)
+    half = n_pad // 2
+    big[:half] = spec[:half]
+    big[-(n_pad - half):] = spec[half:]
+    xu = sfft.ifft(big)
+    return (xu[:n * up] * carrier).real
+
+
+@lru_cache(maxsize=64)
+def _reconstruction_tables(n: int, fs_hz: float, carrier_hz: float, up: int, taper: float):
+    """The end taper of :func:`passband_equivalent` and its ``2 up exp(j 2 pi f_c t)``."""
+    m = max(int(taper * n), 1)
+    w = np.ones(n)
+    w[n - m:] = 0.5 + 0.5 * np.cos(np.pi * (np.arange(m) + 1) / m)
+    t = np.arange(n * up) / (fs_hz * up)
+    carrier = 2 * up * np.exp(2j * np.pi * carrier_hz * t)
+    w.setflags(write=False)
+    carrier.setflags(write=False)
+    return w, carrier

@@ -13,8 +13,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
-                      direct_path, image_paths, pulse_template, symbol_energy, synthesize_frame,
-                      training_symbols)
+                      direct_path, image_paths, passband_equivalent, pulse_template, symbol_energy,
+                      synthesize_frame, training_symbols)
 from common.pulses.pulse_design import PulseSet
 from common.estimation.toa import ToaContext, matched_filter
 
@@ -30,7 +30,21 @@ class RadioConfig:
     Attributes
     ----------
     fs_hz : float
-        Receiver sampling rate.
+        Receiver sampling rate: complex samples per second in baseband, real ones
+        in passband.
+    sampling : str
+        ``"baseband"`` (complex I/Q samples around ``carrier_hz``, the default) or
+        ``"passband"`` (real samples; ``fs_hz`` must then exceed twice the band's top).
+    carrier_hz : float or None
+        Baseband carrier; None: the band's centre rounded to a whole number of
+        cycles per symbol (``carrier * Ts`` must be whole, so that every symbol
+        sees the same carrier phase and the symbol average holds).
+    response_fs_hz : float or None
+        Rate of the symbol response the fine stages read (leading edge, sub-sample
+        peak, transfer function): a baseband response is interpolated (band-limited)
+        to it as its passband equivalent.  None: the first whole multiple of
+        ``fs_hz`` from 40 GSa/s up (the rate the fine stages were designed at);
+        in passband, ``fs_hz``.
     symbol_period_s : float
         ``Ts``; must be a whole number of samples.
     n_symbols : int
@@ -51,7 +65,7 @@ class RadioConfig:
         (0: no diffuse ray is ever obstructed).
     """
 
-    fs_hz: float = 40e9
+    fs_hz: float = 10e9
     symbol_period_s: float = 60e-9
     n_symbols: int = 64
     channel_model: str = "CM1"
@@ -60,7 +74,10 @@ class RadioConfig:
     path_loss_exponent: float = 2.0
     channel_span_s: float = 200e-9
     diffuse_geometry_s: float = 10e-9
-    front_end: FrontEnd = field(default_factory=FrontEnd)
+    front_end: FrontEnd = field(default_factory=lambda: FrontEnd(fs_hz=10e9, carrier_hz=6.85e9))
+    sampling: str = "baseband"
+    carrier_hz: float | None = None
+    response_fs_hz: float | None = None
 
     def __post_init__(self) -> None:
         ns = self.symbol_period_s * self.fs_hz
@@ -70,12 +87,54 @@ class RadioConfig:
             raise ValueError("a frame needs at least 4 symbols")
         if self.channel_model != "none" and self.channel_model not in IEEE_802_15_4A:
             raise ValueError(f"unknown channel model {self.channel_model!r}")
-        if abs(self.front_end.fs_hz - self.fs_hz) > 1e-3:
-            object.__setattr__(self, "front_end", FrontEnd(fs_hz=self.fs_hz,
-                                                          f_lo_hz=self.front_end.f_lo_hz,
-                                                          f_hi_hz=self.front_end.f_hi_hz,
-                                                          order=self.front_end.order,
-                                                          adc_bits=self.front_end.adc_bits))
+        if self.sampling not in ("baseband", "passband"):
+            raise ValueError("sampling must be 'baseband' or 'passband'")
+        fe = self.front_end
+        if self.sampling == "passband":
+            carrier = 0.0
+        else:
+            carrier = self.carrier_hz
+            if carrier is None:
+                carrier = round(0.5 * (fe.f_lo_hz + fe.f_hi_hz) * self.symbol_period_s) / self.symbol_period_s
+            cycles = carrier * self.symbol_period_s
+            if carrier <= 0 or abs(cycles - round(cycles)) > 1e-6:
+                raise ValueError(f"carrier_hz * symbol_period_s must be a whole number of cycles, got {cycles:g}")
+        object.__setattr__(self, "carrier_hz", float(carrier))
+        if self.sampling == "passband":
+            object.__setattr__(self, "response_fs_hz", float(self.fs_hz))
+        elif self.response_fs_hz is None:
+            object.__setattr__(self, "response_fs_hz", float(self.fs_hz * max(1, int(np.ceil(40e9 / self.fs_hz - 1e-9)))))
+        up = self.response_fs_hz / self.fs_hz
+        if up < 1 - 1e-9 or abs(up - round(up)) > 1e-9:
+            raise ValueError("response_fs_hz must be a whole multiple of fs_hz")
+        if abs(fe.fs_hz - self.fs_hz) > 1e-3 or fe.carrier_hz != carrier:
+            object.__setattr__(self, "front_end", FrontEnd(fs_hz=self.fs_hz, f_lo_hz=fe.f_lo_hz, f_hi_hz=fe.f_hi_hz,
+                                                          order=fe.order, adc_bits=fe.adc_bits,
+                                                          adc_full_scale_sigma=fe.adc_full_scale_sigma,
+                                                          carrier_hz=carrier))
+
+    @property
+    def response_upsample(self) -> int:
+        """Interpolation factor from the frame's samples to the symbol response's."""
+        return int(round(self.response_fs_hz / self.fs_hz)) if self.front_end.baseband else 1
+
+    def kept_band(self, n: int = 1 << 14) -> np.ndarray:
+        """``n`` uniformly spaced absolute frequencies (Hz) spanning what the receiver's
+        samples hold: ``carrier +- fs / 2`` in baseband, ``0 .. fs / 2`` in passband
+        (for bandwidths and bounds)."""
+        fe = self.front_end
+        if fe.baseband:
+            return np.linspace(fe.carrier_hz - fe.fs_hz / 2, fe.carrier_hz + fe.fs_hz / 2, n)
+        return np.linspace(0.0, fe.fs_hz / 2, n)
+
+    @property
+    def response_front_end(self) -> FrontEnd:
+        """The real passband front end the fine stages see (same band-pass)."""
+        if not self.front_end.baseband:
+            return self.front_end
+        fe = self.front_end
+        return FrontEnd(fs_hz=self.fs_hz * self.response_upsample, f_lo_hz=fe.f_lo_hz, f_hi_hz=fe.f_hi_hz,
+                        order=fe.order)
 
     @property
     def samples_per_symbol(self) -> int:
@@ -230,20 +289,34 @@ def toa_context(pulse: Callable, symbols: np.ndarray, cfg: RadioConfig, duration
     """What the robot's receiver knows of an anchor's frames.
 
     ``co_channel``: symbols of the other anchors in the same frame (simultaneous mode).
+    The template is the pulse as the fine stages see it: real passband at the
+    response rate; in baseband, the band-limited passband equivalent of the
+    pulse's complex envelope (so it holds what the receiver's band holds), and the
+    frame-rate complex template is kept for :func:`prefilter`.
     """
-    tmpl = pulse_template(pulse, cfg.front_end, duration_s, lead)
-    return ToaContext(cfg.fs_hz, cfg.samples_per_symbol, symbols, tmpl, lead, prefiltered,
-                      tuple(co_channel), {"pulse": pulse, "rx_spectrum": RxSpectrum(pulse, cfg.front_end)})
+    up = cfg.response_upsample
+    params = {"pulse": pulse, "rx_spectrum": RxSpectrum(pulse, cfg.front_end)}
+    if up > 1 or cfg.front_end.baseband:
+        if lead % up:
+            raise ValueError(f"template lead {lead} must be a multiple of the response upsampling {up}")
+        frame_tmpl = pulse_template(pulse, cfg.front_end, duration_s, lead // up)
+        tmpl = passband_equivalent(frame_tmpl, cfg.fs_hz, cfg.carrier_hz, up)
+        params.update(frame_template=frame_tmpl, frame_lead=lead // up)
+    else:
+        tmpl = pulse_template(pulse, cfg.front_end, duration_s, lead)
+    return ToaContext(cfg.fs_hz * up, cfg.samples_per_symbol, symbols, tmpl, lead, prefiltered,
+                      tuple(co_channel), params, upsample=up, carrier_hz=cfg.carrier_hz)
 
 
 def prefilter(frame: np.ndarray, ctx: ToaContext) -> np.ndarray:
     """Matched-filter a whole frame with the anchor's pulse (simultaneous mode).
 
     The output keeps the frame's length; a pulse whose origin is at ``tau`` peaks
-    at sample ``tau * fs - lead``, which estimators undo when the context says
-    ``prefiltered``.
+    at sample ``tau * fs - lead`` (at the response rate once interpolated), which
+    estimators undo when the context says ``prefiltered``.
     """
-    z = matched_filter(np.r_[frame, np.zeros(ctx.template.size)], ctx.template)
+    tmpl = ctx.params.get("frame_template", ctx.template)
+    z = matched_filter(np.r_[frame, np.zeros(tmpl.size)], tmpl)
     return z[: frame.size]
 
 

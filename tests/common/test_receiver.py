@@ -168,11 +168,14 @@ def test_a_capture_prepared_ahead_is_the_capture_the_epoch_would_take():
     assert ra.toa_s.size == 4 and ra.fix is not None
 
 
-def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones():
+@pytest.mark.parametrize("grid", ["passband", "baseband"])
+def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones(grid):
     from common.emulation.frontend import smooth_response
     scene = Scene(slabs=(Slab(material="brick", p0=(2.3, 3.0), p1=(2.3, 4.4), thickness=0.25),),
                   bodies=body_on_link(0).bodies)
-    f = np.fft.rfftfreq(8192, 1 / 40e9)
+    # the passband synthesis grid, or the baseband one (all band: the last coarse point
+    # lies past its end)
+    f = np.fft.rfftfreq(8192, 1 / 40e9) if grid == "passband" else np.sort(6.85e9 + np.fft.fftfreq(2100, 1 / 10e9))
     for pts in ((ANCHORS[0], ROBOT), (ANCHORS[0], np.array([1.9, 3.5, 0.0]), ROBOT)):
         exact = path_response(f, pts, scene)
         assert exact is not None

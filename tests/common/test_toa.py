@@ -79,7 +79,7 @@ def test_matched_filter_toa_reaches_crlb_on_awgn():
     truth = link.paths[0].delay_s
     errs = np.array([est.estimate(frame([link], cfg, Clock(), n0, rng), ctx).toa_s - truth
                      for _ in range(300)])
-    f = np.fft.rfftfreq(1 << 14, 1 / cfg.fs_hz)
+    f = cfg.kept_band()
     beta = effective_bandwidth_hz(f, np.abs(PULSE(f) * cfg.front_end.response(f)) ** 2)
     from common.propagation.channel import symbol_energy
     snr1 = symbol_energy(link, cfg.front_end) * cfg.n_symbols / n0
