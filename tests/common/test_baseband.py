@@ -139,3 +139,27 @@ def test_cached_filtering_returns_what_a_fresh_computation_returns():
     again = context_response(fr, ctx)
     np.testing.assert_array_equal(again[0], y)
     np.testing.assert_array_equal(again.matched(ctx.template), first)
+
+
+def test_site_files_choose_the_sampling_and_old_files_still_load(tmp_path):
+    from pathlib import Path
+
+    from common.edge.scenario import ScenarioError
+    text = (Path(__file__).resolve().parents[2] / "common/data/default_site.toml").read_text()
+    assert load_scenario_text(tmp_path, text).radio.config().front_end.baseband           # the default
+    old = text.replace("fs_hz = 10e9", "fs_hz = 40e9")            # a file written before the field existed
+    cfg = load_scenario_text(tmp_path, old).radio.config()
+    assert cfg.front_end.baseband and cfg.response_upsample == 1
+    cfg = load_scenario_text(tmp_path, old.replace("fs_hz = 40e9", 'fs_hz = 40e9\nsampling = "passband"')).radio.config()
+    assert not cfg.front_end.baseband and cfg.carrier_hz == 0.0
+    with pytest.raises(ScenarioError, match="does not cover the band"):
+        load_scenario_text(tmp_path, text.replace("fs_hz = 10e9", "fs_hz = 6e9"))
+    with pytest.raises(ScenarioError, match="whole number of cycles"):
+        load_scenario_text(tmp_path, text.replace("fs_hz = 10e9", "fs_hz = 10e9\ncarrier_hz = 6.86e9"))
+
+
+def load_scenario_text(tmp_path, text):
+    from common.edge.scenario import load_scenario
+    p = tmp_path / "site.toml"
+    p.write_text(text)
+    return load_scenario(p)
