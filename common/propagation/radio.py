@@ -128,15 +128,6 @@ class RadioConfig:
         return np.linspace(0.0, fe.fs_hz / 2, n)
 
     @property
-    def response_front_end(self) -> FrontEnd:
-        """The real passband front end the fine stages see (same band-pass)."""
-        if not self.front_end.baseband:
-            return self.front_end
-        fe = self.front_end
-        return FrontEnd(fs_hz=self.fs_hz * self.response_upsample, f_lo_hz=fe.f_lo_hz, f_hi_hz=fe.f_hi_hz,
-                        order=fe.order)
-
-    @property
     def samples_per_symbol(self) -> int:
         return int(round(self.symbol_period_s * self.fs_hz))
 
