@@ -18,6 +18,7 @@ import logging
 import sys
 import threading
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +27,11 @@ import zenoh
 from command_center.localizer import Localizer
 from command_center.store import Store
 from common.edge import keys
-from common.edge.bus import Inbox, add_zenoh_args, node_session
+from common.edge.bus import Inbox, add_zenoh_args, BusUnreachable, node_session, reports_unreachable
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
-from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
+from common.edge.node_util import GPS_MINUS_UTC_S, StopFlag, gps_now_ns, node_scenario, setup_logging
 from common.edge.scenario import ScenarioError
 
 
@@ -166,6 +167,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _utc(t_gps: float) -> str:
+    """A message's time (GPS seconds: the nodes' clock) as UTC ISO 8601, to the second."""
+    return datetime.fromtimestamp(t_gps - GPS_MINUS_UTC_S, timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _ago(dt: float) -> str:
+    """An age a person reads: "12 s ago", "3 min ago", "2 h ago"."""
+    if dt < 0:
+        return "in the future"
+    if dt < 120:
+        return f"{dt:.0f} s ago"
+    if dt < 7200:
+        return f"{dt / 60:.0f} min ago"
+    return f"{dt / 3600:.0f} h ago"
+
+
 def query(args) -> int:
     try:
         sc = node_scenario(args.scenario)
@@ -173,10 +190,15 @@ def query(args) -> int:
         print(exc, file=sys.stderr)
         return 2
     site = args.site or sc.site_id
-    with node_session(args) as (session, _):
-        replies = [r for r in session.get(keys.cc(site, args.what), timeout=args.timeout) if r.ok is not None]
+    try:
+        with node_session(args) as (session, _):
+            replies = [r for r in session.get(keys.cc(site, args.what), timeout=args.timeout) if r.ok is not None]
+    except BusUnreachable as exc:
+        print(f"error: no command center answered: {exc}", file=sys.stderr)
+        return 1
     if not replies:
-        print(f"error: no command center answered on {keys.cc(site, args.what)}", file=sys.stderr)
+        print(f"error: no command center answered on {keys.cc(site, args.what)} within {args.timeout:g} s",
+              file=sys.stderr)
         return 1
     try:
         data = decode_map(replies[0].ok.payload.to_bytes())
@@ -187,17 +209,19 @@ def query(args) -> int:
         print(json.dumps(data, indent=1))
         return 0
     rows = data.get(args.what, [])
+    now = gps_now_ns() / 1e9
     if args.what == "victims":
-        print(f"{'id':>3} {'east m':>8} {'north m':>8} {'lat':>12} {'lon':>12} {'sigma m':>8} {'links':>6} "
-              f"{'first seen':>12} {'last seen':>12}")
+        print(f"{'id':>3} {'east m':>8} {'north m':>8} {'lat':>12} {'lon':>12} {'sigma m':>8} {'detections':>10} "
+              f"{'first seen (UTC)':>20} {'last seen (UTC)':>28}")
         for v in rows:
             print(f"{v['id']:>3} {v['enu_m'][0]:8.2f} {v['enu_m'][1]:8.2f} {v['lat_deg']:12.7f} {v['lon_deg']:12.7f} "
-                  f"{v['sigma_m']:8.3f} {v['detections']:6d} {v['first_seen']:12.1f} {v['last_seen']:12.1f}")
+                  f"{v['sigma_m']:8.3f} {v['detections']:10d} {_utc(v['first_seen']):>20} "
+                  f"{_utc(v['last_seen']) + ' (' + _ago(now - v['last_seen']) + ')':>28}")
     elif args.what == "robots":
-        print(f"{'robot':<8} {'alive':<6} {'epoch':>12} {'east m':>8} {'north m':>8} {'fixes':>7} anchors")
+        print(f"{'robot':<8} {'alive':<6} {'last fix (UTC)':>28} {'east m':>8} {'north m':>8} {'fixes':>7} anchors")
         for r in rows:
-            print(f"{r['robot_id']:<8} {str(r['alive']):<6} {r['epoch']:>12} {r['enu_m'][0]:8.3f} "
-                  f"{r['enu_m'][1]:8.3f} {r['fixes']:7d} {','.join(r['anchors'])}")
+            print(f"{r['robot_id']:<8} {str(r['alive']):<6} {_utc(r['t']) + ' (' + _ago(now - r['t']) + ')':>28} "
+                  f"{r['enu_m'][0]:8.3f} {r['enu_m'][1]:8.3f} {r['fixes']:7d} {','.join(r['anchors'])}")
     else:
         print(f"{'anchor':<8} {'alive':<6} {'lat':>12} {'lon':>12} {'alt m':>8} {'pulse':>5}")
         for a in rows:
@@ -206,6 +230,7 @@ def query(args) -> int:
     return 0
 
 
+@reports_unreachable
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.cmd == "query":

@@ -34,11 +34,11 @@ sys.path.insert(0, str(ROOT))
 import zenoh  # noqa: E402
 
 from common.edge import keys  # noqa: E402
-from common.edge.bus import Declarations, make_config  # noqa: E402
+from common.edge.bus import Declarations, make_config, open_session, reports_unreachable  # noqa: E402
 from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E402
 from common.edge.messages import Control, Fix, Truth  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
-from common.edge.node_util import node_scenario  # noqa: E402
+from common.edge.node_util import DefaultsHelp, node_scenario  # noqa: E402
 from common.edge.scenario import ScenarioError  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -127,16 +127,24 @@ def start_router(listen: str, zenohd: str | None):
 
 
 def run(argv) -> int:
-    ap = argparse.ArgumentParser(prog="run_site.py", description="Launch a UWB rescue site.")
+    ap = argparse.ArgumentParser(
+        prog="run_site.py", description="Launch a UWB rescue site: a Zenoh router, the command center, "
+        "every anchor and robot of the scenario as processes, and a live status.",
+        formatter_class=DefaultsHelp,
+        epilog="Change a running site: 'run_site.py add-anchor --id ID --lat DEG --lon DEG --alt M --pulse N' "
+               "runs one more anchor in the foreground (see 'run_site.py add-anchor --help'); "
+               "'run_site.py remove-anchor --id ID' stops one (see 'run_site.py remove-anchor --help'). "
+               "Ask for the victims: 'python -m command_center query victims'.")
     ap.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the embedded default)")
-    ap.add_argument("--duration", type=float, help="stop after this many seconds")
-    ap.add_argument("--listen", default=DEFAULT_LISTEN, help=f"router endpoint (default {DEFAULT_LISTEN})")
-    ap.add_argument("--zenohd", help="use this zenohd binary as the router")
+    ap.add_argument("--duration", type=_positive, help="stop after this many seconds (default: until Ctrl-C)")
+    ap.add_argument("--listen", default=DEFAULT_LISTEN, help="router endpoint")
+    ap.add_argument("--zenohd", help="use this zenohd binary as the router (default: a Python router)")
     ap.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="command-center database")
     ap.add_argument("--logdir", type=Path, default=Path("uwb_logs"), help="where node logs go")
-    ap.add_argument("--status-every", type=float, default=2.0)
+    ap.add_argument("--status-every", type=_positive, default=2.0, help="seconds between status lines")
     ap.add_argument("--detector-model", type=Path,
-                    help="detector model JSON for every robot (bench/detection.py --write-model)")
+                    help="detector model JSON for every robot (bench/detection.py --write-model; "
+                         "default: the shipped one)")
     args = ap.parse_args(argv)
     try:
         sc = node_scenario(args.scenario)
@@ -263,22 +271,36 @@ def run(argv) -> int:
     return 0
 
 
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return v
+
+
 def add_anchor(argv) -> int:
     from anchors.node import main as anchor_main
     ap = argparse.ArgumentParser(prog="run_site.py add-anchor", add_help=False)
     ap.add_argument("--connect", action="append")
     known, rest = ap.parse_known_args(argv)
     conn = known.connect or [DEFAULT_LISTEN]
-    return anchor_main(rest + sum((["--connect", c] for c in conn), []))
+    return anchor_main(rest + sum((["--connect", c] for c in conn), []), prog="run_site.py add-anchor",
+                       hint="the anchor runs in the foreground: Ctrl-C here, or 'run_site.py remove-anchor "
+                            "--id ID' from another terminal, stops it")
 
 
+@reports_unreachable
 def remove_anchor(argv) -> int:
-    ap = argparse.ArgumentParser(prog="run_site.py remove-anchor")
-    ap.add_argument("--id", required=True)
-    ap.add_argument("--site")
-    ap.add_argument("--scenario", type=Path)
-    ap.add_argument("--connect", action="append")
-    ap.add_argument("--timeout", type=float, default=5.0)
+    ap = argparse.ArgumentParser(prog="run_site.py remove-anchor", description="Stop an anchor of a running site.",
+                                 formatter_class=DefaultsHelp)
+    ap.add_argument("--id", required=True, help="the anchor's id")
+    ap.add_argument("--site", help="site id (default: the scenario's)")
+    ap.add_argument("--scenario", type=Path, help="site scenario (default: embedded)")
+    ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_LISTEN})")
+    ap.add_argument("--timeout", type=_positive, default=5.0, help="seconds to wait for it to leave")
     args = ap.parse_args(argv)
     try:
         sc = node_scenario(args.scenario)
@@ -287,7 +309,7 @@ def remove_anchor(argv) -> int:
     except (ScenarioError, ValueError) as exc:
         print(exc, file=sys.stderr)
         return 2
-    with zenoh.open(make_config(mode="client", connect=args.connect or [DEFAULT_LISTEN])) as s:
+    with open_session(make_config(mode="client", connect=args.connect or [DEFAULT_LISTEN])) as s:
         if not [r for r in s.liveliness().get(alive_key, timeout=1.0) if r.ok is not None]:
             print(f"error: no anchor {args.id!r} is alive on site {site!r}", file=sys.stderr)
             return 1

@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 
 from common.edge import keys
-from common.edge.bus import Inbox, add_zenoh_args, node_session, serve_queries
+from common.edge.bus import Inbox, add_zenoh_args, node_session, reports_unreachable, serve_queries
 from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
 from common.edge.detector_file import load_detector
 from common.edge.geodesy import enu_to_wgs84
@@ -215,6 +215,7 @@ class RobotNode:
                 f"anchors in use {self.table.usable()}")
 
 
+@reports_unreachable
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:

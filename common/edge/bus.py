@@ -9,16 +9,19 @@ its :class:`Declarations`, undeclared in reverse order when the node stops.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import queue
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import zenoh
 
-__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS", "serve_queries", "Declarations", "node_session"]
+__all__ = ["add_zenoh_args", "make_config", "Inbox", "LEASE_MS", "serve_queries", "Declarations", "node_session",
+           "open_session", "BusUnreachable", "reports_unreachable"]
 
 #: Liveliness lease: a hung (SIGSTOPped) node disappears after about 0.75 s.
 LEASE_MS = 1000
@@ -128,9 +131,41 @@ class Declarations:
                 log.debug("undeclaring %s: %s", type(ent).__name__, e)
 
 
+class BusUnreachable(RuntimeError):
+    """No Zenoh router answered on the endpoints a client was given."""
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open``, with a failure to reach any endpoint as :class:`BusUnreachable`
+    (one line: the endpoints and Zenoh's reason), not a traceback from the runtime."""
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        try:
+            where = json.loads(conf.get_json("connect/endpoints"))
+        except Exception:              # noqa: BLE001 - only for the message
+            where = "the configured endpoints"
+        reason = str(exc).split(" at /")[0]
+        raise BusUnreachable(f"no Zenoh router answered on {where}: {reason}") from None
+
+
+def reports_unreachable(main):
+    """A command-line ``main(argv)`` that, when no router answers, says so in one line
+    on stderr and returns 1 instead of ending in a traceback."""
+    @functools.wraps(main)
+    def wrapper(*args, **kw):
+        try:
+            return main(*args, **kw)
+        except BusUnreachable as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+    return wrapper
+
+
 @contextmanager
 def node_session(args=None, **kw):
     """``(session, declarations)``: a node's Zenoh session from its CLI ``args`` (or
-    :func:`make_config`'s keywords), its declarations undeclared before it closes."""
-    with zenoh.open(make_config(args, **kw)) as session, Declarations() as decl:
+    :func:`make_config`'s keywords), its declarations undeclared before it closes.
+    :class:`BusUnreachable` when no router answers."""
+    with open_session(make_config(args, **kw)) as session, Declarations() as decl:
         yield session, decl

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import logging
 import signal
 import threading
@@ -10,10 +11,19 @@ from pathlib import Path
 
 from common.edge.scenario import Scenario, default_scenario, load_scenario
 
-__all__ = ["node_scenario", "setup_logging", "StopFlag", "gps_now_ns"]
+__all__ = ["node_scenario", "setup_logging", "StopFlag", "gps_now_ns", "DefaultsHelp"]
 
 #: GPS time runs ahead of UTC by the leap seconds since 1980 (18 s since 2017).
 GPS_MINUS_UTC_S = 18
+
+
+class DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
+    """Help that shows each option's default, except where there is none to show."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def node_scenario(path: str | Path | None) -> Scenario:

@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 
 from .conftest import ROOT, SC, free_port, query, wait_for
 
@@ -104,6 +106,42 @@ def _children(pid: int) -> list[int]:
         except OSError:
             pass
     return out
+
+
+def test_commands_with_no_site_running_say_so_in_one_line():
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    for cmd in (["-m", "command_center", "query", "victims", "--connect", nobody],
+                [str(ROOT / "deploy/run_site.py"), "remove-anchor", "--id", "A5", "--connect", nobody],
+                [str(ROOT / "deploy/run_site.py"), "add-anchor", "--id", "A5", "--lat", "48.4", "--lon", "-4.5",
+                 "--alt", "52.9", "--pulse", "4", "--connect", nobody]):
+        r = subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+        assert r.returncode == 1, (cmd, r.stderr)
+        assert "Traceback" not in r.stderr and "no Zenoh router answered" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("value, message", [("--lat=200", "--lat must be in [-90, 90]"),
+                                            ("--lon=-181", "--lon must be in [-180, 180]"),
+                                            ("--gps-sigma=nan", "--gps-sigma must be finite"),
+                                            ("--pulse=1.5", "--pulse must be an integer")])
+def test_typed_values_are_checked_like_the_site_file(value, message):
+    args = ["--id", "A5", "--lat", "48.4", "--lon", "-4.5", "--alt", "52.9", "--pulse", "4"]
+    key = value.split("=")[0]
+    if key in args:
+        i = args.index(key)
+        del args[i:i + 2]
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "add-anchor", *args, value],
+                       capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+def test_help_shows_the_subcommands_and_defaults():
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--help"], capture_output=True,
+                       text=True, timeout=60, cwd=str(ROOT))
+    assert r.returncode == 0 and "add-anchor" in r.stdout and "remove-anchor" in r.stdout
+    assert "(default: tcp/127.0.0.1:7447)" in r.stdout
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "add-anchor", "--help"],
+                       capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+    assert r.returncode == 0 and r.stdout.startswith("usage: run_site.py add-anchor") and "uwb-anchor" not in r.stdout
 
 
 def test_bad_scenario_is_a_clear_error(tmp_path):

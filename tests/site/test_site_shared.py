@@ -57,4 +57,7 @@ def test_the_query_command_prints_json_or_a_table(shared_site):
     assert json.loads(q.stdout)["robots"][0]["robot_id"] == "R1"
     q = subprocess.run([sys.executable, "-m", "command_center", "query", "victims", "--connect",
                         shared_site.router], capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=ENV)
-    assert q.returncode == 0 and "sigma m" in q.stdout
+    assert q.returncode == 0 and "sigma m" in q.stdout and "detections" in q.stdout and "(UTC)" in q.stdout
+    q = subprocess.run([sys.executable, "-m", "command_center", "query", "robots", "--connect",
+                        shared_site.router], capture_output=True, text=True, timeout=30, cwd=str(ROOT), env=ENV)
+    assert q.returncode == 0 and "last fix (UTC)" in q.stdout and " s ago)" in q.stdout, q.stdout
