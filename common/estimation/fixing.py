@@ -17,7 +17,7 @@ import numpy as np
 from common.detection.detector import excess_attenuation_db
 from common.estimation.links import LinkMeasurements
 from common.estimation.params import EpochGeometry, Prior, ReceiverParams
-from common.estimation.position import Fix, GeometryError, gauss_newton, locate
+from common.estimation.position import Fix, GeometryError, gauss_newton, gauss_newton_many, locate
 
 __all__ = ["Solver", "FirstFix", "first_fix", "best_inside_prior", "rms_residual"]
 
@@ -65,6 +65,30 @@ class Solver:
             except GeometryError:
                 continue
         return start
+
+    def leave_one_out(self, used: np.ndarray, links: list[int], start: Fix) -> dict[int, tuple[np.ndarray, float]]:
+        """``i -> (position, bias)`` of the fix of the ``used`` links without link ``i``, for each
+        ``i`` of ``links``: what :meth:`solve_from` ``(used without i, start, warm_first=True)``
+        gives, with the Gauss-Newton runs of all of them batched; a subset whose batched run
+        fails is solved by :meth:`solve_from`."""
+        g = self.geometry
+        if not links:
+            return {}
+        masks = np.tile(used, (len(links), 1))
+        masks[np.arange(len(links)), links] = False
+        p0 = start.position_m.copy()
+        if g.known_height_m is not None:
+            p0[2] = g.known_height_m
+        pos, bias, ok = gauss_newton_many(g.anchors_m, self.rho, masks, p0, start.bias_m, self.params.range_sigma_m,
+                                          known_height=g.known_height_m is not None, tol_m=self.params.reference_tol_m)
+        out = {}
+        for k, i in enumerate(links):
+            if ok[k]:
+                out[i] = (pos[k], float(bias[k]))
+            else:
+                ref = self.solve_from(masks[k], start, warm_first=True)
+                out[i] = (ref.position_m, ref.bias_m)
+        return out
 
     def one_link_out(self) -> Iterator[tuple[int, np.ndarray, Fix]]:
         """Each fix of all links but one: ``(i, mask, fix)`` for the link ``i`` left out

@@ -28,25 +28,23 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
     used links (leave one out)."""
     g, params, n = solver.geometry, solver.params, solver.n
     full = solver.solve_from(used, prev)
+    # the link's lateness needs a reference fix without it; a used link with no link to
+    # spare fits the fix exactly, so its lateness is not observed
+    spare = used.sum() - 1 >= g.need
+    refs = solver.leave_one_out(used, [i for i in range(n) if used[i] and spare and links.stats[i] is not None],
+                                full)
     out = []
     for i in range(n):
         st = links.stats[i]
         if st is None:
             out.append(None)
             continue
-        ref = full
-        others = used.copy()
-        others[i] = False
-        # the link's lateness needs a reference fix without it; a used link with no
-        # link to spare fits the fix exactly, so its lateness is not observed
-        independent = not used[i]
-        if used[i] and others.sum() >= g.need:
-            ref = solver.solve_from(others, full, warm_first=True)
-            independent = True
+        position, bias = refs.get(i, (full.position_m, full.bias_m))
+        independent = not used[i] or i in refs
         # where the direct path should be, from the other links; the window holds the
         # first arrival the receiver saw, judged against free space there
-        d_hat, expected = g.expected_amplitude(i, ref.position_m)
-        toa_exp = (d_hat + ref.bias_m) / C_M_S + float(g.tx_times_s[i])
+        d_hat, expected = g.expected_amplitude(i, position)
+        toa_exp = (d_hat + bias) / C_M_S + float(g.tx_times_s[i])
         lateness = float((links.toas_s[i] - toa_exp) * C_M_S) if independent else float("nan")
         if lateness < -params.early_m:
             lateness = float("nan")      # the reference is off, not this link (ReceiverParams.early_m)

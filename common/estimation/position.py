@@ -258,6 +258,69 @@ def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float
     return Fix(p, b, cov, res, "gauss_newton_known_height" if known_height else "gauss_newton")
 
 
+def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p0: np.ndarray, b0: float,
+                      sigma_m: float = 1.0, known_height: bool = False, iterations: int = 10,
+                      tol_m: float = 1e-9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gauss_newton` of many subsets of the same links at once, all started at
+    ``(p0, b0)``: the detector's leave-one-out reference fixes.
+
+    ``masks`` (m, n) selects each subset's links.  Each subset iterates exactly as
+    :func:`gauss_newton` would on its own links (a converged one stops); the sums run
+    over all links with weight 0 for those left out, so the results agree with it
+    to rounding.  Returns positions (m, 3), biases (m,) and whether each is a usable
+    fix (a singular or ill-conditioned normal matrix, or a position on an anchor:
+    False, where :func:`gauss_newton` would raise; the caller solves those otherwise).
+    """
+    a = np.asarray(anchors, float)
+    r = np.asarray(rho, float)
+    w = np.asarray(masks, bool).astype(float) / float(sigma_m) ** 2          # (m, n)
+    m = w.shape[0]
+    p = np.tile(np.asarray(p0, float), (m, 1))
+    b = np.full(m, float(b0))
+    active = np.ones(m, bool)
+    ok = np.ones(m, bool)
+    for _ in range(iterations):
+        idx = np.flatnonzero(active & ok)
+        if not idx.size:
+            break
+        diff = p[idx, None, :] - a[None, :, :]                                 # (k, n, 3)
+        d = np.sqrt((diff * diff).sum(axis=2))
+        near = (np.where(w[idx] > 0, d, np.inf)).min(axis=1) < 1e-9
+        ok[idx[near]] = False
+        u = diff / np.maximum(d, 1e-300)[:, :, None]
+        cols = u[:, :, :2] if known_height else u
+        J = np.concatenate([cols, np.ones(d.shape + (1,))], axis=2)            # (k, n, s)
+        res = r[None, :] - d - b[idx, None]
+        JW = np.swapaxes(J, 1, 2) * w[idx, None, :]                            # (k, s, n)
+        H = JW @ J
+        g = (JW @ res[:, :, None])[:, :, 0]
+        det_ok = np.abs(np.linalg.det(H)) > 0
+        ok[idx[~det_ok]] = False
+        good = det_ok & ~near
+        step = np.zeros_like(g)
+        if good.any():
+            step[good] = np.linalg.solve(H[good], g[good][:, :, None])[:, :, 0]
+        if known_height:
+            p[idx, :2] += step[:, :2]
+        else:
+            p[idx] += step[:, :3]
+        b[idx] += step[:, -1]
+        done = (step * step).sum(axis=1) < tol_m * tol_m
+        active[idx[done & good]] = False
+    # as gauss_newton: the normal matrix at the result must be well conditioned
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        diff = p[idx, None, :] - a[None, :, :]
+        d = np.sqrt((diff * diff).sum(axis=2))
+        u = diff / np.maximum(d, 1e-300)[:, :, None]
+        cols = u[:, :, :2] if known_height else u
+        J = np.concatenate([cols, np.ones(d.shape + (1,))], axis=2)
+        H = (np.swapaxes(J, 1, 2) * w[idx, None, :]) @ J
+        ev = np.linalg.eigvalsh(H)
+        ok[idx[ev[:, 0] <= 1e-12 * ev[:, -1]]] = False
+    return p, b, ok
+
+
 def gdop(anchors: np.ndarray, p: np.ndarray, known_height: bool = False) -> float:
     """Geometric dilution of precision ``sqrt(trace((H^T H)^-1))`` over position and bias."""
     a = np.asarray(anchors, float)

@@ -128,3 +128,28 @@ def test_gdop_and_peb():
     assert peb_m(CORNERS, p + [0.5, 0.2, 0], 5e9, 4000.0, known_height=True) == pytest.approx(a / 2)
     with pytest.raises(GeometryError):
         peb_m(np.array([[0.0, 0, 3], [1.0, 0, 3], [2.0, 0, 3]]), np.array([5.0, 0, 3]), 5e9, 100.0)
+
+
+def test_batched_leave_one_out_fixes_equal_one_by_one():
+    # the detector's leave-one-out references are batched; each must be the fix that
+    # gauss_newton gives on its own links, and fail where it fails
+    from common.estimation.position import GeometryError, gauss_newton, gauss_newton_many
+    rng = np.random.default_rng(42)
+    for trial in range(60):
+        n = int(rng.integers(4, 17))
+        known = bool(trial % 2)
+        anchors = np.c_[rng.uniform(0, 6, (n, 2)), rng.uniform(0.3, 2.9, n)]
+        robot = np.r_[rng.uniform(0.5, 5.5, 2), 0.1]
+        rho = np.linalg.norm(anchors - robot, axis=1) + 1.3 + rng.normal(0, 0.003, n)
+        rho[rng.integers(n)] += rng.uniform(0, 0.4)            # a wall's late link
+        masks = ~np.eye(n, dtype=bool)
+        p0 = robot + np.r_[rng.normal(0, 0.05, 2), 0.0 if known else 0.05]
+        pos, bias, ok = gauss_newton_many(anchors, rho, masks, p0, 1.3, 0.003, known_height=known, tol_m=1e-6)
+        for i in range(n):
+            try:
+                f = gauss_newton(anchors[masks[i]], rho[masks[i]], p0, 1.3, 0.003, known_height=known, tol_m=1e-6)
+            except GeometryError:
+                assert not ok[i]
+                continue
+            assert ok[i]
+            assert np.abs(f.position_m - pos[i]).max() < 1e-7 and abs(f.bias_m - bias[i]) < 1e-7
