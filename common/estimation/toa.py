@@ -263,35 +263,115 @@ def context_response(frame: np.ndarray, ctx: "ToaContext"):
     extra = ctx.template.size if ctx.upsample == 1 else -(-ctx.template.size // ctx.upsample) + 1
     y, noise = symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, extra,
                                ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
-    if np.iscomplexobj(y):
-        y = passband_equivalent(y, ctx.frame_fs_hz, ctx.carrier_hz, ctx.upsample)
-        noise = passband_equivalent(noise, ctx.frame_fs_hz, ctx.carrier_hz, ctx.upsample)
-    return SymbolResponse(y, noise)
+    return SymbolResponse(y, noise, ctx)
 
 
-class SymbolResponse(tuple):
-    """``(y, noise)`` of :func:`context_response`, remembering the matched-filter outputs
-    and envelope computed from it, so that the stages of an epoch (the ToA estimator,
-    the detector's features) share them instead of filtering the same samples again.
-    Unpacks like the pair it is."""
+class SymbolResponse:
+    """The symbol response of :func:`context_response` and its noise record, unpacking as
+    the pair ``(y, noise)`` at the context's rate ``fs_hz`` (for a baseband frame their
+    band-limited passband equivalents, made when first asked for), and remembering the
+    matched-filter output and envelope that the stages of an epoch (the ToA estimator,
+    the detector's features) share.
 
-    def __new__(cls, y: np.ndarray, noise: np.ndarray):
-        obj = super().__new__(cls, (y, noise))
-        obj._memo = {}
-        return obj
+    For a baseband frame the matched filter runs on the complex samples at the frame
+    rate with the frame-rate template, and only its output is interpolated:
+    ``z(t) = 2 up Re{z_b(t) exp(j 2 pi f_c t)}`` is the passband matched filter of the
+    passband equivalents (their sum runs over ``up`` times more samples), and its
+    envelope is ``2 up |z_b(t)|`` with no Hilbert transform; the noise level is the RMS
+    of the complex noise output times ``sqrt(2) up`` (the standard deviation of the
+    real part of a circular process)."""
+
+    def __init__(self, y: np.ndarray, noise: np.ndarray, ctx: "ToaContext | None" = None):
+        self._raw = (y, noise)
+        self._ctx = ctx
+        self._baseband = bool(np.iscomplexobj(y) and ctx is not None)
+        self._pair = None if self._baseband else (y, noise)
+        self._memo = {}
+
+    # the (y, noise) pair -------------------------------------------------------------
+    def _passband(self):
+        if self._pair is None:
+            c = self._ctx
+            self._pair = tuple(passband_equivalent(x, c.frame_fs_hz, c.carrier_hz, c.upsample) for x in self._raw)
+        return self._pair
+
+    def __iter__(self):
+        return iter(self._passband())
+
+    def __getitem__(self, i):
+        return self._passband()[i]
+
+    def __len__(self) -> int:
+        return 2
 
     def _get(self, key, make):
         if key not in self._memo:
             self._memo[key] = make()
         return self._memo[key]
 
+    def _fast(self, template) -> bool:
+        """The baseband route applies: the context's own template, not prefiltered."""
+        c = self._ctx
+        return (self._baseband and template is c.template and not c.prefiltered
+                and "frame_template" in c.params)
+
+    def _baseband_mf(self, template):
+        """``(z_up, n_out)``: the frame-rate matched filter interpolated to the response rate."""
+        def make():
+            c = self._ctx
+            zb = matched_filter(self._raw[0], c.params["frame_template"])
+            # the passband route's length: (up * len(y_b)) - len(template) + 1
+            return _interpolate(zb, c.upsample)[:c.upsample * self._raw[0].size - template.size + 1]
+        return self._get(("zb", id(template)), make)
+
+    # shared results -----------------------------------------------------------------
     def matched(self, template: np.ndarray, noise: bool = False) -> np.ndarray:
         """:func:`matched_filter` of the response (or of its noise record) with ``template``."""
-        return self._get(("mf", id(template), noise), lambda: matched_filter(self[1 if noise else 0], template))
+        if noise or not self._fast(template):
+            return self._get(("mf", id(template), noise), lambda: matched_filter(self[1 if noise else 0], template))
+
+        def make():
+            c = self._ctx
+            zu = self._baseband_mf(template)
+            return (2 * c.upsample) * (zu * _carrier(zu.size, c.fs_hz, c.carrier_hz)).real
+        return self._get(("mf", id(template), False), make)
 
     def envelope(self, template: np.ndarray) -> np.ndarray:
         """:func:`envelope` of the matched-filter output."""
-        return self._get(("env", id(template)), lambda: envelope(self.matched(template)))
+        if not self._fast(template):
+            return self._get(("env", id(template)), lambda: envelope(self.matched(template)))
+        return self._get(("env", id(template)), lambda: (2 * self._ctx.upsample) * np.abs(self._baseband_mf(template)))
+
+    def noise_sigma(self, template: np.ndarray) -> float:
+        """Standard deviation of the matched-filter output's noise."""
+        if not self._fast(template):
+            return self._get(("sigma", id(template)), lambda: float(np.std(self.matched(template, noise=True))))
+
+        def make():
+            c = self._ctx
+            zn = matched_filter(self._raw[1], c.params["frame_template"])
+            return float(np.sqrt(2) * c.upsample * np.sqrt(np.mean(np.abs(zn - zn.mean()) ** 2)))
+        return self._get(("sigma", id(template)), make)
+
+
+def _interpolate(x: np.ndarray, up: int) -> np.ndarray:
+    """Band-limited (DFT zero-padding) interpolation of complex ``x`` by ``up``; the record
+    is zero-padded by a quarter first so its end does not ring into its start."""
+    n = x.size
+    n_pad = n + n // 4
+    spec = np.fft.fft(x, n_pad)
+    big = np.zeros(n_pad * up, complex)
+    half = n_pad // 2
+    big[:half] = spec[:half]
+    big[-(n_pad - half):] = spec[half:]
+    return np.fft.ifft(big)[:n * up] * up
+
+
+@lru_cache(maxsize=64)
+def _carrier(n: int, fs_hz: float, carrier_hz: float) -> np.ndarray:
+    out = np.exp(2j * np.pi * carrier_hz * np.arange(n) / fs_hz)
+    out.setflags(write=False)
+    return out
 
 
 def matched_filter(y: np.ndarray, template: np.ndarray) -> np.ndarray:
@@ -396,12 +476,15 @@ class _AveragedMF(ToaEstimator):
         """Matched filter of the symbol response; with ``with_noise`` also its noise std."""
         if response is None:
             response = context_response(frame, ctx)
+        if isinstance(response, SymbolResponse) and not ctx.prefiltered:
+            z = response.matched(ctx.template)
+            if with_noise:
+                return z, ctx.template_lead, response.noise_sigma(ctx.template)
+            return z, ctx.template_lead
         y, noise = response
         if not ctx.prefiltered:
-            shared = isinstance(response, SymbolResponse)
-            y = response.matched(ctx.template) if shared else matched_filter(y, ctx.template)
-            if with_noise:
-                noise = response.matched(ctx.template, noise=True) if shared else matched_filter(noise, ctx.template)
+            y = matched_filter(y, ctx.template)
+            noise = matched_filter(noise, ctx.template) if with_noise else None
         if with_noise:
             return y, ctx.template_lead, float(np.std(noise))
         return y, ctx.template_lead

@@ -124,7 +124,8 @@ def test_passband_equivalent_is_the_band_limited_real_signal():
 
 
 def test_cached_filtering_returns_what_a_fresh_computation_returns():
-    cfg = BASEBAND
+    # passband frames: the remembered matched filter is the fresh one, exactly
+    cfg = replace(PASSBAND, channel_model="CM1")
     p, sym = AnchorPulse(PS, 1), anchor_symbols(cfg.n_symbols, 1001)
     ctx = toa_context(p, sym, cfg, PS.basis.duration_s)
     link = build_link(np.random.default_rng(3), ANCHORS[1], ROBOT, p, sym, cfg, Room())
@@ -136,9 +137,30 @@ def test_cached_filtering_returns_what_a_fresh_computation_returns():
     assert r.matched(ctx.template) is first                                  # remembered
     np.testing.assert_array_equal(first, matched_filter(y, ctx.template))    # and equal to a fresh one
     np.testing.assert_array_equal(r.matched(ctx.template, noise=True), matched_filter(noise, ctx.template))
-    again = context_response(fr, ctx)
-    np.testing.assert_array_equal(again[0], y)
-    np.testing.assert_array_equal(again.matched(ctx.template), first)
+    assert r.noise_sigma(ctx.template) == float(np.std(matched_filter(noise, ctx.template)))
+
+
+def test_baseband_matched_filter_is_the_passband_equivalents_one():
+    # baseband frames: the matched filter runs on the complex samples and only its output
+    # is interpolated; it is the matched filter of the passband equivalents, to the
+    # interpolation's accuracy, over the part of the record the estimators read
+    from common.estimation.toa import envelope
+    cfg = BASEBAND
+    p, sym = AnchorPulse(PS, 1), anchor_symbols(cfg.n_symbols, 1001)
+    ctx = toa_context(p, sym, cfg, PS.basis.duration_s)
+    link = build_link(np.random.default_rng(3), ANCHORS[1], ROBOT, p, sym, cfg, Room())
+    fr = frame([link], cfg, Clock(3e-9, 0.0), 1e-3 * symbol_energy(link, cfg.front_end), np.random.default_rng(4))
+    r = context_response(fr, ctx)
+    z = r.matched(ctx.template)
+    assert r.matched(ctx.template) is z
+    y, noise = r
+    direct = matched_filter(y, ctx.template)
+    assert z.shape == direct.shape
+    inner = slice(0, int(0.8 * z.size))                    # the leading edge and 30 ns after it
+    peak = np.abs(direct).max()
+    assert np.abs(z[inner] - direct[inner]).max() < 0.01 * peak
+    assert np.abs(r.envelope(ctx.template)[inner] - envelope(direct)[inner]).max() < 0.01 * peak
+    assert r.noise_sigma(ctx.template) == pytest.approx(np.std(matched_filter(noise, ctx.template)), rel=0.05)
 
 
 def test_site_files_choose_the_sampling_and_old_files_still_load(tmp_path):
