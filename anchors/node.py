@@ -23,30 +23,11 @@ from common.edge.bus import Inbox, add_zenoh_args, node_session, reports_unreach
 from common.edge.codec import DecodeError, decode, encode
 from common.edge.geodesy import enu_to_wgs84, wgs84_to_enu
 from common.edge.messages import Announce, Control, TxEvent
-from common.edge.node_util import DefaultsHelp, StopFlag, gps_now_ns, node_scenario, setup_logging
+from common.edge.node_util import DefaultsHelp, StopFlag, gps_now_ns, node_scenario, number_arg, setup_logging
 from common.edge.pulse_library import load_pulse_set
 from common.edge.scenario import ScenarioError
 
 CODE_SEED_BASE = 1000
-
-
-def _number(lo: float | None = None, hi: float | None = None, what: str = "value", integer: bool = False,
-            open_lo: bool = False):
-    """An argparse type: a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``), checked as
-    strictly as the scenario file checks the same field."""
-    def parse(text: str):
-        try:
-            v = int(text) if integer else float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a{'n integer' if integer else ' number'}, "
-                                             f"got {text!r}") from None
-        if v != v or v in (float("inf"), float("-inf")):
-            raise argparse.ArgumentTypeError(f"{what} must be finite")
-        if lo is not None and (v <= lo if open_lo else v < lo) or hi is not None and v > hi:
-            rng = f"{'(' if open_lo else '['}{lo}, {hi}]" if hi is not None else f"{'>' if open_lo else '>='} {lo}"
-            raise argparse.ArgumentTypeError(f"{what} must be in {rng}, got {text}")
-        return v
-    return parse
 
 
 def build_parser(prog: str = "uwb-anchor") -> argparse.ArgumentParser:
@@ -57,20 +38,20 @@ def build_parser(prog: str = "uwb-anchor") -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=Path, help="site scenario (origin, radio, timing); default: embedded")
     p.add_argument("--site", help="site id (default: the scenario's)")
     p.add_argument("--id", required=True, help="anchor id: 1-64 characters of A-Z a-z 0-9 _ . -")
-    p.add_argument("--lat", type=_number(-90, 90, "--lat"), required=True, help="WGS84 latitude (deg)")
-    p.add_argument("--lon", type=_number(-180, 180, "--lon"), required=True, help="WGS84 longitude (deg)")
-    p.add_argument("--alt", type=_number(-500, 9000, "--alt"), required=True,
+    p.add_argument("--lat", type=number_arg(-90, 90, "--lat"), required=True, help="WGS84 latitude (deg)")
+    p.add_argument("--lon", type=number_arg(-180, 180, "--lon"), required=True, help="WGS84 longitude (deg)")
+    p.add_argument("--alt", type=number_arg(-500, 9000, "--alt"), required=True,
                    help="height above the WGS84 ellipsoid (m), not above sea level (near Brest the two "
                         "differ by about 50 m)")
-    p.add_argument("--gps-sigma", type=_number(0, 10, "--gps-sigma"), default=0.0,
+    p.add_argument("--gps-sigma", type=number_arg(0, 10, "--gps-sigma"), default=0.0,
                    help="GPS error sigma (m) of the announced position")
-    p.add_argument("--pulse", type=_number(0, 7, "--pulse", integer=True), default=0,
+    p.add_argument("--pulse", type=number_arg(0, 7, "--pulse", integer=True), default=0,
                    help="pulse index in the site's orthogonal set")
-    p.add_argument("--slot", type=_number(0, 1000, "--slot", integer=True),
+    p.add_argument("--slot", type=number_arg(0, 1000, "--slot", integer=True),
                    help="TDMA slot (default: the pulse index)")
-    p.add_argument("--period", type=_number(0, 10, "--period", open_lo=True),
+    p.add_argument("--period", type=number_arg(0, 10, "--period", open_lo=True),
                    help="transmission period (s; default: 1 / scenario rate)")
-    p.add_argument("--announce-every", type=_number(0, 3600, "--announce-every", open_lo=True), default=2.0,
+    p.add_argument("--announce-every", type=number_arg(0, 3600, "--announce-every", open_lo=True), default=2.0,
                    help="seconds between announcements")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     add_zenoh_args(p)

@@ -38,7 +38,7 @@ from common.edge.bus import Declarations, make_config, open_session, reports_unr
 from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E402
 from common.edge.messages import Control, Fix, Truth  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
-from common.edge.node_util import DefaultsHelp, node_scenario  # noqa: E402
+from common.edge.node_util import DefaultsHelp, node_scenario, number_arg  # noqa: E402
 from common.edge.scenario import ScenarioError  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -136,12 +136,13 @@ def run(argv) -> int:
                "'run_site.py remove-anchor --id ID' stops one (see 'run_site.py remove-anchor --help'). "
                "Ask for the victims: 'python -m command_center query victims'.")
     ap.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the embedded default)")
-    ap.add_argument("--duration", type=_positive, help="stop after this many seconds (default: until Ctrl-C)")
+    ap.add_argument("--duration", type=number_arg(0, None, "--duration", open_lo=True), help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--listen", default=DEFAULT_LISTEN, help="router endpoint")
     ap.add_argument("--zenohd", help="use this zenohd binary as the router (default: a Python router)")
     ap.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="command-center database")
     ap.add_argument("--logdir", type=Path, default=Path("uwb_logs"), help="where node logs go")
-    ap.add_argument("--status-every", type=_positive, default=2.0, help="seconds between status lines")
+    ap.add_argument("--status-every", type=number_arg(0, None, "--status-every", open_lo=True), default=2.0,
+                    help="seconds between status lines")
     ap.add_argument("--detector-model", type=Path,
                     help="detector model JSON for every robot (bench/detection.py --write-model; "
                          "default: the shipped one)")
@@ -271,16 +272,6 @@ def run(argv) -> int:
     return 0
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
 def add_anchor(argv) -> int:
     from anchors.node import main as anchor_main
     ap = argparse.ArgumentParser(prog="run_site.py add-anchor", add_help=False)
@@ -300,7 +291,8 @@ def remove_anchor(argv) -> int:
     ap.add_argument("--site", help="site id (default: the scenario's)")
     ap.add_argument("--scenario", type=Path, help="site scenario (default: embedded)")
     ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_LISTEN})")
-    ap.add_argument("--timeout", type=_positive, default=5.0, help="seconds to wait for it to leave")
+    ap.add_argument("--timeout", type=number_arg(0, None, "--timeout", open_lo=True), default=5.0,
+                    help="seconds to wait for it to leave")
     args = ap.parse_args(argv)
     try:
         sc = node_scenario(args.scenario)

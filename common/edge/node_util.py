@@ -11,7 +11,7 @@ from pathlib import Path
 
 from common.edge.scenario import Scenario, default_scenario, load_scenario
 
-__all__ = ["node_scenario", "setup_logging", "StopFlag", "gps_now_ns", "DefaultsHelp"]
+__all__ = ["node_scenario", "setup_logging", "StopFlag", "gps_now_ns", "DefaultsHelp", "number_arg"]
 
 #: GPS time runs ahead of UTC by the leap seconds since 1980 (18 s since 2017).
 GPS_MINUS_UTC_S = 18
@@ -24,6 +24,25 @@ class DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
         if action.default is None or action.default is False or action.default is argparse.SUPPRESS:
             return action.help
         return super()._get_help_string(action)
+
+
+def number_arg(lo: float | None = None, hi: float | None = None, what: str = "value", integer: bool = False,
+            open_lo: bool = False):
+    """An argparse type: a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``open_lo``), checked as
+    strictly as the scenario file checks the same field."""
+    def parse(text: str):
+        try:
+            v = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a{'n integer' if integer else ' number'}, "
+                                             f"got {text!r}") from None
+        if v != v or v in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"{what} must be finite")
+        if lo is not None and (v <= lo if open_lo else v < lo) or hi is not None and v > hi:
+            rng = f"in {'(' if open_lo else '['}{lo}, {hi}]" if hi is not None else f"{'>' if open_lo else '>='} {lo}"
+            raise argparse.ArgumentTypeError(f"{what} must be {rng}, got {text}")
+        return v
+    return parse
 
 
 def node_scenario(path: str | Path | None) -> Scenario:

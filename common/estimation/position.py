@@ -258,6 +258,15 @@ def gauss_newton(anchors: np.ndarray, rho: np.ndarray, p0: np.ndarray, b0: float
     return Fix(p, b, cov, res, "gauss_newton_known_height" if known_height else "gauss_newton")
 
 
+def _jacobians(a: np.ndarray, p: np.ndarray, known_height: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_jacobian` at many positions ``p`` (k, 3): (k, n, states) and distances (k, n)."""
+    diff = p[:, None, :] - a[None, :, :]
+    d = np.sqrt((diff * diff).sum(axis=2))
+    u = diff / np.maximum(d, 1e-300)[:, :, None]
+    cols = u[:, :, :2] if known_height else u
+    return np.concatenate([cols, np.ones(d.shape + (1,))], axis=2), d
+
+
 def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p0: np.ndarray, b0: float,
                       sigma_m: float = 1.0, known_height: bool = False, iterations: int = 10,
                       tol_m: float = 1e-9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -283,13 +292,9 @@ def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p
         idx = np.flatnonzero(active & ok)
         if not idx.size:
             break
-        diff = p[idx, None, :] - a[None, :, :]                                 # (k, n, 3)
-        d = np.sqrt((diff * diff).sum(axis=2))
+        J, d = _jacobians(a, p[idx], known_height)                              # (k, n, s), (k, n)
         near = (np.where(w[idx] > 0, d, np.inf)).min(axis=1) < 1e-9
         ok[idx[near]] = False
-        u = diff / np.maximum(d, 1e-300)[:, :, None]
-        cols = u[:, :, :2] if known_height else u
-        J = np.concatenate([cols, np.ones(d.shape + (1,))], axis=2)            # (k, n, s)
         res = r[None, :] - d - b[idx, None]
         JW = np.swapaxes(J, 1, 2) * w[idx, None, :]                            # (k, s, n)
         H = JW @ J
@@ -310,11 +315,7 @@ def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p
     # as gauss_newton: the normal matrix at the result must be well conditioned
     idx = np.flatnonzero(ok)
     if idx.size:
-        diff = p[idx, None, :] - a[None, :, :]
-        d = np.sqrt((diff * diff).sum(axis=2))
-        u = diff / np.maximum(d, 1e-300)[:, :, None]
-        cols = u[:, :, :2] if known_height else u
-        J = np.concatenate([cols, np.ones(d.shape + (1,))], axis=2)
+        J, _ = _jacobians(a, p[idx], known_height)
         H = (np.swapaxes(J, 1, 2) * w[idx, None, :]) @ J
         ev = np.linalg.eigvalsh(H)
         ok[idx[ev[:, 0] <= 1e-12 * ev[:, -1]]] = False

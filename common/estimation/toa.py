@@ -40,7 +40,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from common.propagation.channel import passband_equivalent
+from common.propagation.channel import band_limited_upsample, passband_equivalent
 
 __all__ = [
     "ToaContext",
@@ -321,7 +321,7 @@ class SymbolResponse:
             c = self._ctx
             zb = matched_filter(self._raw[0], c.params["frame_template"])
             # the passband route's length: (up * len(y_b)) - len(template) + 1
-            return _interpolate(zb, c.upsample)[:c.upsample * self._raw[0].size - template.size + 1]
+            return band_limited_upsample(zb, c.upsample)[:c.upsample * self._raw[0].size - template.size + 1]
         return self._get(("zb", id(template)), make)
 
     # shared results -----------------------------------------------------------------
@@ -352,19 +352,6 @@ class SymbolResponse:
             zn = matched_filter(self._raw[1], c.params["frame_template"])
             return float(np.sqrt(2) * c.upsample * np.sqrt(np.mean(np.abs(zn - zn.mean()) ** 2)))
         return self._get(("sigma", id(template)), make)
-
-
-def _interpolate(x: np.ndarray, up: int) -> np.ndarray:
-    """Band-limited (DFT zero-padding) interpolation of complex ``x`` by ``up``; the record
-    is zero-padded by a quarter first so its end does not ring into its start."""
-    n = x.size
-    n_pad = n + n // 4
-    spec = np.fft.fft(x, n_pad)
-    big = np.zeros(n_pad * up, complex)
-    half = n_pad // 2
-    big[:half] = spec[:half]
-    big[-(n_pad - half):] = spec[half:]
-    return np.fft.ifft(big)[:n * up] * up
 
 
 @lru_cache(maxsize=64)

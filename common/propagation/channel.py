@@ -63,6 +63,7 @@ __all__ = [
     "training_symbols",
     "NoiseBank",
     "passband_equivalent",
+    "band_limited_upsample",
     "pulse_template",
     "symbol_energy",
 ]
@@ -646,16 +647,24 @@ def passband_equivalent(x: np.ndarray, fs_hz: float, carrier_hz: float, up: int,
     """
     if not np.iscomplexobj(x):
         return np.asarray(x, float)
+    w, carrier = _reconstruction_tables(x.size, float(fs_hz), float(carrier_hz), int(up), float(taper))
+    return (band_limited_upsample(x * w, up, scale=False) * carrier).real
+
+
+def band_limited_upsample(x: np.ndarray, up: int, scale: bool = True) -> np.ndarray:
+    """Band-limited (DFT zero-padding) interpolation of complex ``x`` by ``up``: ``up * n``
+    samples.  The record is zero-padded by a quarter first so its end does not ring into
+    its start.  ``scale=False`` leaves out the factor ``up`` (a caller that folds it into
+    a table of its own)."""
     n = x.size
-    w, carrier = _reconstruction_tables(n, float(fs_hz), float(carrier_hz), int(up), float(taper))
     n_pad = n + n // 4
-    spec = sfft.fft(x * w, n_pad)
+    spec = sfft.fft(x, n_pad)
     big = np.zeros(n_pad * up, complex)
     half = n_pad // 2
     big[:half] = spec[:half]
     big[-(n_pad - half):] = spec[half:]
-    xu = sfft.ifft(big)
-    return (xu[:n * up] * carrier).real
+    xu = sfft.ifft(big)[:n * up]
+    return xu * up if scale else xu
 
 
 @lru_cache(maxsize=64)

@@ -116,7 +116,7 @@ class RadioConfig:
     @property
     def response_upsample(self) -> int:
         """Interpolation factor from the frame's samples to the symbol response's."""
-        return int(round(self.response_fs_hz / self.fs_hz)) if self.front_end.baseband else 1
+        return int(round(self.response_fs_hz / self.fs_hz))        # 1 in passband (response_fs_hz = fs_hz)
 
     def kept_band(self, n: int = 1 << 14) -> np.ndarray:
         """``n`` uniformly spaced absolute frequencies (Hz) spanning what the receiver's
