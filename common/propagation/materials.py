@@ -23,18 +23,30 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["EPS0", "ITU_P2040", "TISSUES", "permittivity", "cole_cole", "Layer",
-           "stack_transmission", "slab_transmission"]
+           "layered_response", "stack_transmission", "slab_transmission", "slab_reflection"]
 
 EPS0 = 8.8541878128e-12
 C = 299_792_458.0
 
-#: ITU-R P.2040 coefficients (a, b, c, d) per material.
+#: ITU-R P.2040-1 Table 3 coefficients (a, b, c, d) per material.  The table
+#: gives each a measured band (1-100 GHz for most; brick and plywood to 40 GHz,
+#: floorboard from 50 GHz, the three grounds 1-10 GHz); below and above it the
+#: formula is extrapolated, as the Recommendation's models are used in practice.
 ITU_P2040 = {
     "concrete": (5.24, 0.0, 0.0462, 0.7822),
     "brick": (3.91, 0.0, 0.0238, 0.16),
     "wood": (1.99, 0.0, 0.0047, 1.0718),
     "plasterboard": (2.73, 0.0, 0.0085, 0.9395),
     "glass": (6.31, 0.0, 0.0036, 1.3394),
+    "ceiling_board": (1.48, 0.0, 0.0011, 1.0750),
+    "chipboard": (2.58, 0.0, 0.0217, 0.7800),
+    "plywood": (2.71, 0.0, 0.33, 0.0),
+    "marble": (7.074, 0.0, 0.0055, 0.9262),
+    "floorboard": (3.66, 0.0, 0.0044, 1.3515),
+    "metal": (1.0, 0.0, 1e7, 0.0),
+    "very_dry_ground": (3.0, 0.0, 0.00015, 2.52),
+    "medium_dry_ground": (15.0, -0.1, 0.035, 1.63),
+    "wet_ground": (30.0, -0.4, 0.15, 1.30),
 }
 
 #: Gabriel (1996) Cole-Cole parameters: eps_inf, sigma_ionic (S/m), poles (d_eps, tau_s, alpha).
@@ -95,53 +107,105 @@ class Layer:
     thickness_m: float
 
 
-def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...],
-                       multiple_reflections: bool = True) -> np.ndarray:
-    """Transmission through a stack of layers in air, relative to free space.
+def layered_response(f_hz: np.ndarray, layers, cos_incidence: float = 1.0,
+                     te_weight: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Transmission and reflection of a stack of layers in air, at any incidence.
+
+    Numerically safe everywhere (any material of :data:`ITU_P2040` or
+    :data:`TISSUES`, any thickness, incidence up to grazing): the stack is solved
+    by the recursion of the reflection coefficient from the back (Rouard's
+    method, the multilayer form of ITU-R P.2040-1 sec. 2.2.2), which only ever
+    multiplies by the *decaying* wave ``exp(-j q)`` (``Im q <= 0`` in a passive
+    layer), never by ``cos q`` / ``sin q`` of a large complex ``q`` as the
+    transfer-matrix form does (that one overflows for a metre of tissue or a
+    metal sheet; this one underflows harmlessly to 0).
+
+    With ``s = sin(theta)``, layer ``j`` has ``zeta_j = sqrt(eps_j - s^2)`` (the
+    normal component of its wave number in units of ``k0``; air: ``cos theta``),
+    ``q_j = k0 d_j zeta_j``, and the tangential-field admittance ``Y = zeta``
+    (TE) or ``eps / zeta`` (TM), so that an interface reflects
+    ``r = (Y_prev - Y_next) / (Y_prev + Y_next)`` and transmits ``1 + r``.  From
+    the back, ``G <- (r_j + G e^{-2jq_j}) / (1 + r_j G e^{-2jq_j})`` and the
+    forward wave is multiplied by ``(1 + r_j) e^{-jq_j} / (1 + r_j G e^{-2jq_j})``.
 
     Parameters
     ----------
     f_hz : ndarray, shape (n_f,)
-    layers : sequence of Layer
-    multiple_reflections : bool
-        ``True``: exact normal-incidence transfer-matrix solution (interfaces and
-        internal reflections).  ``False``: single pass, no interface loss (each
-        layer contributes only ``exp(-j (k - k0) t)``).
+    layers : sequence of :class:`Layer` (front to back)
+    cos_incidence : float
+        Cosine of the angle between the ray and the normal, in (0, 1].
+    te_weight : float
+        Share of the field that is TE (the rest is TM), in [0, 1].
 
     Returns
     -------
-    ndarray, complex, shape (n_f,)
+    (T, R) : ndarray, complex, shape (n_f,) each
+        ``T`` relative to free space along the same ray (a layer of air gives 1;
+        the ray outside would have travelled ``sum d_j cos(theta)`` along the
+        normal in the same time); ``R`` referred to the front face.  Passive:
+        ``|T|^2 + |R|^2 <= 1``.
     """
+    if not 0.0 < cos_incidence <= 1.0:
+        raise ValueError("cos_incidence must be in (0, 1]")
+    if not 0.0 <= te_weight <= 1.0:
+        raise ValueError("te_weight must be in [0, 1]")
     f = np.asarray(f_hz, float)
     k0 = 2 * np.pi * f / C
-    total_t = 0.0
-    if not multiple_reflections:
-        h = np.ones(f.shape, complex)
-        for lay in layers:
-            n = np.sqrt(permittivity(lay.material, f))
-            t = lay.thickness_m
-            h = h * np.exp(-1j * (n - 1) * k0 * t)
-        return h
-    # characteristic (ABCD) matrices, normalized impedances (eta0 = 1)
-    m11 = np.ones(f.shape, complex)
-    m12 = np.zeros(f.shape, complex)
-    m21 = np.zeros(f.shape, complex)
-    m22 = np.ones(f.shape, complex)
+    c = float(cos_incidence)
+    s2 = 1.0 - c * c
+    eps_l, zeta_l, d_l = [], [], []
     for lay in layers:
-        if lay.thickness_m < 0:
+        if not lay.thickness_m >= 0:
+            raise ValueError("layer thickness must be >= 0")
+        eps = permittivity(lay.material, f)
+        z = np.sqrt(eps - s2)
+        # the root that travels on and decays (Im <= 0 with exp(+jwt))
+        z = np.where(z.imag > 0, -z, z)
+        eps_l.append(eps)
+        zeta_l.append(z)
+        d_l.append(float(lay.thickness_m))
+    ref = np.exp(1j * k0 * sum(d_l) * c)
+    t_out = np.zeros(f.shape, complex)
+    r_out = np.zeros(f.shape, complex)
+    with np.errstate(under="ignore"):
+        halves = [np.exp(-1j * k0 * d * z) for d, z in zip(d_l, zeta_l)]     # decaying: |.| <= 1
+        for weight, te in ((te_weight, True), (1.0 - te_weight, False)):
+            if weight <= 0:
+                continue
+            y_air = np.full(f.shape, c if te else 1.0 / c, complex)
+            ys = [y_air] + [z if te else e / z for e, z in zip(eps_l, zeta_l)] + [y_air]
+            r = [(ys[j - 1] - ys[j]) / (ys[j - 1] + ys[j]) for j in range(1, len(ys))]
+            g = r[-1]
+            t = 1 + r[-1]
+            for j in range(len(halves) - 1, -1, -1):
+                gp = g * halves[j] * halves[j]
+                den = 1 + r[j] * gp
+                t = t * (1 + r[j]) * halves[j] / den
+                g = (r[j] + gp) / den
+            t_out += weight * t
+            r_out += weight * g
+    return t_out * ref, r_out
+def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...],
+                       multiple_reflections: bool = True) -> np.ndarray:
+    """Transmission through a stack of layers in air at normal incidence, relative to free space.
+
+    ``multiple_reflections=True``: the exact solution (interfaces and internal
+    reflections, :func:`layered_response`).  ``False``: single pass, no
+    interface loss (each layer contributes only ``exp(-j (n - 1) k0 t)``).
+    """
+    f = np.asarray(f_hz, float)
+    if multiple_reflections:
+        return layered_response(f, layers)[0]
+    k0 = 2 * np.pi * f / C
+    h = np.ones(f.shape, complex)
+    for lay in layers:
+        if not lay.thickness_m >= 0:
             raise ValueError("layer thickness must be >= 0")
         n = np.sqrt(permittivity(lay.material, f))
-        n = np.where(n.imag > 0, np.conj(n), n)            # decaying wave for exp(+jwt)
-        t = lay.thickness_m
-        total_t += t
-        d = n * k0 * t
-        c, s = np.cos(d), np.sin(d)
-        z = 1 / n
-        a11, a12, a21, a22 = c, 1j * z * s, 1j * s / z, c
-        m11, m12, m21, m22 = (m11 * a11 + m12 * a21, m11 * a12 + m12 * a22,
-                              m21 * a11 + m22 * a21, m21 * a12 + m22 * a22)
-    t_stack = 2 / (m11 + m12 + m21 + m22)
-    return t_stack * np.exp(1j * k0 * total_t)
+        n = np.where(n.imag > 0, np.conj(n), n)
+        with np.errstate(under="ignore"):
+            h = h * np.exp(-1j * (n - 1) * k0 * lay.thickness_m)
+    return h
 
 
 def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
@@ -154,11 +218,12 @@ def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
     in units of ``k0``), the interface coefficient is
     ``(cos - zeta) / (cos + zeta)`` for TE (E perpendicular to the plane of
     incidence) and ``(eps cos - zeta) / (eps cos + zeta)`` for TM, and the slab's
-    ``T = (1 - G^2) e^{-jq} / (1 - G^2 e^{-2jq})`` with ``q = k0 d zeta``.  The ray
-    outside the slab would have travelled ``d cos(theta)`` along the normal in
-    the same time, so the result is ``T exp(+j k0 d cos(theta))``: a lossless slab
-    delays by ``d (zeta - cos(theta)) / c``, not by ``(n - 1)`` times the slanted
-    chord (the wave bends towards the normal inside; a 25 cm brick wall met at
+    ``T = (1 - G^2) e^{-jq} / (1 - G^2 e^{-2jq})`` with ``q = k0 d zeta``
+    (:func:`layered_response` with one layer).  The ray outside the slab would
+    have travelled ``d cos(theta)`` along the normal in the same time, so the
+    result is ``T exp(+j k0 d cos(theta))``: a lossless slab delays by
+    ``d (zeta - cos(theta)) / c``, not by ``(n - 1)`` times the slanted chord
+    (the wave bends towards the normal inside; a 25 cm brick wall met at
     60 degrees delays by 0.32 m of air, not 0.49 m).
 
     Parameters
@@ -172,25 +237,29 @@ def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
     multiple_reflections : bool
         ``False``: one pass, no interface loss, only ``exp(-j k0 d (zeta - cos))``.
     """
-    if thickness_m < 0:
+    if not thickness_m >= 0:
         raise ValueError("slab thickness must be >= 0")
+    if multiple_reflections:
+        return layered_response(f_hz, [Layer(material, thickness_m)], cos_incidence, te_weight)[0]
     if not 0.0 < cos_incidence <= 1.0:
         raise ValueError("cos_incidence must be in (0, 1]")
-    if not 0.0 <= te_weight <= 1.0:
-        raise ValueError("te_weight must be in [0, 1]")
     f = np.asarray(f_hz, float)
     k0d = 2 * np.pi * f / C * thickness_m
-    eps = permittivity(material, f)
     c = cos_incidence
-    # principal root: Re >= 0, and Im <= 0 since Im(eps) <= 0 in a passive medium
-    # (exp(+jwt) convention): the wave inside travels on and decays
-    zeta = np.sqrt(eps - (1.0 - c * c))
-    ref = np.exp(1j * k0d * c)
-    e1 = np.exp(-1j * k0d * zeta)
-    if not multiple_reflections:
-        return e1 * ref
-    out = np.zeros(f.shape, complex)
-    for weight, g in ((te_weight, (c - zeta) / (c + zeta)), (1.0 - te_weight, (eps * c - zeta) / (eps * c + zeta))):
-        if weight > 0:
-            out += weight * (1 - g * g) * e1 / (1 - g * g * e1 * e1)
-    return out * ref
+    zeta = np.sqrt(permittivity(material, f) - (1.0 - c * c))
+    with np.errstate(under="ignore"):
+        return np.exp(-1j * k0d * (zeta - c))
+
+
+def slab_reflection(f_hz: np.ndarray, material: str, thickness_m: float, cos_incidence: float = 1.0,
+                    te_weight: float = 1.0) -> np.ndarray:
+    """Reflection of one slab in air (its front face, internal reflections included).
+
+    The coefficient of the tangential field, referred to the front face, for the
+    TE / TM split of :func:`slab_transmission` (the two agree at normal
+    incidence: ``(1 - n) / (1 + n)`` for a thick lossy slab).  The image method
+    places the reflected path's image behind the face; this is its amplitude.
+    """
+    if not thickness_m >= 0:
+        raise ValueError("slab thickness must be >= 0")
+    return layered_response(f_hz, [Layer(material, thickness_m)], cos_incidence, te_weight)[1]
