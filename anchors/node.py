@@ -25,7 +25,7 @@ from common.edge.geodesy import enu_to_wgs84, wgs84_to_enu
 from common.edge.messages import Announce, Control, TxEvent
 from common.edge.node_util import DefaultsHelp, StopFlag, gps_now_ns, node_scenario, number_arg, setup_logging
 from common.edge.pulse_library import load_pulse_set
-from common.edge.scenario import ScenarioError
+from common.edge.scenario import ScenarioError, robot_points, tdma_slot_s
 
 CODE_SEED_BASE = 1000
 
@@ -58,11 +58,6 @@ def build_parser(prog: str = "uwb-anchor") -> argparse.ArgumentParser:
     return p
 
 
-def tdma_slot_ns(n_symbols: int, symbol_period_s: float) -> int:
-    """Length of one TDMA slot: the frame plus one symbol of guard, in whole ns."""
-    return int(round((n_symbols + 2) * symbol_period_s * 1e9))
-
-
 @reports_unreachable
 def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | None = None) -> int:
     args = build_parser(prog).parse_args(argv)
@@ -79,7 +74,7 @@ def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | No
         return 2
     period = args.period or 1.0 / sc.timing.rate_hz
     period_ns = int(round(period * 1e9))
-    slot_ns = tdma_slot_ns(sc.radio.n_symbols, sc.radio.symbol_period_s) if sc.timing.mode == "tdma" else 0
+    slot_ns = round(tdma_slot_s(sc.radio.n_symbols, sc.radio.symbol_period_s) * 1e9) if sc.timing.mode == "tdma" else 0
     slot = args.pulse if args.slot is None else args.slot
     if slot < 0 or slot_ns * (slot + 1) >= period_ns:
         log.error("TDMA slot %d does not fit in the %.3f s period", slot, period)
@@ -88,6 +83,13 @@ def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | No
     lat, lon, alt = args.lat, args.lon, args.alt
     origin = sc.origin_()
     enu_true = wgs84_to_enu(lat, lon, alt, origin)
+    need = sc.timing_for(sc.radio.symbol_period_s, extra_anchors_m=enu_true).min_symbol_period_s
+    if need > sc.radio.symbol_period_s + 1e-12:
+        far = float(np.max(np.linalg.norm(np.vstack([robot_points(r) for r in sc.robots]) - enu_true, axis=1)))
+        log.error("anchor %s at %.1f m from the robots' farthest point needs a symbol period of %.1f ns; "
+                  "the site runs %.0f ns (its links would wrap and read short): place it nearer, or give the "
+                  "site a longer radio.symbol_period_s", args.id, far, need * 1e9, sc.radio.symbol_period_s * 1e9)
+        return 2
     enu_meas = enu_true + rng.normal(0, args.gps_sigma, 3) if args.gps_sigma > 0 else enu_true
     lat_m, lon_m, alt_m = enu_to_wgs84(enu_meas, origin)
     b = ps.basis

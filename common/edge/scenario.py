@@ -10,14 +10,18 @@ victims, one behind a wooden door and one behind a brick wall.
 from __future__ import annotations
 
 import tomllib
+from dataclasses import replace
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from common.propagation.channel import IEEE_802_15_4A, Room
+from common.edge.pulse_library import load_pulse_set
+from common.propagation.channel import C_M_S, IEEE_802_15_4A, Room
+from common.propagation.timing import SiteTiming, auto_period_s, site_timing
 from common.edge.geodesy import Origin, wgs84_to_enu
 from common.edge.keys import check_id
 from common.propagation.radio import RadioConfig
@@ -83,8 +87,10 @@ class RadioSpec(_M):
                                                       "carrier (as a real receiver), or real passband samples")
     carrier_hz: float | None = Field(None, gt=0, le=20e9, description="baseband carrier (Hz); default: the "
                                      "band's centre rounded to whole cycles per symbol")
-    symbol_period_s: float = Field(60e-9, gt=10e-9, le=1e-6, description="symbol period Ts (s): bounds the "
-                                   "unambiguous range (c Ts) and the multipath a symbol holds")
+    symbol_period_s: float | Literal["auto"] = Field("auto", description="symbol period Ts (s), in "
+                                                     "(10 ns, 1 us], or \"auto\": the shortest on a 10 ns grid "
+                                                     "that holds the guard, the site's longest anchor-robot link "
+                                                     "and its multipath tail (a shorter one is refused)")
     n_symbols: int = Field(32, ge=8, le=1024, description="training symbols per frame (pair-coded)")
     channel_model: str = Field("CM1", description="IEEE 802.15.4a diffuse multipath: CM1-CM8, or none")
     diffuse_to_direct_db: float = Field(-3.0, ge=-40, le=10, description="diffuse energy over the direct "
@@ -108,8 +114,17 @@ class RadioSpec(_M):
         get_estimator(v)                  # raises ValueError with the reason
         return v
 
+    @field_validator("symbol_period_s")
+    @classmethod
+    def _period(cls, v):
+        if v != "auto" and not 10e-9 < v <= 1e-6:
+            raise ValueError("symbol_period_s must be in (1e-08, 1e-06] s, or \"auto\"")
+        return v
+
     @model_validator(mode="after")
     def _whole(self):
+        if self.symbol_period_s == "auto":
+            return self                   # resolved by the scenario, which knows the site
         ns = self.symbol_period_s * self.fs_hz
         if abs(ns - round(ns)) > 1e-6:
             raise ValueError("symbol_period_s * fs_hz must be a whole number of samples")
@@ -117,6 +132,8 @@ class RadioSpec(_M):
         return self
 
     def config(self) -> RadioConfig:
+        if self.symbol_period_s == "auto":
+            raise ValueError("the symbol period is still \"auto\": take the radio of a validated Scenario")
         return RadioConfig(fs_hz=self.fs_hz, symbol_period_s=self.symbol_period_s, n_symbols=self.n_symbols,
                            channel_model=self.channel_model, diffuse_to_direct_db=self.diffuse_to_direct_db,
                            sampling=self.sampling, carrier_hz=self.carrier_hz)
@@ -169,8 +186,33 @@ class RobotSpec(_M):
         return check_id(v, "robot id")
 
 
+def tdma_slot_s(n_symbols: int, symbol_period_s: float) -> float:
+    """Length of one TDMA slot: the frame (symbols plus one of tail) and one symbol of guard, in whole ns."""
+    return round((n_symbols + 2) * symbol_period_s * 1e9) * 1e-9
+
+
+def robot_points(robot: "RobotSpec", step_m: float = 0.1) -> np.ndarray:
+    """Antenna positions along a robot's path every ``step_m`` (shape (n, 3), site ENU)."""
+    pts = np.asarray(robot.path, float)
+    if robot.loop and not np.allclose(pts[0], pts[-1]):
+        pts = np.vstack([pts, pts[:1]])
+    out = [pts[:1]]
+    for p0, p1 in zip(pts[:-1], pts[1:]):
+        n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / step_m)))
+        out.append(p0 + (p1 - p0) * (np.arange(1, n + 1) / n)[:, None])
+    xy = np.vstack(out)
+    return np.c_[xy, np.full(len(xy), robot.height_m)]
+
+
+@lru_cache(maxsize=1)
+def _pulse_duration_s() -> float:
+    return load_pulse_set(8).basis.duration_s
+
+
 class Scenario(_M):
     """A site file (TOML): top-level keys and tables."""
+
+    _timing: SiteTiming | None = PrivateAttr(None)
 
     site_id: str = Field("demo", description="the site's id in every Zenoh key (uwb/<site>/...)")
     origin: OriginSpec = Field(description="the ENU origin ([origin] table)")
@@ -213,7 +255,59 @@ class Scenario(_M):
             for x, y in r.path:
                 if not (0 <= x <= size[0] and 0 <= y <= size[1]):
                     raise ValueError(f"robot {r.id} path point ({x}, {y}) is outside the room")
+        self._resolve_timing()
         return self
+
+    def _resolve_timing(self) -> None:
+        """Derive the symbol period (``"auto"``) or check the one given, and the TDMA plan."""
+        radio = self.radio
+        given = None if radio.symbol_period_s == "auto" else float(radio.symbol_period_s)
+        t = self.timing_for(given)
+        if given is not None and given < t.min_symbol_period_s - 1e-12:
+            raise ValueError(f"radio.symbol_period_s = {given:g} s is too short for this site: it needs at least "
+                             f"{t.min_symbol_period_s * 1e9:.1f} ns (guard {t.guard_s * 1e9:.0f} ns + longest "
+                             f"anchor-robot link {t.longest_link_m:.1f} m + multipath tail {t.tail_s * 1e9:.1f} ns), "
+                             f"else links wrap around the symbol and read {C_M_S * given:.0f} m short; set it to "
+                             f"{auto_period_s(t.min_symbol_period_s, radio.fs_hz):g} or to \"auto\"")
+        if given is None:
+            try:
+                resolved = RadioSpec.model_validate({**radio.model_dump(), "symbol_period_s": t.symbol_period_s})
+            except ValidationError as exc:
+                raise ValueError(f"radio: the automatic symbol period {t.symbol_period_s * 1e9:.0f} ns does not "
+                                 f"fit the radio: {exc.errors()[0]['msg']}") from None
+            object.__setattr__(self, "radio", resolved)
+        if self.timing.mode == "tdma" and self.anchors:
+            slots = 1 + max(a.pulse if a.slot is None else a.slot for a in self.anchors)
+            slot_s = tdma_slot_s(self.radio.n_symbols, t.symbol_period_s)
+            if slots * slot_s >= 1 / self.timing.rate_hz:
+                raise ValueError(f"timing: {slots} TDMA slots of {slot_s * 1e6:.2f} us do not fit in the "
+                                 f"{1e3 / self.timing.rate_hz:g} ms epoch; lower timing.rate_hz or radio.n_symbols")
+        object.__setattr__(self, "_timing", t)
+
+    def timing_for(self, symbol_period_s: float | None = None, extra_anchors_m=None) -> SiteTiming:
+        """The site's timing (:mod:`common.propagation.timing`) for its anchors (and ``extra_anchors_m``),
+        its robots' paths and its room; without anchors, the room's corners stand for them."""
+        anchors = [self.anchor_enu(a) for a in self.anchors]
+        if extra_anchors_m is not None:
+            anchors += list(np.asarray(extra_anchors_m, float).reshape(-1, 3))
+        if not anchors:
+            lo, hi = np.zeros(3), np.asarray(self.room.size_m, float)
+            anchors = [np.where(np.array([i & 1, i & 2, i & 4]) > 0, hi, lo) for i in range(8)]
+        points = np.vstack([robot_points(r) for r in self.robots])
+        cm = None if self.radio.channel_model == "none" else IEEE_802_15_4A[self.radio.channel_model]
+        return site_timing(np.array(anchors), points, self.room_(), cm, self.radio.diffuse_to_direct_db,
+                           ReceiverParams().guard_s, _pulse_duration_s(), self.radio.fs_hz, symbol_period_s)
+
+    @property
+    def site_timing(self) -> SiteTiming:
+        """The timing the site was validated with (derived symbol period, tail, acquisition grid)."""
+        return self._timing
+
+    def receiver_params(self) -> ReceiverParams:
+        """The shipped receiver with the acquisition grid of this site's timing."""
+        t = self._timing
+        return replace(ReceiverParams(), acquisition_step_symbols=t.acquisition_step_symbols,
+                       acquisition_steps=t.acquisition_steps)
 
     def origin_(self) -> Origin:
         return Origin(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)
@@ -222,8 +316,10 @@ class Scenario(_M):
         return Room(tuple(self.room.size_m), (0.0, 0.0, 0.0), dict(self.room.reflection))
 
     def emulator(self, robot: RobotSpec, rng: np.random.Generator, detector,
-                 params: ReceiverParams = ReceiverParams()) -> RobotEmulator:
-        """The emulated robot ``robot`` of this site (its path, clock and radio) with ``detector``."""
+                 params: ReceiverParams | None = None) -> RobotEmulator:
+        """The emulated robot ``robot`` of this site (its path, clock and radio) with ``detector``
+        (``params``: the receiver's tuning; default :meth:`receiver_params`)."""
+        params = self.receiver_params() if params is None else params
         return RobotEmulator(robot.path, robot.speed_m_s, robot.height_m, robot.loop, self.radio.config(),
                              self.room_(), self.scene, robot.clock_offset_s, robot.clock_drift,
                              self.radio.snr_1m_db, self.radio.estimator, rng, detector, params)
