@@ -108,15 +108,29 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+#: a fifth anchor over the middle of the default room
+NEAR = ["--lat", "48.398027", "--lon", "-4.502960", "--alt", "52.9"]
+
+
 def test_commands_with_no_site_running_say_so_in_one_line():
     nobody = f"tcp/127.0.0.1:{free_port()}"
     for cmd in (["-m", "command_center", "query", "victims", "--connect", nobody],
                 [str(ROOT / "deploy/run_site.py"), "remove-anchor", "--id", "A5", "--connect", nobody],
-                [str(ROOT / "deploy/run_site.py"), "add-anchor", "--id", "A5", "--lat", "48.4", "--lon", "-4.5",
-                 "--alt", "52.9", "--pulse", "4", "--connect", nobody]):
+                [str(ROOT / "deploy/run_site.py"), "add-anchor", "--id", "A5", *NEAR, "--pulse", "4",
+                 "--connect", nobody]):
         r = subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=60, cwd=str(ROOT))
         assert r.returncode == 1, (cmd, r.stderr)
         assert "Traceback" not in r.stderr and "no Zenoh router answered" in r.stderr, r.stderr
+
+
+def test_an_anchor_the_sites_symbol_period_cannot_hold_is_refused():
+    # 250 m from the default room: its links would need a 900 ns symbol, the site runs 60 ns
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "add-anchor", "--id", "A5", "--lat",
+                        "48.4", "--lon", "-4.5", "--alt", "52.9", "--pulse", "4",
+                        "--connect", f"tcp/127.0.0.1:{free_port()}"],
+                       capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+    assert r.returncode == 2, r.stderr
+    assert "needs a symbol period of" in r.stderr and "the site runs 60 ns" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("value, message", [("--lat=200", "--lat must be in [-90, 90]"),
@@ -124,7 +138,7 @@ def test_commands_with_no_site_running_say_so_in_one_line():
                                             ("--gps-sigma=nan", "--gps-sigma must be finite"),
                                             ("--pulse=1.5", "--pulse must be an integer")])
 def test_typed_values_are_checked_like_the_site_file(value, message):
-    args = ["--id", "A5", "--lat", "48.4", "--lon", "-4.5", "--alt", "52.9", "--pulse", "4"]
+    args = ["--id", "A5", *NEAR, "--pulse", "4"]
     key = value.split("=")[0]
     if key in args:
         i = args.index(key)
