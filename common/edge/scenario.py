@@ -22,6 +22,8 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 from common.edge.pulse_library import load_pulse_set
 from common.propagation.channel import C_M_S, IEEE_802_15_4A, Room
 from common.propagation.timing import SiteTiming, auto_period_s, site_timing
+from common.estimation.bounds import effective_bandwidth_hz
+from common.estimation.budget import PathBudget, path_budget
 from common.edge.geodesy import Origin, wgs84_to_enu
 from common.edge.keys import check_id
 from common.propagation.radio import RadioConfig
@@ -209,6 +211,12 @@ def _pulse_duration_s() -> float:
     return load_pulse_set(8).basis.duration_s
 
 
+def _beta_hz(cfg: RadioConfig) -> float:
+    """Effective bandwidth of the shipped pulses as the receiver's samples hold them."""
+    f = cfg.kept_band()
+    return effective_bandwidth_hz(f, np.abs(load_pulse_set(8).spectrum(f)[0] * cfg.front_end.response(f)) ** 2)
+
+
 class Scenario(_M):
     """A site file (TOML): top-level keys and tables."""
 
@@ -302,6 +310,26 @@ class Scenario(_M):
     def site_timing(self) -> SiteTiming:
         """The timing the site was validated with (derived symbol period, tail, acquisition grid)."""
         return self._timing
+
+    def budget(self, step_m: float = 0.25) -> dict[str, PathBudget]:
+        """Each robot's link budget along its path (:mod:`common.estimation.budget`)."""
+        anchors = np.array([self.anchor_enu(a) for a in self.anchors]).reshape(-1, 3)
+        cfg = self.radio.config()
+        f = np.linspace(cfg.front_end.f_lo_hz, cfg.front_end.f_hi_hz, 16)
+        return {r.id: path_budget(anchors, robot_points(r, step_m), self.scene, self.radio.snr_1m_db,
+                                  self.radio.n_symbols, f, _beta_hz(cfg), known_height=True)
+                for r in self.robots}
+
+    def warnings(self) -> list[str]:
+        """What a user should know before running the site: timing, link budget, geometry."""
+        out = []
+        if len(self.anchors) < 4:
+            out.append(f"{len(self.anchors)} anchors: a fix at known height needs 3, and 4 to check it")
+        elif self.anchors:
+            for rid, b in self.budget().items():
+                if b.fixable_fraction < 0.99 or b.peb_p95_m > 0.02:
+                    out.append(f"robot {rid}: {b.describe()}")
+        return out
 
     def receiver_params(self) -> ReceiverParams:
         """The shipped receiver with the acquisition grid of this site's timing."""

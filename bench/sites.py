@@ -1,0 +1,216 @@
+"""Generated sites: write them, or run the whole chain on held-out ones.
+
+    python bench/sites.py --generate N --seed S --out DIR      # N scenario files, seeds S .. S+N-1
+    python bench/sites.py --sites 30 --json FILE               # the benchmark (held-out seeds 1000..)
+    python bench/sites.py --quick --json FILE                  # 5 sites
+    python bench/sites.py --sites 5 --gps standalone --json F  # standalone-GPS anchors (2-5 m)
+
+Each site (``common.edge.site_generator``) runs without the network, as
+``bench/victims.py`` does: every robot drives one loop of its path (or
+``--max-epochs``) at the site's epoch rate through the emulated front end and
+the shipped receiver; all robots' detections fuse into one shadow grid, as at
+the command center.  Reported per site, pooled, and by category (anchors
+outside / inside, concrete / none, standing / sitting / lying victims): fix
+error median, p95 and the fraction over 0.5 m; victims found within 0.3 and
+0.5 m, false victims per site; the detector's calls per link class.
+
+Seeds: the benchmark's sites are drawn from seeds 1000 and up, which nothing
+in the project was fitted on (the detector was fitted on the paper's six cases;
+no threshold was fitted on a generated site).  Sites run two at a time (this
+machine has two cores); the JSON holds the seeds and every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import common.edge.one_thread  # noqa: E402,F401  (one BLAS thread per process: sites run in parallel)
+from bench._progress import Bar  # noqa: E402
+from bench.victims import link_truth, match  # noqa: E402
+from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
+from common.edge.detector_file import default_detector  # noqa: E402
+from common.edge.pulse_library import load_pulse_set  # noqa: E402
+from common.edge.site_generator import generate_site  # noqa: E402
+from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
+from common.propagation.scene import Scene, link_response  # noqa: E402
+
+HELD_OUT_BASE = 1000
+
+
+def anchor_views(sc, rng):
+    """Anchors as the robot hears them: announced with their GPS error, placed at their truth."""
+    ps = load_pulse_set(max(a.pulse for a in sc.anchors) + 1)
+    out = []
+    for a in sc.anchors:
+        enu = sc.anchor_enu(a)
+        told = enu + rng.normal(0, a.gps_sigma_m, 3) if a.gps_sigma_m > 0 else enu
+        pulse = CoefficientPulse(ps.coefficients[a.pulse], ps.basis.order, ps.basis.knot_s)
+        out.append(AnchorView(a.id, told, enu, pulse, 1000 + a.pulse))
+    return out
+
+
+def slab_material(anchor, robot, scene) -> str:
+    """The most attenuating slab material on a link (for the per-material detector table)."""
+    f = np.linspace(3.5e9, 10e9, 8)
+    best, loss_best = "none", 0.0
+    for mat in sorted({s.material for s in scene.slabs}):
+        h = link_response(f, anchor, robot, Scene(slabs=tuple(s for s in scene.slabs if s.material == mat)))
+        if h is not None:
+            loss = float(np.mean(-20 * np.log10(np.abs(h) + 1e-30)))
+            if loss > loss_best:
+                best, loss_best = mat, loss
+    return best
+
+
+def run_site(seed: int, gps: str, max_epochs: int | None) -> dict:
+    g = generate_site(seed, gps=gps)
+    sc = g.scenario
+    detector = default_detector()
+    t0 = time.perf_counter()
+    truth = [np.asarray(b.position) for b in sc.scene.bodies]
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    fix_err, epochs, no_fix = [], 0, 0
+    calls: dict[str, list[int]] = {}
+    for k, r in enumerate(sc.robots):
+        rng = np.random.default_rng([seed, k])
+        emu = sc.emulator(r, rng, detector)
+        views = anchor_views(sc, np.random.default_rng([seed, 99]))
+        pts = np.vstack([r.path, r.path[:1]])
+        length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        n = int(length / r.speed_m_s * sc.timing.rate_hz)
+        if max_epochs:
+            n = min(n, max_epochs)
+        for e in range(n):
+            t = e / sc.timing.rate_hz
+            out = emu.epoch(t, views, sc.timing.mode == "simultaneous")
+            epochs += 1
+            res = out.result
+            if res.fix is None:
+                no_fix += 1
+                continue
+            fix_err.append(float(np.linalg.norm(res.fix.position_m[:2] - out.truth_m[:2])))
+            for i, ft in enumerate(res.features):
+                if ft is None:
+                    continue
+                grid.add(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t, ft.confidence))
+                cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
+                if cls == "slab":
+                    cls = "slab:" + slab_material(views[i].true_enu_m, out.truth_m, sc.scene)
+                c = calls.setdefault(cls, [0, 0])
+                c[0] += int(ft.human)
+                c[1] += 1
+    victims = grid.victims()
+    errs, false = match(victims, truth)
+    fe = np.asarray(fix_err) if fix_err else np.array([np.inf])
+    return {"seed": seed, "labels": g.labels, "symbol_period_s": sc.radio.symbol_period_s,
+            "epochs": epochs, "epochs_without_fix": no_fix,
+            "fix_error_median_m": float(np.median(fe)), "fix_error_p95_m": float(np.percentile(fe, 95)),
+            "fraction_over_0_5_m": float((np.sum(fe > 0.5) + no_fix) / max(epochs, 1)),
+            "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
+            "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1]}
+                                                       for k, v in sorted(calls.items())},
+            "wall_time_s": time.perf_counter() - t0,
+            "timing": sc.site_timing.describe()}
+
+
+def summarize(runs: list[dict]) -> dict:
+    def pool(rs):
+        if not rs:
+            return None
+        errs = [e for r in rs for e in r["victim_errors_m"]]
+        fe_med = float(np.median([r["fix_error_median_m"] for r in rs]))
+        return {"sites": len(rs), "fix_error_median_of_sites_m": fe_med,
+                "fix_error_p95_worst_site_m": float(max(r["fix_error_p95_m"] for r in rs)),
+                "fraction_over_0_5_m": float(np.sum([r["fraction_over_0_5_m"] * r["epochs"] for r in rs])
+                                             / max(1, sum(r["epochs"] for r in rs))),
+                "victims": len(errs),
+                "found_within_0_3_m": float(np.mean(np.asarray(errs) <= 0.3)) if errs else None,
+                "found_within_0_5_m": float(np.mean(np.asarray(errs) <= 0.5)) if errs else None,
+                "false_victims_per_site": float(np.mean([r["false_victims"] for r in rs]))}
+
+    out = {"pooled": pool(runs),
+           "anchors_outside": pool([r for r in runs if r["labels"]["anchors_outside"]]),
+           "anchors_inside": pool([r for r in runs if not r["labels"]["anchors_outside"]]),
+           "with_concrete": pool([r for r in runs if r["labels"]["concrete"]]),
+           "without_concrete": pool([r for r in runs if not r["labels"]["concrete"]])}
+    for posture in ("standing", "sitting", "lying"):
+        errs = [e for r in runs for e, p in zip(r["victim_errors_m"], r["victim_postures"]) if p == posture]
+        out[f"victims_{posture}"] = {"victims": len(errs),
+                                     "found_within_0_3_m": float(np.mean(np.asarray(errs) <= 0.3)) if errs else None,
+                                     "found_within_0_5_m": float(np.mean(np.asarray(errs) <= 0.5)) if errs else None}
+    calls: dict[str, list[int]] = {}
+    for r in runs:
+        for k, v in r["detector_calls"].items():
+            c = calls.setdefault(k, [0, 0])
+            c[0] += v["declared_human"]
+            c[1] += v["links"]
+    out["detector_calls"] = {k: {"declared_human": v[0], "links": v[1], "fraction": v[0] / max(v[1], 1)}
+                             for k, v in sorted(calls.items())}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--generate", type=int, metavar="N", help="write N scenario files and stop")
+    ap.add_argument("--seed", type=int, default=HELD_OUT_BASE, help="first seed (default: the held-out %(default)s)")
+    ap.add_argument("--out", type=Path, help="folder for --generate")
+    ap.add_argument("--sites", type=int, default=30)
+    ap.add_argument("--quick", action="store_true", help="5 sites, at most 300 epochs per robot")
+    ap.add_argument("--max-epochs", type=int, help="epochs per robot at most (default: one loop)")
+    ap.add_argument("--gps", choices=("rtk", "standalone", "mixed"), default="rtk")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    if args.generate is not None:
+        if args.out is None or args.generate < 1:
+            ap.error("--generate N needs N >= 1 and --out DIR")
+        args.out.mkdir(parents=True, exist_ok=True)
+        for s in range(args.seed, args.seed + args.generate):
+            g = generate_site(s, gps=args.gps)
+            (args.out / f"site_{s}.toml").write_text(g.toml)
+            print(f"{args.out / f'site_{s}.toml'}: {g.toml.splitlines()[1][2:]} {g.toml.splitlines()[2][2:]}")
+        return 0
+    if args.json is None:
+        ap.error("give --json FILE (or --generate N --out DIR)")
+    n = 5 if args.quick else args.sites
+    max_epochs = args.max_epochs or (300 if args.quick else None)
+    seeds = list(range(args.seed, args.seed + n))
+    bar = Bar(n)
+    runs, t0 = [], time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futures = [pool.submit(run_site, s, args.gps, max_epochs) for s in seeds]
+        for f in futures:
+            r = f.result()
+            runs.append(r)
+            bar.step(f"site {r['seed']}")
+    bar.close()
+    out = {"seeds": seeds, "held_out": all(s >= HELD_OUT_BASE for s in seeds), "gps": args.gps,
+           "max_epochs": max_epochs, "wall_time_s": time.perf_counter() - t0,
+           "summary": summarize(runs), "sites": runs}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=1))
+    p = out["summary"]["pooled"]
+    print(f"{n} sites in {out['wall_time_s']:.0f} s: fix error median of sites {p['fix_error_median_of_sites_m'] * 100:.1f} cm, "
+          f"worst site p95 {p['fix_error_p95_worst_site_m']:.2f} m, {p['fraction_over_0_5_m']:.1%} of epochs over 0.5 m; "
+          f"victims within 0.3 m {p['found_within_0_3_m']:.0%}, within 0.5 m {p['found_within_0_5_m']:.0%}, "
+          f"{p['false_victims_per_site']:.1f} false victims per site; wrote {args.json}")
+    for r in runs:
+        print(f"  site {r['seed']}: {r['labels']['rooms']} rooms, anchors {'out' if r['labels']['anchors_outside'] else 'in'}"
+              f", Ts {r['symbol_period_s'] * 1e9:.0f} ns, fix median {r['fix_error_median_m'] * 100:.1f} cm p95 "
+              f"{r['fix_error_p95_m'] * 100:.1f} cm, over 0.5 m {r['fraction_over_0_5_m']:.1%}, victims "
+              f"{np.round(r['victim_errors_m'], 2).tolist()} false {r['false_victims']} ({r['wall_time_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,433 @@
+"""Generated sites: collapsed buildings with their anchors outside, written as scenario files.
+
+``generate_site(seed, ...)`` draws one site from a seed and returns its TOML
+text (with a header saying what it is) after validating it as a
+:class:`common.edge.scenario.Scenario`; ``bench/sites.py --generate`` writes
+them.  What a site holds:
+
+* a site of up to 40 x 40 m: the image method's box, open to the sky with a
+  ground bounce (Fresnel coefficient of medium-dry ground at the grazing angle
+  of a typical link) where the anchors stand outside, a building's box with a
+  floor and ceiling where they stand inside;
+* a building of 1 to 4 rooms: exterior walls of concrete or brick, 10-30 cm;
+  partitions of any ITU-R P.2040 building material, each with a free doorway
+  the robots use and, in some, a second opening with a closed door;
+* rubble: concrete slabs at random angles, some lying low (30-60 cm high);
+* 4 to 8 anchors, outside the building on the ground or on tripods (0.2-2 m)
+  in most sites, inside at mixed heights in the others; each announces its
+  position with the error of its GPS receiver (RTK 2 cm, or standalone 2-5 m);
+* 1 to 4 victims, standing, sitting or lying, in the open, behind a partition
+  or a door, among the rubble, sometimes two close together;
+* 1 to 3 robots whose closed paths visit every room through the doorways,
+  out and back, at a speed that makes one loop 300-1500 epochs.
+
+A site whose links cannot be received (fewer than four anchors above the
+detector's threshold on more than 5 % of a path) is redrawn, up to 30 times,
+then labelled in its header.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.edge.geodesy import Origin, enu_to_wgs84
+from common.edge.scenario import Scenario, parse_scenario
+from common.propagation.materials import slab_reflection
+
+__all__ = ["generate_site", "GeneratedSite", "PARTITION_MATERIALS", "DOOR_MATERIALS"]
+
+PARTITION_MATERIALS = ("concrete", "brick", "plasterboard", "wood", "glass", "chipboard", "marble", "floorboard",
+                       "ceiling_board")
+DOOR_MATERIALS = ("wood", "glass", "plywood", "chipboard", "metal", "plasterboard")
+DOORWAY_M = 1.0
+WALL_HEIGHT_M = 3.0
+
+
+@dataclass
+class GeneratedSite:
+    seed: int
+    toml: str
+    scenario: Scenario
+    labels: dict
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(round(float(v), 9))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def to_toml(data: dict, header: str) -> str:
+    """The site as TOML: top-level keys, then tables, then arrays of tables (readable, commented)."""
+    lines = ["# " + line if line else "#" for line in header.splitlines()]
+    lines.append("")
+    for k, v in data.items():
+        if not isinstance(v, (dict, list)) or (isinstance(v, list) and v and not isinstance(v[0], dict)):
+            lines.append(f"{k} = {_toml_value(v)}")
+
+    def table(name, d):
+        lines.append("")
+        lines.append(f"[{name}]")
+        subs = []
+        for k, v in d.items():
+            if isinstance(v, dict):
+                lines.append(f"{k} = {{ " + ", ".join(f"{a} = {_toml_value(b)}" for a, b in v.items()) + " }")
+            elif isinstance(v, list) and v and isinstance(v[0], dict):
+                subs.append((k, v))
+            else:
+                lines.append(f"{k} = {_toml_value(v)}")
+        for k, items in subs:
+            for it in items:
+                lines.append("")
+                lines.append(f"[[{name}.{k}]]")
+                lines.extend(f"{a} = {_toml_value(b)}" for a, b in it.items())
+
+    for k, v in data.items():
+        if isinstance(v, dict):
+            table(k, v)
+    for k, v in data.items():
+        if isinstance(v, list) and v and isinstance(v[0], dict):
+            for it in v:
+                lines.append("")
+                lines.append(f"[[{k}]]")
+                lines.extend(f"{a} = {_toml_value(b)}" for a, b in it.items())
+    return "\n".join(lines) + "\n"
+
+
+def _ground_reflection(height_m: float, distance_m: float) -> float:
+    """Frequency-flat ground bounce: medium-dry ground at the link's grazing angle, 6.85 GHz, TE."""
+    cos_inc = 2 * height_m / np.hypot(distance_m, 2 * height_m)
+    r = slab_reflection(np.array([6.85e9]), "medium_dry_ground", 1.0, max(cos_inc, 1e-3), 1.0)[0]
+    return float(np.clip(np.real(r), -1, 1))
+
+
+class _Plan:
+    """The building being drawn: rooms as boxes, walls as slabs with their openings."""
+
+    def __init__(self, rng, x0, y0, w, h, n_rooms, exterior_slabs=True):
+        self.rng = rng
+        self.x0, self.y0, self.w, self.h = x0, y0, w, h
+        self.slabs: list[dict] = []
+        self.doorways: list[tuple[float, float]] = []       # free openings (centre) in partitions
+        ext = rng.choice(["concrete", "brick"])
+        t_ext = float(rng.uniform(0.10, 0.30))
+        self.exterior = (str(ext), t_ext)
+        x1, y1 = x0 + w, y0 + h
+        for p0, p1 in (((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))):
+            if not exterior_slabs:
+                break               # the box itself is the building: its walls reflect in the image method
+            self.slabs.append({"kind": "wall", "material": str(ext), "p0": list(p0), "p1": list(p1),
+                               "height": WALL_HEIGHT_M, "thickness": round(t_ext, 3)})
+        # rooms: columns along the longer side, or a 2 x 2 grid for four
+        if n_rooms == 4:
+            xs, ys = [x0, x0 + w * rng.uniform(0.4, 0.6), x1], [y0, y0 + h * rng.uniform(0.4, 0.6), y1]
+        elif w >= h:
+            xs, ys = [x0, *sorted(x0 + w * rng.uniform(0.25, 0.75, n_rooms - 1)), x1], [y0, y1]
+        else:
+            xs, ys = [x0, x1], [y0, *sorted(y0 + h * rng.uniform(0.25, 0.75, n_rooms - 1)), y1]
+        xs = self._spread(xs)
+        ys = self._spread(ys)
+        self.rooms = [(xs[i], ys[j], xs[i + 1], ys[j + 1]) for i in range(len(xs) - 1) for j in range(len(ys) - 1)]
+        for x in xs[1:-1]:
+            self._partition((x, ys[0]), (x, ys[-1]), axis=1)
+        for y in ys[1:-1]:
+            self._partition((xs[0], y), (xs[-1], y), axis=0)
+
+    @staticmethod
+    def _spread(v, gap=2.5):
+        v = list(v)
+        for i in range(1, len(v) - 1):
+            v[i] = float(np.clip(v[i], v[i - 1] + gap, v[-1] - gap * (len(v) - 1 - i)))
+        return v
+
+    def _partition(self, a, b, axis):
+        """A partition from a to b along ``axis`` (0: x, 1: y) with a doorway in each room it borders."""
+        rng = self.rng
+        mat = str(rng.choice(PARTITION_MATERIALS))
+        t = round(float(rng.uniform(0.05, 0.25) if mat in ("concrete", "brick", "marble") else rng.uniform(0.01, 0.12)), 3)
+        lo, hi = a[axis], b[axis]
+        fixed = a[1 - axis]
+        # one free doorway per room crossed, and maybe a closed door
+        cuts = []
+        bounds = sorted({lo, hi, *[r[axis] for r in self.rooms], *[r[axis + 2] for r in self.rooms]})
+        bounds = [x for x in bounds if lo - 1e-9 <= x <= hi + 1e-9]
+        for s0, s1 in zip(bounds[:-1], bounds[1:]):
+            if s1 - s0 < DOORWAY_M + 1.0:
+                continue
+            c = float(rng.uniform(s0 + 0.5 + DOORWAY_M / 2, s1 - 0.5 - DOORWAY_M / 2))
+            cuts.append((c, False))
+            if rng.random() < 0.5 and s1 - s0 > 2 * DOORWAY_M + 1.5:
+                # a closed door in a second opening, away from the doorway
+                for _ in range(10):
+                    d = float(rng.uniform(s0 + 0.3 + DOORWAY_M / 2, s1 - 0.3 - DOORWAY_M / 2))
+                    if abs(d - c) > DOORWAY_M + 0.3:
+                        cuts.append((d, True))
+                        break
+        cuts.sort()
+        start = lo
+        for c, closed in cuts:
+            self._segment(axis, fixed, start, c - DOORWAY_M / 2, "wall", mat, t)
+            if closed:
+                dm = str(rng.choice(DOOR_MATERIALS))
+                self._segment(axis, fixed, c - DOORWAY_M / 2, c + DOORWAY_M / 2, "door", dm,
+                              round(float(rng.uniform(0.003, 0.02) if dm in ("metal", "glass") else rng.uniform(0.03, 0.06)), 3),
+                              height=2.0)
+            else:
+                p = [fixed, fixed]
+                p[axis] = c
+                self.doorways.append((p[0], p[1]) if axis == 1 else (c, fixed))
+            start = c + DOORWAY_M / 2
+        self._segment(axis, fixed, start, hi, "wall", mat, t)
+
+    def _segment(self, axis, fixed, s0, s1, kind, mat, t, height=WALL_HEIGHT_M):
+        if s1 - s0 < 0.05:
+            return
+        p0, p1 = [0.0, 0.0], [0.0, 0.0]
+        p0[axis], p1[axis] = s0, s1
+        p0[1 - axis] = p1[1 - axis] = fixed
+        self.slabs.append({"kind": kind, "material": mat, "p0": [round(x, 3) for x in p0],
+                           "p1": [round(x, 3) for x in p1], "height": height, "thickness": t})
+
+    def room_of(self, p):
+        for k, (ax, ay, bx, by) in enumerate(self.rooms):
+            if ax <= p[0] <= bx and ay <= p[1] <= by:
+                return k
+        return None
+
+
+def _free_point(rng, room, keep, margin=0.5, clear=0.6, tries=200):
+    ax, ay, bx, by = room
+    for _ in range(tries):
+        p = np.array([rng.uniform(ax + margin, bx - margin), rng.uniform(ay + margin, by - margin)])
+        if all(np.hypot(*(p - q)) >= clear + r for q, r in keep):
+            return p
+    return None
+
+
+def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple[dict, dict]:
+    rng = np.random.default_rng([site, draw])
+    n_rooms = int(rng.integers(1, 5))
+    w = float(rng.uniform(6, 9) * (1 + 0.5 * (n_rooms - 1)) if n_rooms < 4 else rng.uniform(9, 14))
+    h = float(rng.uniform(5, 9) if n_rooms < 4 else rng.uniform(8, 12))
+    w, h = min(w, 24.0), min(h, 24.0)
+    outside = bool(rng.random() < 0.75) if anchors_outside is None else anchors_outside
+    ring = float(rng.uniform(2.0, 6.0)) if outside else 0.0
+    site_w, site_h = (min(w + 2 * ring + 1.0, 40.0), min(h + 2 * ring + 1.0, 40.0)) if outside else (w, h)
+    bx0, by0 = (site_w - w) / 2, (site_h - h) / 2
+    plan = _Plan(rng, bx0, by0, w, h, n_rooms, exterior_slabs=outside)
+    keep: list[tuple[np.ndarray, float]] = [(np.array(d), 0.6) for d in plan.doorways]
+
+    # rubble: concrete slabs at random angles, some lying low
+    rubble = []
+    for _ in range(int(rng.integers(0, 4))):
+        room = plan.rooms[int(rng.integers(len(plan.rooms)))]
+        c = _free_point(rng, room, keep, margin=0.8, clear=0.8)
+        if c is None:
+            continue
+        ang = rng.uniform(0, np.pi)
+        half = rng.uniform(0.3, 0.9)
+        d = np.array([np.cos(ang), np.sin(ang)]) * half
+        low = rng.random() < 0.5
+        rubble.append({"kind": "wall", "material": "concrete", "p0": [round(float(x), 3) for x in c - d],
+                       "p1": [round(float(x), 3) for x in c + d], "height": round(float(rng.uniform(0.3, 0.6) if low else rng.uniform(0.8, 1.6)), 2),
+                       "thickness": round(float(rng.uniform(0.1, 0.2)), 3)})
+        keep.append((c, half + 0.4))
+
+    # victims
+    bodies, kinds = [], []
+    n_vict = int(rng.integers(1, 5))
+    for v in range(n_vict):
+        posture = str(rng.choice(["standing", "sitting", "lying"]))
+        where = str(rng.choice(["open", "behind", "rubble", "pair"])) if v else str(rng.choice(["open", "behind", "rubble"]))
+        p = None
+        if where == "rubble" and rubble:
+            r = rubble[int(rng.integers(len(rubble)))]
+            c = (np.array(r["p0"]) + np.array(r["p1"])) / 2
+            nrm = np.array([-(r["p1"][1] - r["p0"][1]), r["p1"][0] - r["p0"][0]])
+            nrm /= np.linalg.norm(nrm)
+            p = c + nrm * rng.choice([-1, 1]) * rng.uniform(0.45, 0.7)
+        elif where == "behind":
+            walls = [s for s in plan.slabs[4 if outside else 0:]]
+            if walls:
+                s = walls[int(rng.integers(len(walls)))]
+                a, b = np.array(s["p0"]), np.array(s["p1"])
+                t = rng.uniform(0.2, 0.8)
+                nrm = np.array([-(b - a)[1], (b - a)[0]])
+                nrm /= np.linalg.norm(nrm)
+                p = a + (b - a) * t + nrm * rng.choice([-1, 1]) * rng.uniform(0.5, 0.9)
+        elif where == "pair" and bodies:
+            p = np.array(bodies[-1]["position"]) + rng.normal(0, 1, 2) / np.sqrt(2) * 0.9
+        if p is None or plan.room_of(p) is None:
+            where = "open"
+            p = _free_point(rng, plan.rooms[int(rng.integers(len(plan.rooms)))], keep, margin=0.7, clear=0.5)
+        if p is None or plan.room_of(p) is None:
+            continue
+        room = plan.rooms[plan.room_of(p)]
+        p = np.array([np.clip(p[0], room[0] + 0.45, room[2] - 0.45), np.clip(p[1], room[1] + 0.45, room[3] - 0.45)])
+        if any(np.hypot(*(p - q)) < r + 0.3 for q, r in keep[: len(plan.doorways)]):
+            continue
+        bodies.append({"id": f"V{len(bodies) + 1}", "position": [round(float(x), 3) for x in p],
+                       "posture": posture, "heading_deg": round(float(rng.uniform(0, 180)), 1)})
+        kinds.append(where)
+        keep.append((p, 0.9 if posture == "lying" else 0.5))
+
+    # anchors
+    n_anchors = int(rng.integers(4, 9))
+    anchors = []
+    angles = np.sort((rng.uniform(0, 2 * np.pi) + np.arange(n_anchors) * 2 * np.pi / n_anchors
+                      + rng.normal(0, 0.25, n_anchors)) % (2 * np.pi))
+    cx, cy = bx0 + w / 2, by0 + h / 2
+    for k, ang in enumerate(angles):
+        u = np.array([np.cos(ang), np.sin(ang)])
+        # the building's edge along u, then out by 1 m to the ring
+        s_edge = min(abs((w / 2) / u[0]) if abs(u[0]) > 1e-9 else np.inf,
+                     abs((h / 2) / u[1]) if abs(u[1]) > 1e-9 else np.inf)
+        if outside:
+            s = s_edge + rng.uniform(1.0, ring)
+            z = float(rng.choice([rng.uniform(0.2, 0.5), rng.uniform(1.2, 2.0)]))
+        else:
+            s = s_edge - rng.uniform(0.3, 0.6)
+            z = float(rng.uniform(0.3, WALL_HEIGHT_M - 0.2))
+        x = float(np.clip(cx + u[0] * s, 0.2, site_w - 0.2))
+        y = float(np.clip(cy + u[1] * s, 0.2, site_h - 0.2))
+        sigma = 0.02 if gps == "rtk" else float(rng.uniform(2.0, 5.0)) if gps == "standalone" else \
+            (0.02 if rng.random() < 0.7 else float(rng.uniform(2.0, 5.0)))
+        anchors.append((f"A{k + 1}", np.array([x, y, z]), k, sigma))
+
+    # robots: closed paths visiting every room through the doorways, out and back
+    robots = []
+    for r in range(int(rng.integers(1, 4))):
+        order = list(range(len(plan.rooms)))
+        if rng.random() < 0.5:
+            order.reverse()
+        pts = []
+        for k in order:
+            room = plan.rooms[k]
+            for _ in range(int(rng.integers(3, 6)) + (3 if len(plan.rooms) == 1 else 0)):
+                q = _free_point(rng, room, keep, margin=0.6, clear=0.5)
+                if q is not None and (not pts or _segment_clear(pts[-1], q, keep[len(plan.doorways):])):
+                    pts.append(q)
+            if k != order[-1]:
+                nxt = plan.rooms[order[order.index(k) + 1]]
+                door = _doorway_between(plan, room, nxt)
+                if door is not None:
+                    pts += door
+        if len(pts) < 2:
+            continue
+        route = pts + pts[-2:0:-1]              # out and back: the loop never crosses a wall
+        length = float(np.sum(np.linalg.norm(np.diff(np.vstack([route, route[:1]]), axis=0), axis=1)))
+        epochs = int(rng.integers(300, 1501))
+        speed = float(np.clip(length / (epochs / 10.0), 0.1, 1.0))
+        robots.append({"id": f"R{r + 1}", "path": [[round(float(a), 3), round(float(b), 3)] for a, b in route],
+                       "speed_m_s": round(speed, 3), "height_m": round(float(rng.uniform(0.1, 0.3)), 2),
+                       "clock_offset_s": float(rng.uniform(-10e-9, 10e-9)),
+                       "clock_drift": float(rng.uniform(-0.1e-6, 0.1e-6)), "loop": True})
+
+    lat0, lon0 = 48.39 + rng.uniform(0, 0.02), -4.51 + rng.uniform(0, 0.02)
+    origin = Origin(lat0, lon0, 50.0)
+    if outside:
+        mean_d = float(np.mean([np.hypot(*(a[1][:2] - [cx, cy])) for a in anchors]))
+        z0 = _ground_reflection(float(np.mean([a[1][2] for a in anchors])), mean_d)
+        refl = {"x0": 0.0, "x1": 0.0, "y0": 0.0, "y1": 0.0, "z0": round(z0, 3), "z1": 0.0}
+        height = WALL_HEIGHT_M + 1.0
+    else:
+        refl = {"x0": -0.4, "x1": -0.4, "y0": -0.4, "y1": -0.4, "z0": -0.5, "z1": -0.4}
+        height = WALL_HEIGHT_M
+    data = {
+        "site_id": f"gen{site}",
+        "origin": {"lat_deg": round(lat0, 9), "lon_deg": round(lon0, 9), "alt_m": 50.0},
+        "room": {"size_m": [round(site_w, 3), round(site_h, 3), height], "reflection": refl},
+        "radio": {"fs_hz": 10e9, "symbol_period_s": "auto", "n_symbols": 16, "channel_model": "CM1",
+                  "snr_1m_db": 50.0, "estimator": "dt_leading_edge"},
+        "timing": {"mode": "tdma", "rate_hz": 10.0},
+        "anchors": [],
+        "robots": robots,
+        "scene": {"slabs": plan.slabs + rubble, "bodies": bodies},
+    }
+    for aid, enu, k, sigma in anchors:
+        lat, lon, alt = enu_to_wgs84(enu, origin)
+        data["anchors"].append({"id": aid, "lat_deg": round(float(lat), 10), "lon_deg": round(float(lon), 10),
+                                "alt_m": round(float(alt), 4), "pulse": k, "gps_sigma_m": sigma})
+    labels = {"rooms": n_rooms, "anchors_outside": outside, "anchors": n_anchors,
+              "exterior": {"material": plan.exterior[0], "thickness_m": round(plan.exterior[1], 3)},
+              "concrete": any(s["material"] == "concrete" for s in plan.slabs + rubble),
+              "rubble": len(rubble), "victims": [{"id": b["id"], "posture": b["posture"], "where": k}
+                                                  for b, k in zip(bodies, kinds)],
+              "gps": gps, "robots": len(robots)}
+    return data, labels
+
+
+def _segment_clear(p, q, keep, clear=0.4) -> bool:
+    """True if the floor segment p -> q stays ``clear`` away from every kept circle."""
+    p, q = np.asarray(p, float), np.asarray(q, float)
+    d = q - p
+    for c, r in keep:
+        t = float(np.clip((c - p) @ d / max(d @ d, 1e-12), 0, 1))
+        if np.hypot(*(p + d * t - c)) < r + clear - 0.3:
+            return False
+    return True
+
+
+def _doorway_between(plan: _Plan, a, b):
+    """Points on each side of a free doorway joining rooms a and b (None if they do not touch)."""
+    for d in plan.doorways:
+        d = np.array(d)
+        for off in (np.array([0.6, 0.0]), np.array([0.0, 0.6])):
+            p, q = d - off, d + off
+            ra, rb = plan.room_of(p), plan.room_of(q)
+            if {ra, rb} == {plan.rooms.index(a), plan.rooms.index(b)}:
+                return [p, q] if ra == plan.rooms.index(a) else [q, p]
+    return None
+
+
+def generate_site(seed: int, anchors_outside: bool | None = None, gps: str = "rtk",
+                  max_tries: int = 30) -> GeneratedSite:
+    """One generated site from ``seed`` (redrawn from derived seeds until its link budget works)."""
+    if gps not in ("rtk", "standalone", "mixed"):
+        raise ValueError("gps must be rtk, standalone or mixed")
+    last = None
+    for attempt in range(max_tries):
+        data, labels = _draw(seed, attempt, anchors_outside, gps)
+        if not data["robots"] or not data["scene"]["bodies"]:
+            continue
+        header = _header(seed, attempt, labels, None)
+        sc = parse_scenario(to_toml(data, header), f"(generated site {seed})")
+        budget = sc.budget()
+        worst = min(b.fixable_fraction for b in budget.values())
+        last = (data, labels, budget, attempt)
+        if worst >= 0.95:
+            break
+    if last is None:
+        raise ValueError(f"site {seed}: no drawable site in {max_tries} tries")
+    data, labels, budget, attempt = last
+    labels["budget"] = {rid: {"fixable_fraction": round(b.fixable_fraction, 4), "peb_median_m": b.peb_median_m,
+                              "peb_p95_m": b.peb_p95_m} for rid, b in budget.items()}
+    labels["workable"] = min(b.fixable_fraction for b in budget.values()) >= 0.95
+    text = to_toml(data, _header(seed, attempt, labels, budget))
+    return GeneratedSite(seed, text, parse_scenario(text, f"(generated site {seed})"), labels)
+
+
+def _header(seed, attempt, labels, budget) -> str:
+    v = ", ".join(f"{x['id']} {x['posture']} ({x['where']})" for x in labels["victims"])
+    lines = [f"Generated site {seed} (draw {attempt}): python bench/sites.py --generate 1 --seed {seed}",
+             f"A building of {labels['rooms']} room(s), exterior walls of {labels['exterior']['material']} "
+             f"{labels['exterior']['thickness_m'] * 100:.0f} cm, {labels['rubble']} rubble slab(s);",
+             f"{labels['anchors']} anchors {'outside the building' if labels['anchors_outside'] else 'inside'} "
+             f"(GPS: {labels['gps']}); {labels['robots']} robot(s); victims: {v}."]
+    if budget is not None:
+        for rid, b in budget.items():
+            lines.append(f"Link budget of {rid}: {b.describe()}")
+        if not labels.get("workable", True):
+            lines.append("NOT WORKABLE: more than 5 % of a path lacks four receivable anchors.")
+    lines.append("ENU metres are relative to [origin]; the site's box is [room].")
+    return "\n".join(lines)
