@@ -39,7 +39,7 @@ from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E
 from common.edge.messages import Control, Fix, Truth  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
 from common.edge.node_util import DefaultsHelp, node_scenario, number_arg  # noqa: E402
-from common.edge.scenario import ScenarioError  # noqa: E402
+from common.edge.scenario import BUILTIN, ScenarioError  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -135,7 +135,8 @@ def run(argv) -> int:
                "runs one more anchor in the foreground (see 'run_site.py add-anchor --help'); "
                "'run_site.py remove-anchor --id ID' stops one (see 'run_site.py remove-anchor --help'). "
                "Ask for the victims: 'python -m command_center query victims'.")
-    ap.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: the embedded default)")
+    ap.add_argument("scenario", nargs="?", type=Path, help="scenario TOML, or a built-in site: "
+                    + ", ".join(sorted(BUILTIN)) + " (default: default, the paper's room)")
     ap.add_argument("--duration", type=number_arg(0, None, "--duration", open_lo=True), help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--listen", default=DEFAULT_LISTEN, help="router endpoint")
     ap.add_argument("--zenohd", help="use this zenohd binary as the router (default: a Python router)")
@@ -152,6 +153,9 @@ def run(argv) -> int:
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
+    print(f"site {sc.site_id}: {sc.site_timing.describe()}", flush=True)
+    for w in sc.warnings():
+        print(f"warning: {w}", flush=True)
     if args.detector_model:
         try:                              # a bad model fails here, not in every robot
             load_detector(args.detector_model)
@@ -162,7 +166,8 @@ def run(argv) -> int:
     # nodes run from the project folder: hand them absolute paths
     args.db = args.db.resolve()
     args.logdir = args.logdir.resolve()
-    scenario_path = args.scenario.resolve() if args.scenario else None
+    scenario_path = None if args.scenario is None else (
+        args.scenario if str(args.scenario) in BUILTIN and not args.scenario.exists() else args.scenario.resolve())
     args.logdir.mkdir(parents=True, exist_ok=True)
     site = sc.site_id
     stopping = {"flag": False}

@@ -33,7 +33,7 @@ from common.estimation.params import ReceiverParams
 from common.estimation.toa import get_estimator
 
 __all__ = ["ScenarioError", "Scenario", "AnchorSpec", "RobotSpec", "load_scenario", "parse_scenario",
-           "default_scenario", "DEFAULT_TOML"]
+           "default_scenario", "DEFAULT_TOML", "BUILTIN", "robot_points", "tdma_slot_s"]
 
 
 class ScenarioError(ValueError):
@@ -376,8 +376,16 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(_format(exc, source)) from None
 
 
+#: Built-in sites by name (package data): ``run_site.py building``, ``--scenario building``.
+BUILTIN = {"default": "default_site.toml", "building": "building_site.toml"}
+
+
 def load_scenario(path: str | Path) -> Scenario:
+    """A scenario file, or a built-in site by name (:data:`BUILTIN`) when no such file exists."""
     p = Path(path)
+    if str(path) in BUILTIN and not p.exists():
+        name = BUILTIN[str(path)]
+        return parse_scenario(resources.files("common").joinpath("data", name).read_text(), f"(built-in {path})")
     try:
         text = p.read_text()
     except OSError as exc:

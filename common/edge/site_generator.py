@@ -35,6 +35,7 @@ import numpy as np
 from common.edge.geodesy import Origin, enu_to_wgs84
 from common.edge.scenario import Scenario, parse_scenario
 from common.propagation.materials import slab_reflection
+from common.propagation.scene import Scene, paths_crossings
 
 __all__ = ["generate_site", "GeneratedSite", "PARTITION_MATERIALS", "DOOR_MATERIALS"]
 
@@ -306,25 +307,15 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
 
     # robots: closed paths visiting every room through the doorways, out and back
     robots = []
+    walls = Scene.model_validate({"slabs": plan.slabs + rubble})
     for r in range(int(rng.integers(1, 4))):
-        order = list(range(len(plan.rooms)))
-        if rng.random() < 0.5:
-            order.reverse()
-        pts = []
-        for k in order:
-            room = plan.rooms[k]
-            for _ in range(int(rng.integers(3, 6)) + (3 if len(plan.rooms) == 1 else 0)):
-                q = _free_point(rng, room, keep, margin=0.6, clear=0.5)
-                if q is not None and (not pts or _segment_clear(pts[-1], q, keep[len(plan.doorways):])):
-                    pts.append(q)
-            if k != order[-1]:
-                nxt = plan.rooms[order[order.index(k) + 1]]
-                door = _doorway_between(plan, room, nxt)
-                if door is not None:
-                    pts += door
-        if len(pts) < 2:
+        for _ in range(20):                     # a tour whose legs meet no wall, door or rubble
+            route = _tour(rng, plan, keep, int(rng.integers(len(plan.rooms))))
+            legs = np.c_[np.vstack([route, route[:1]]), np.full(len(route) + 1, 0.2)] if len(route) >= 3 else None
+            if legs is not None and not paths_crossings([legs], walls)[0]:
+                break
+        else:
             continue
-        route = pts + pts[-2:0:-1]              # out and back: the loop never crosses a wall
         length = float(np.sum(np.linalg.norm(np.diff(np.vstack([route, route[:1]]), axis=0), axis=1)))
         epochs = int(rng.integers(300, 1501))
         speed = float(np.clip(length / (epochs / 10.0), 0.1, 1.0))
@@ -365,6 +356,34 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
                                                   for b, k in zip(bodies, kinds)],
               "gps": gps, "robots": len(robots)}
     return data, labels
+
+
+def _tour(rng, plan: _Plan, keep, start: int) -> list:
+    """A closed walk from room ``start`` that visits every room it can reach through the free
+    doorways (depth first, back out through the same doorway), a few free points in each."""
+    seen = set()
+    route: list = []
+    clear = keep[len(plan.doorways):]
+
+    def visit(k):
+        seen.add(k)
+        room = plan.rooms[k]
+        for _ in range(int(rng.integers(3, 6)) + (3 if len(plan.rooms) == 1 else 0)):
+            q = _free_point(rng, room, keep, margin=0.6, clear=0.5)
+            if q is not None and (not route or _segment_clear(route[-1], q, clear)):
+                route.append(q)
+        for j in range(len(plan.rooms)):
+            if j in seen:
+                continue
+            door = _doorway_between(plan, room, plan.rooms[j])
+            if door is None:
+                continue
+            route.extend(door)
+            visit(j)
+            route.extend(door[::-1])
+
+    visit(start)
+    return route
 
 
 def _segment_clear(p, q, keep, clear=0.4) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import sqlite3
 import subprocess
@@ -226,3 +227,27 @@ def test_the_bench_scenarios_are_the_default_site_changed_as_they_say():
     assert five.anchors[:4] == SC.anchors and five.scene == SC.scene and five.robots == SC.robots
     assert np.allclose(five.anchor_enu(five.anchors[4]), [3.0, 5.9, 2.9], atol=0.01)   # 1 cm
     assert five.anchors[4].pulse not in {a.pulse for a in SC.anchors}
+
+
+def test_a_generated_site_runs_end_to_end(tmp_path):
+    # a site written by the generator, run by the launcher, its victims queried from the
+    # command center (their accuracy on generated sites is bench/sites.py's, not asserted here)
+    subprocess.run([sys.executable, str(ROOT / "bench/sites.py"), "--generate", "1", "--seed", "2001",
+                    "--out", str(tmp_path)], check=True, capture_output=True, timeout=120, cwd=str(ROOT))
+    site_file = tmp_path / "site_2001.toml"
+    from common.edge.scenario import load_scenario
+    sc = load_scenario(site_file)
+    port = free_port()
+    r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), str(site_file), "--duration", "25",
+                        "--listen", f"tcp/127.0.0.1:{port}", "--db", str(tmp_path / "cc.sqlite"),
+                        "--logdir", str(tmp_path / "logs")],
+                       capture_output=True, text=True, timeout=150, cwd=str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert f"site {sc.site_id}: symbol period {sc.radio.symbol_period_s * 1e9:.0f} ns" in r.stdout
+    final = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith('{"final"')][-1])["final"]
+    assert sorted(final["alive_anchors"]) == sorted(a.id for a in sc.anchors)
+    rates = [float(x) for x in re.findall(r"R1: ([0-9.]+) fixes/s", r.stdout)]
+    assert rates and max(rates) > 1.0, r.stdout[-2000:]
+    assert isinstance(final["victims"], list)
+    for v in final["victims"]:
+        assert 0 <= v["enu_m"][0] <= sc.room.size_m[0] and 0 <= v["enu_m"][1] <= sc.room.size_m[1]

@@ -1,0 +1,89 @@
+"""Generated sites: valid, reproducible from a seed, and true to their own rules."""
+
+import numpy as np
+import pytest
+
+from common.edge.scenario import load_scenario, parse_scenario
+from common.edge.site_generator import generate_site
+from common.propagation.scene import Scene, paths_crossings
+
+SEEDS = [1, 2, 3, 4, 5, 6, 7, 8]
+
+
+@pytest.fixture(scope="module")
+def sites():
+    return {s: generate_site(s) for s in SEEDS}
+
+
+def test_a_seed_gives_the_same_site(sites):
+    assert generate_site(3).toml == sites[3].toml
+    assert generate_site(4).toml != sites[3].toml
+
+
+def test_the_text_is_a_valid_scenario_with_a_header(sites):
+    for s, g in sites.items():
+        assert g.toml.startswith(f"# Generated site {s}")
+        sc = parse_scenario(g.toml)
+        assert sc == g.scenario
+        assert 4 <= len(sc.anchors) <= 8 and 1 <= len(sc.scene.bodies) <= 4 and 1 <= len(sc.robots) <= 3
+        assert max(sc.room.size_m[:2]) <= 40
+
+
+def _building(sc):
+    walls = [s for s in sc.scene.slabs if s.height >= 2.5]
+    xy = np.array([p for s in walls for p in (s.p0, s.p1)])
+    return xy.min(axis=0), xy.max(axis=0)
+
+
+def test_anchors_outside_the_walls_when_asked():
+    for s in (11, 12, 13):
+        g = generate_site(s, anchors_outside=True)
+        lo, hi = _building(g.scenario)
+        for a in g.scenario.anchors:
+            e = g.scenario.anchor_enu(a)
+            inside = np.all(e[:2] > lo) and np.all(e[:2] < hi)
+            assert not inside, (s, a.id, e, lo, hi)
+            assert 0.2 - 1e-6 <= e[2] <= 2.0 + 1e-6
+        g = generate_site(s, anchors_outside=False)
+        size = np.asarray(g.scenario.room.size_m)
+        for a in g.scenario.anchors:
+            e = g.scenario.anchor_enu(a)
+            assert np.all(e >= -1e-6) and np.all(e <= size + 1e-6)
+
+
+def test_victims_lie_on_the_floor_inside_the_building_and_off_the_paths(sites):
+    for g in sites.values():
+        sc = g.scenario
+        lo, hi = (np.zeros(2), np.asarray(sc.room.size_m[:2])) if not g.labels["anchors_outside"] else _building(sc)
+        for b in sc.scene.bodies:
+            assert np.all(np.asarray(b.position) > lo) and np.all(np.asarray(b.position) < hi)
+            for r in sc.robots:
+                pts = np.asarray(r.path)
+                d = np.min(np.linalg.norm(pts - np.asarray(b.position), axis=1))
+                assert d > 0.3
+
+
+def test_robot_paths_cross_no_wall_or_door(sites):
+    # the robots drive through free doorways only: no leg of a path meets a slab
+    for g in sites.values():
+        sc = g.scenario
+        walls = Scene(slabs=sc.scene.slabs)
+        for r in sc.robots:
+            pts = np.asarray(r.path + (r.path[0],), float)
+            legs = np.c_[pts, np.full(len(pts), r.height_m)]
+            hits = paths_crossings([legs], walls)[0]
+            assert hits == [], (g.seed, r.id, [h[0].kind for h in hits])
+
+
+def test_every_generated_site_has_a_workable_link_budget_or_says_so(sites):
+    for g in sites.values():
+        worst = min(b.fixable_fraction for b in g.scenario.budget().values())
+        assert g.labels["workable"] == (worst >= 0.95)
+        if not g.labels["workable"]:
+            assert "NOT WORKABLE" in g.toml
+
+
+def test_the_built_in_building_loads_by_name():
+    sc = load_scenario("building")
+    assert sc.site_id == "building" and len(sc.anchors) >= 5
+    assert sc.radio.symbol_period_s > 60e-9            # a larger site: a longer period, derived
