@@ -105,6 +105,24 @@ def bancroft_roots(anchors: np.ndarray, rho: np.ndarray) -> list[tuple[np.ndarra
     return out
 
 
+#: Two roots whose squared residuals differ by less than this fit the ranges equally (m^2):
+#: with exactly the links a fix needs, both roots of the quadratic do.
+_TIE_M2 = 1e-4
+
+
+def _prefer_inside(cands: list, bounds, dims: int) -> tuple:
+    """The best-fitting candidate ``(cost, p, b)``; among those that fit equally well, one
+    inside the site itself before one inside only its margin."""
+    lowest = min(c[0] for c in cands)
+    tied = [c for c in cands if c[0] <= lowest + _TIE_M2]
+    if bounds is not None and len(tied) > 1:
+        lo, hi = (np.asarray(x, float)[:dims] for x in bounds)
+        inside = [c for c in tied if np.all(c[1][:dims] >= lo) and np.all(c[1][:dims] <= hi)]
+        if inside:
+            tied = inside
+    return min(tied, key=lambda c: c[0])
+
+
 def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
              margin_m: float = 0.5) -> tuple[np.ndarray, float]:
     """Bancroft's closed-form position and bias, choosing the physically valid root.
@@ -137,8 +155,8 @@ def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.
         cands.append((float(np.sum(res ** 2)), p, b))
     if not cands:
         raise GeometryError("Bancroft: no physically valid root (check anchors, pseudo-ranges and bounds)")
-    cands.sort(key=lambda c: c[0])
-    return cands[0][1], cands[0][2]
+    best = _prefer_inside(cands, bounds, 3)
+    return best[1], best[2]
 
 
 def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
@@ -177,7 +195,7 @@ def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
         sq = np.sqrt(max(qb * qb - 4 * qa * qc, 0.0))
         ts = [(-qb + sq) / (2 * qa), (-qb - sq) / (2 * qa)]
     cands = [u0 + t * n for t in ts]
-    best = None
+    kept = []
     lo_hi = None if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
     for u in cands:
         x, y, b = float(u[0]), float(u[1]), float(u[2])
@@ -190,11 +208,10 @@ def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
         p = np.array([x, y, z_m])
         dd = a - p
         res = r - np.sqrt((dd * dd).sum(axis=1)) - b
-        cost = float(res @ res)
-        if best is None or cost < best[0]:
-            best = (cost, p, b)
-    if best is None:
+        kept.append((float(res @ res), p, b))
+    if not kept:
         raise GeometryError("known-height fix: no physically valid solution")
+    best = _prefer_inside(kept, bounds, 2)
     return best[1], best[2]
 
 

@@ -153,3 +153,17 @@ def test_batched_leave_one_out_fixes_equal_one_by_one():
                 continue
             assert ok[i]
             assert np.abs(f.position_m - pos[i]).max() < 1e-7 and abs(f.bias_m - bias[i]) < 1e-7
+
+
+def test_with_four_anchors_the_root_inside_the_site_wins_over_one_in_its_margin():
+    # both roots of the quadratic fit four ranges exactly; the site decides
+    from common.estimation.position import bancroft, bancroft_roots
+    rng = np.random.default_rng(1)
+    rng.uniform(0, 10, (4, 3)), rng.uniform(2, 8, 3)                # the draw before (seed 1, second draw)
+    a, p = rng.uniform(0, 10, (4, 3)), rng.uniform(2, 8, 3)
+    r = np.linalg.norm(a - p, axis=1) + 1.0
+    other = [q for q, _ in bancroft_roots(a, r) if np.linalg.norm(q - p) > 0.5][0]
+    got, _ = bancroft(a, r, bounds=(np.full(3, 2.0), np.full(3, 8.0)), margin_m=2.0)
+    assert np.allclose(got, p, atol=1e-6)
+    got, _ = bancroft(a, r, bounds=(np.array([0.0, 4.0, 4.0]), np.array([3.0, 8.0, 7.0])), margin_m=2.0)
+    assert np.allclose(got, other, atol=1e-6)
