@@ -230,6 +230,10 @@ class Scenario(_M):
     anchors: tuple[AnchorSpec, ...] = Field((), description="[[anchors]] tables")
     robots: tuple[RobotSpec, ...] = Field(min_length=1, description="[[robots]] tables")
     scene: Scene = Field(Scene(), description="walls, doors and bodies: [[scene.slabs]] and [[scene.bodies]]")
+    plan: Literal["known", "none"] = Field("known", description="known: the robots know the site's walls and "
+                                           "doors (its building plan: every slab not of kind rubble) and judge "
+                                           "each link against what they do to it; none: every link is judged "
+                                           "against free space")
 
     @field_validator("site_id")
     @classmethod
@@ -350,7 +354,8 @@ class Scenario(_M):
         params = self.receiver_params() if params is None else params
         return RobotEmulator(robot.path, robot.speed_m_s, robot.height_m, robot.loop, self.radio.config(),
                              self.room_(), self.scene, robot.clock_offset_s, robot.clock_drift,
-                             self.radio.snr_1m_db, self.radio.estimator, rng, detector, params)
+                             self.radio.snr_1m_db, self.radio.estimator, rng, detector, params,
+                             plan=self.scene.plan() if self.plan == "known" else None)
 
     def anchor_enu(self, anchor: AnchorSpec) -> np.ndarray:
         return wgs84_to_enu(anchor.lat_deg, anchor.lon_deg, anchor.alt_m, self.origin_())

@@ -107,12 +107,13 @@ class RobotEmulator:
     rng : numpy.random.Generator
     detector : the likelihood test (the shipped one: ``common.edge.detector_file.default_detector()``)
     params : the receiver's tuning, acquisition and prior included
+    plan : the site's walls and doors as the receiver knows them (None: no plan)
     """
 
     def __init__(self, path, speed_m_s: float, height_m: float, loop: bool, cfg: RadioConfig, room: Room,
                  scene: Scene, clock_offset_s: float, clock_drift: float, snr_1m_db: float,
                  estimator: str, rng: np.random.Generator, detector: DetectorParams,
-                 params: ReceiverParams = ReceiverParams()):
+                 params: ReceiverParams = ReceiverParams(), plan: Scene | None = None):
         self.path = np.asarray(path, float)
         self.speed = speed_m_s
         self.height = height_m
@@ -127,11 +128,14 @@ class RobotEmulator:
         self.rng = rng
         self.detector = detector
         self.params = params
+        self.plan = plan
         self.bias_hist: list[tuple[float, float]] = []        # (t, bias_s) of recent fixes
         self.last_fix: tuple[float, np.ndarray] | None = None  # (t, position) of the last good fix
         self._ctx_cache: dict = {}
         self._n0_cache: dict = {}
         self.misses = 0
+        self.resets = 0             # times the robot forgot its tracking and acquired afresh
+        self.last_good_t: float | None = None
         self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
@@ -203,7 +207,8 @@ class RobotEmulator:
         # receiver frame starts sit at each anchor's own transmit time (TDMA slots)
         geometry = EpochGeometry.of(np.array([a.enu_m for a in anchors]),
                                     np.full(len(anchors), self.params.guard_s - b_hat), self.cfg, self.height,
-                                    (self.room.lo, self.room.hi), tx_gains=np.array([a.tx_gain for a in anchors]))
+                                    (self.room.lo, self.room.hi), tx_gains=np.array([a.tx_gain for a in anchors]),
+                                    plan=self.plan)
         return process_epoch(frames, ctxs, geometry, self.estimator, self.cfg, self.detector, self.params,
                              prior=self.prior(t_s))
 
@@ -235,8 +240,22 @@ class RobotEmulator:
         self._prepared = (self._capture_key(t_s, anchors, simultaneous, b_hat),
                           self._capture(t_s, anchors, simultaneous, b_hat))
 
-    def _good(self, res: EpochResult) -> bool:
-        return res.fix is not None and rms_residual(res.fix) < self.params.good_fix_rms_m
+    def _good(self, res: EpochResult, t_s: float | None = None) -> bool:
+        """A fix the robot may track with: it fits its links, and either it has a link
+        to spare, or the fix of all the epoch's links agreed (``params.trust_rms_m``),
+        or it lies inside the prior (a fix of exactly the links it needs fits any
+        ranges, right or wrong), or the robot hears no more anchors than a fix needs."""
+        if res.fix is None or rms_residual(res.fix) >= self.params.good_fix_rms_m:
+            return False
+        need = 3 if self.height is not None else 4
+        if int(np.sum(res.used)) > need or len(res.used) <= need or res.all_links_rms_m <= self.params.trust_rms_m:
+            return True
+        prior = self.prior(t_s) if t_s is not None else None
+        return prior is not None and float(np.linalg.norm(res.fix.position_m - prior[0])) <= prior[1]
+
+    def _rank(self, res: EpochResult, t_s: float) -> tuple:
+        """How much an acquisition trial's result is worth: good, links used, agreement."""
+        return (self._good(res, t_s), int(np.sum(res.used)) if res.fix is not None else -1, -res.all_links_rms_m)
 
     def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool,
               out_of_time: Callable[[], bool] | None = None) -> EpochOutput:
@@ -245,6 +264,10 @@ class RobotEmulator:
         ``t_s``: time of the epoch since the robot started (s).  In TDMA mode each
         anchor's frame is captured in its own slot, opened at its announced
         transmit time; the clock drifts by well under a picosecond between slots.
+
+        A good fix (it fits its links and has one to spare) feeds the clock tracking
+        and the prior; after ``params.reset_after_s`` without one, both are
+        forgotten and the robot acquires from scratch.
 
         Acquisition: until two fixes give the clock's rate, or after two missed
         epochs (``params.reacquire_after_misses``), a capture that yields no good
@@ -255,22 +278,35 @@ class RobotEmulator:
         returns what it has (the real-time robot bounds the work an epoch may spend
         on recovery; offline runs leave it unbounded).
         """
+        p = self.params
+        if self.last_good_t is not None and t_s - self.last_good_t > p.reset_after_s:
+            # the tracked solution has stopped explaining the links: start again cold
+            self.bias_hist, self.last_fix, self.last_good_t = [], None, None
+            self.resets += 1
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
-        p = self.params
-        if not self._good(res) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
+        need = 3 if self.height is not None else 4
+        if not self._good(res, t_s) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
+            # every window of the grid (one symbol period's worth) until one gives a good
+            # fix with a link to spare; else the best of them: most links, then the
+            # links that agree best (a wrapped window fits three links as well as the
+            # right one, but never all of them)
             step = self.cfg.symbol_period_s * p.acquisition_step_symbols
+            best = res
             for k in sorted(range(-p.acquisition_steps, p.acquisition_steps + 1), key=abs)[1:]:
                 if out_of_time is not None and out_of_time():
                     self.budget_stops += 1
                     break
                 trial = self._receive(t_s, anchors, simultaneous, b_hat + k * step)
-                if self._good(trial):
-                    res = trial
+                if self._rank(trial, t_s) > self._rank(best, t_s):
+                    best = trial
+                if self._good(trial, t_s) and int(np.sum(trial.used)) > need:
                     break
-        if self._good(res):
+            res = best
+        if self._good(res, t_s):
             self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
             self.last_fix = (t_s, res.fix.position_m.copy())
+            self.last_good_t = t_s
             self.misses = 0
         else:
             self.misses += 1

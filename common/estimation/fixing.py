@@ -10,6 +10,7 @@ of all links, or of all but the wild one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 from typing import Iterator
 
 import numpy as np
@@ -19,7 +20,7 @@ from common.estimation.links import LinkMeasurements
 from common.estimation.params import EpochGeometry, Prior, ReceiverParams
 from common.estimation.position import Fix, GeometryError, gauss_newton, gauss_newton_many, locate
 
-__all__ = ["Solver", "FirstFix", "first_fix", "best_inside_prior", "rms_residual"]
+__all__ = ["Solver", "FirstFix", "first_fix", "best_inside_prior", "largest_consistent_subset", "rms_residual"]
 
 
 def rms_residual(fix: Fix) -> float:
@@ -112,6 +113,7 @@ class FirstFix:
     used: np.ndarray            # bool per link
     wild_link: int | None       # the link left out as wild, if any
     error: str | None = None
+    all_links_rms_m: float = float("inf")     # RMS residual of the fix of all links (inf: no root)
 
 
 def first_fix(solver: Solver, links: LinkMeasurements, prior: Prior | None) -> FirstFix:
@@ -120,23 +122,33 @@ def first_fix(solver: Solver, links: LinkMeasurements, prior: Prior | None) -> F
     used = np.ones(n, bool)
     try:
         fix0 = solver.solve(used)
-        wild = rms_residual(fix0) > params.wild_rms_m
+        agree = rms_residual(fix0)
+        wild = agree > params.wild_rms_m
     except GeometryError as e:
         # one wild link (a body hiding the direct path by metres) can leave the closed
         # form without a valid root
-        fix0, wild, no_root = None, True, str(e)
+        fix0, wild, no_root, agree = None, True, str(e), float("inf")
     if not wild:
-        return FirstFix(fix0, used, None)
+        return FirstFix(fix0, used, None, None, agree)
     # or give a root that fits nobody: the attenuation of the links read against such
     # a fix points at the wrong one, so each one-link-out hypothesis is read instead
     pick = _without_culprit(solver, links, prior)
+    if pick is not None and (rms_residual(pick[0]) <= params.wild_rms_m or n - 1 <= solver.geometry.need + 1):
+        fix0, worst = pick
+        used[worst] = False
+        return FirstFix(fix0, used, worst, None, agree)
+    # several links blocked at once (a body beside the robot, rubble, two walls): the
+    # largest subset of links that agrees with itself
+    subset = largest_consistent_subset(solver, links, prior)
+    if subset is not None:
+        return FirstFix(subset[0], subset[1], None, None, agree)
     if pick is not None:
         fix0, worst = pick
         used[worst] = False
-        return FirstFix(fix0, used, worst)
+        return FirstFix(fix0, used, worst, None, agree)
     if fix0 is None:
-        return FirstFix(None, np.zeros(n, bool), None, no_root)
-    return FirstFix(fix0, used, None)
+        return FirstFix(None, np.zeros(n, bool), None, no_root, agree)
+    return FirstFix(fix0, used, None, None, agree)
 
 
 def _without_culprit(solver: Solver, links: LinkMeasurements, prior: Prior | None):
@@ -165,6 +177,53 @@ def _without_culprit(solver: Solver, links: LinkMeasurements, prior: Prior | Non
         if merit > best:
             best, pick = merit, (cand, i)
     return pick
+
+
+def largest_consistent_subset(solver: Solver, links: LinkMeasurements, prior: Prior | None,
+                              budget: int | None = None) -> tuple[Fix, np.ndarray] | None:
+    """Fault detection and exclusion over more than one link: ``(fix, used)`` of the
+    largest subset of links whose fix fits them within ``params.fde_rms_m`` and keeps
+    a link to spare (so that the fit means something), or None.
+
+    Subsets are tried with 2, 3, ... links left out (one left out is
+    :func:`_without_culprit`'s), up to ``params.fde_budget`` fixes.  Among the
+    consistent subsets of the largest size: those whose fix lies inside the prior
+    first, then the ones that leave out the most attenuated links (an obstruction
+    attenuates as it delays), then the best fit.  No link that would have to be
+    early against the subset's fix is left out (an obstruction only delays).
+    """
+    params, g, n = solver.params, solver.geometry, solver.n
+    budget = params.fde_budget if budget is None else budget
+    tried = 0
+    for k in range(2, n - g.need):
+        best, pick = None, None
+        for out in combinations(range(n), k):
+            if tried >= budget:
+                return pick
+            tried += 1
+            mask = np.ones(n, bool)
+            mask[list(out)] = False
+            try:
+                cand = solver.solve(mask)
+            except GeometryError:
+                continue
+            rms = rms_residual(cand)
+            if rms > params.fde_rms_m:
+                continue
+            late, att = [], 0.0
+            for i in out:
+                d_hat, amp = g.expected_amplitude(i, cand.position_m)
+                late.append(solver.rho[i] - d_hat - cand.bias_m)
+                st = links.stats[i]
+                att += excess_attenuation_db(st.att_raw_db, amp) if st is not None else 60.0
+            if min(late) < -params.early_m:
+                continue
+            merit = (prior is None or prior.holds(cand.position_m), att, -rms)
+            if best is None or merit > best:
+                best, pick = merit, (cand, mask)
+        if pick is not None:
+            return pick
+    return None
 
 
 def best_inside_prior(solver: Solver, prior: Prior) -> np.ndarray | None:

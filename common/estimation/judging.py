@@ -17,7 +17,6 @@ from common.detection.detector import DetectorParams, LinkFeatures, classify_man
 from common.estimation.fixing import Solver, rms_residual
 from common.estimation.links import LinkMeasurements
 from common.estimation.position import Fix
-from common.propagation.channel import C_M_S
 
 __all__ = ["judge_links", "settle", "Settled"]
 
@@ -34,18 +33,25 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
     refs = solver.leave_one_out(used, [i for i in range(n) if used[i] and spare and links.stats[i] is not None],
                                 full)
     out = []
+    ref_of = {i: refs.get(i, (full.position_m, full.bias_m)) for i in range(n)}
+    if g.plan is not None:
+        # what the plan's walls and doors do on each link, at that link's reference fix
+        positions = np.array([ref_of[i][0] for i in range(n)])
+        planned = g.plan_link_responses(_plan_grid(links), positions)
     for i in range(n):
         st = links.stats[i]
         if st is None:
             out.append(None)
             continue
-        position, bias = refs.get(i, (full.position_m, full.bias_m))
+        position, bias = ref_of[i]
         independent = not used[i] or i in refs
+        if g.plan is not None and planned[i] is not None:
+            st = links.stats_against(i, _on_link_grid(links, i, planned[i]))
         # where the direct path should be, from the other links; the window holds the
-        # first arrival the receiver saw, judged against free space there
+        # first arrival the receiver saw, judged against free space there (and the
+        # plan's walls: the solver's ranges have their delay taken off)
         d_hat, expected = g.expected_amplitude(i, position)
-        toa_exp = (d_hat + bias) / C_M_S + float(g.tx_times_s[i])
-        lateness = float((links.toas_s[i] - toa_exp) * C_M_S) if independent else float("nan")
+        lateness = float(solver.rho[i] - d_hat - bias) if independent else float("nan")
         if lateness < -params.early_m:
             lateness = float("nan")      # the reference is off, not this link (ReceiverParams.early_m)
         out.append((excess_attenuation_db(st.att_raw_db, expected), st.phase_nl_rad, lateness,
@@ -58,6 +64,22 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
             att, phase, lateness, peak = out[i]
             out[i] = LinkFeatures(att, phase, lateness, float(conf[j]), bool(human[j]), peak)
     return full, out
+
+
+def _plan_grid(links: LinkMeasurements) -> np.ndarray:
+    """The frequencies the links' transfer functions share (the detector's band)."""
+    for t in links.transfers:
+        if t is not None:
+            return t[0]
+    return np.linspace(3.5e9, 10e9, 64)
+
+
+def _on_link_grid(links: LinkMeasurements, i: int, h: np.ndarray) -> np.ndarray:
+    f_link = links.transfers[i][0]
+    f_grid = _plan_grid(links)
+    if f_link.shape == f_grid.shape and np.allclose(f_link, f_grid):
+        return h
+    return np.interp(f_link, f_grid, h.real) + 1j * np.interp(f_link, f_grid, h.imag)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, con
 from common.propagation.channel import C_M_S
 from common.propagation.radio import RadioConfig, RxSpectrum
 
-__all__ = ["LinkStats", "LinkMeasurements", "measure_links", "rx_pulse_spectrum_fn"]
+__all__ = ["LinkStats", "LinkMeasurements", "measure_links", "rx_pulse_spectrum_fn", "linear_delay_m"]
 
 
 class LinkStats(NamedTuple):
@@ -37,6 +37,19 @@ class LinkMeasurements:
 
     toas_s: np.ndarray
     stats: tuple[LinkStats | None, ...]
+    #: per link, its direct-path transfer function ``(f_hz, h)`` (None where it had none)
+    transfers: tuple = ()
+
+    def stats_against(self, i: int, expected) -> LinkStats | None:
+        """Link ``i``'s stats with what the site's plan predicts on it (``expected``: its
+        transmission on the link's own frequencies, or None) divided out: a wall the
+        plan knows then reads as free space."""
+        st = self.stats[i]
+        if expected is None or st is None or not self.transfers or self.transfers[i] is None:
+            return st
+        f, h = self.transfers[i]
+        return LinkStats(*spectrum_stats(f, h / np.where(np.abs(expected) > 1e-12, expected, 1e-12)),
+                         st.peak_ratio_db)
 
     def pseudoranges_m(self, tx_times_s: np.ndarray) -> np.ndarray:
         """``c (toa - tx)`` of each link (m)."""
@@ -54,7 +67,7 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             responses.append(None)
     toas = np.array([estimator.estimate(fr, ctx, response=r).toa_s
                      for fr, ctx, r in zip(frames, contexts, responses)])
-    stats = []
+    stats, transfers = [], []
     for ctx, r, toa in zip(contexts, responses, toas):
         try:
             if r is None:
@@ -69,9 +82,22 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 env = envelope(matched_filter(y, ctx.template))
             stats.append(LinkStats(*spectrum_stats(f, h),
                                    peak_ratio_db(env, ctx.fs_hz, ctx.template_lead, float(toa))))
+            transfers.append((f, h))
         except ValueError:
             stats.append(None)
-    return LinkMeasurements(toas, tuple(stats))
+            transfers.append(None)
+    return LinkMeasurements(toas, tuple(stats), tuple(transfers))
+
+
+def linear_delay_m(f_hz: np.ndarray, h: np.ndarray) -> float:
+    """The delay (m) of the best linear phase of ``h`` over ``f_hz``, weighted by ``|h|``:
+    what a wall adds to a link's first arrival (a lossless slab of ``n`` and ``d``
+    gives ``(n - 1) d``)."""
+    w = np.abs(h)
+    ph = np.unwrap(np.angle(h))
+    A = np.column_stack([np.ones_like(f_hz), f_hz - np.mean(f_hz)])
+    coef = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
+    return float(-coef[1] / (2 * np.pi) * C_M_S)
 
 
 def rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):

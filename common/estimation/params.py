@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from common.propagation.scene import crossings_response, segment_crossings
+
 __all__ = ["ReceiverParams", "EpochGeometry", "Prior", "check_prior"]
 
 
@@ -44,12 +46,22 @@ class ReceiverParams:
     #: Among wild-link hypotheses equally attenuated, lateness minus this many times
     #: the hypothesis' RMS residual picks one (m per m).
     culprit_rms_weight: float = 10.0
+    #: Fault detection and exclusion over several links: a subset of links is
+    #: consistent when its fix fits it within this RMS (m): a wall left in biases a
+    #: fix by decimetres at most, a blocked link's ray is metres late.
+    fde_rms_m: float = 0.15
+    #: At most this many subset fixes per epoch in that search (its bounded work).
+    fde_budget: int = 200
     #: Convergence of the Gauss-Newton reference fixes (m): ranges are good to mm,
     #: a micrometre is plenty.
     reference_tol_m: float = 1e-6
     #: The emulated robot's "good fix" (m of RMS residual): only such a fix feeds
     #: the clock tracking and the prior.
     good_fix_rms_m: float = 0.3
+    #: A good fix with no link to spare fits any ranges; the robot tracks with it only
+    #: if the fix of all the epoch's links agreed within this (m), or it lies inside
+    #: the prior.
+    trust_rms_m: float = 0.05
     #: The capture opens this long before the predicted first arrival (s).
     guard_s: float = 3e-9
     #: Acquisition: a capture with no good fix is retried with the window moved by
@@ -66,6 +78,9 @@ class ReceiverParams:
     prior_base_m: float = 1.0
     #: The prior is dropped once the last good fix is older than this (s).
     prior_max_age_s: float = 2.0
+    #: With no good fix for this long, the robot forgets its clock tracking and its
+    #: prior and acquires from scratch (s): whatever state a bad stretch left.
+    reset_after_s: float = 1.0
 
     def __post_init__(self):
         for name, value in vars(self).items():
@@ -99,6 +114,11 @@ class EpochGeometry:
         The box a fix must lie in (the site).
     path_loss_exponent : float
         Free-space amplitude falls as ``d ** (-path_loss_exponent / 2)``.
+    plan : Scene or None
+        The site's walls and doors as the robot knows them (its building plan), or
+        None: each link is then judged against the response the plan predicts for
+        it (:meth:`plan_responses`), and its range corrected by the delay the plan's
+        walls add.
     """
 
     anchors_m: np.ndarray
@@ -107,6 +127,7 @@ class EpochGeometry:
     known_height_m: float | None
     bounds: tuple | None
     path_loss_exponent: float = 2.0
+    plan: object = None
 
     def __post_init__(self):
         a = np.asarray(self.anchors_m, float)
@@ -123,9 +144,40 @@ class EpochGeometry:
 
     @classmethod
     def of(cls, anchors_m, tx_times_s, cfg, known_height_m: float | None, bounds,
-           tx_gains=None) -> "EpochGeometry":
+           tx_gains=None, plan=None) -> "EpochGeometry":
         """The geometry of an epoch under a :class:`common.propagation.radio.RadioConfig`."""
-        return cls(anchors_m, tx_times_s, tx_gains, known_height_m, bounds, cfg.path_loss_exponent)
+        return cls(anchors_m, tx_times_s, tx_gains, known_height_m, bounds, cfg.path_loss_exponent,
+                   None if plan is None or not plan.slabs else plan)
+
+    def plan_responses(self, f_hz: np.ndarray, position: np.ndarray) -> list:
+        """Per link, the plan's transmission on ``f_hz`` at ``position`` (None: nothing
+        on the plan crosses it for sure, or no plan; see :meth:`plan_link_responses`)."""
+        return self.plan_link_responses(f_hz, np.repeat(np.asarray(position, float).reshape(1, 3), self.n, axis=0))
+
+    #: How far the robot may be from where a link is judged (m): a link that crosses a
+    #: plan's slab from one of these neighbours and not from another grazes its edge,
+    #: and the plan cannot say what it does (it is judged against free space).
+    PLAN_MARGIN_M = 0.1
+
+    def plan_link_responses(self, f_hz: np.ndarray, positions: np.ndarray) -> list:
+        """Per link ``i``, the plan's transmission on ``f_hz`` from anchor ``i`` to
+        ``positions[i]`` (each link judged at its own reference fix); None where the
+        link crosses nothing on the plan, or where it crosses a slab from some points
+        within :attr:`PLAN_MARGIN_M` and not from others (an edge: unknown)."""
+        if self.plan is None:
+            return [None] * self.n
+        p = np.asarray(positions, float).reshape(-1, 3)
+        r = self.PLAN_MARGIN_M
+        offsets = np.array([[0, 0, 0], [r, 0, 0], [-r, 0, 0], [0, r, 0], [0, -r, 0]], float)
+        a = np.tile(self.anchors_m, (len(offsets), 1))
+        b = np.concatenate([p + o for o in offsets])
+        hits = segment_crossings(a, b, self.plan)
+        out = []
+        for i in range(self.n):
+            crossed = {tuple(id(obj) for obj, _ in hits[k * self.n + i]) for k in range(len(offsets))}
+            here = hits[i]
+            out.append(crossings_response(f_hz, here) if here and len(crossed) == 1 else None)
+        return out
 
     @property
     def n(self) -> int:

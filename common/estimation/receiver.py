@@ -29,13 +29,13 @@ import numpy as np
 from common.detection.detector import DetectorParams, LinkFeatures
 from common.estimation.fixing import FirstFix, Solver, best_inside_prior, first_fix
 from common.estimation.judging import settle
-from common.estimation.links import LinkMeasurements, measure_links
+from common.estimation.links import LinkMeasurements, linear_delay_m, measure_links
 from common.estimation.params import EpochGeometry, ReceiverParams, check_prior
-from common.estimation.position import Fix
+from common.estimation.position import Fix, GeometryError
 from common.estimation.toa import ToaContext, ToaEstimator
 from common.propagation.radio import RadioConfig
 
-__all__ = ["EpochResult", "EpochTrace", "process_epoch"]
+__all__ = ["EpochResult", "EpochTrace", "process_epoch", "planned_ranges"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,30 @@ class EpochResult:
     used: np.ndarray            # bool per anchor: used in the final fix
     error: str | None = None
     trace: EpochTrace | None = None
+    #: RMS residual of the fix of all links before any was left out (m; inf without one):
+    #: how well the epoch's links agree with each other at all
+    all_links_rms_m: float = float("inf")
+
+
+def planned_ranges(geometry: EpochGeometry, links: LinkMeasurements, params: ReceiverParams,
+                   prior, at: np.ndarray | None = None) -> np.ndarray:
+    """The links' pseudo-ranges, less the delay the site's plan puts on each: its walls
+    and doors on the segment from the anchor to ``at``, else to where the robot is
+    (the prior's centre, else the fix of all links); unchanged without a plan or a
+    place to start from.  (A blocked link pulls the fix of all links, so that fix is
+    only the fallback, and the receiver evaluates the plan again at its answer.)"""
+    rho = links.pseudoranges_m(geometry.tx_times_s)
+    if geometry.plan is None:
+        return rho
+    if at is None and prior is not None:
+        at = prior.centre
+    if at is None:
+        try:
+            at = Solver(geometry, rho, params).solve(np.ones(geometry.n, bool)).position_m
+        except GeometryError:
+            return rho
+    f = np.linspace(3.5e9, 10e9, 64)
+    return rho - np.array([0.0 if h is None else linear_delay_m(f, h) for h in geometry.plan_responses(f, at)])
 
 
 def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], geometry: EpochGeometry,
@@ -87,12 +111,19 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     prior = check_prior(prior)
     n = len(frames)
     links = measure_links(frames, contexts, estimator, cfg, detector)
-    solver = Solver(geometry, links.pseudoranges_m(geometry.tx_times_s), params)
+    solver = Solver(geometry, planned_ranges(geometry, links, params, prior), params)
     first = first_fix(solver, links, prior)
+    agree = first.all_links_rms_m
     if first.fix is None:
         return EpochResult(None, links.toas_s, [None] * n, first.used, first.error,
-                           EpochTrace(links, first, (), False) if trace else None)
+                           EpochTrace(links, first, (), False) if trace else None, agree)
     out = settle(solver, links, first.used, first.fix, detector)
+    if geometry.plan is not None:
+        # the plan's delays where the answer is, not where the epoch started from
+        rho = planned_ranges(geometry, links, params, prior, at=out.fix.position_m)
+        if np.max(np.abs(rho - solver.rho)) > 1e-3:
+            solver = Solver(geometry, rho, params)
+            out = settle(solver, links, out.used, solver.solve_from(out.used, out.fix, warm_first=True), detector)
     rounds, rechoice = out.rounds, False
     if prior is not None and not out.used.all() and not prior.holds(out.fix.position_m):
         # the links left out were the wrong ones: a link whose first arrival is a strong
@@ -103,4 +134,4 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             out = settle(solver, links, alt, solver.solve(alt), detector)
             rounds, rechoice = rounds + out.rounds, True
     return EpochResult(out.fix, links.toas_s, out.features, out.used, None,
-                       EpochTrace(links, first, rounds, rechoice) if trace else None)
+                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree)

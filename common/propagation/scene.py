@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from common.propagation.body import POSTURES, BodyScreen, body_response
 from common.propagation.materials import ITU_P2040, slab_transmission
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "path_response", "path_crossings", "paths_crossings",
+__all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "path_response", "path_crossings", "paths_crossings",
            "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing"]
 
 
@@ -35,7 +35,9 @@ class _Model(BaseModel):
 class Slab(_Model):
     """A vertical wall or door: a floor segment ``p0 -> p1``, a height and a thickness."""
 
-    kind: Literal["wall", "door"] = Field("wall", description="what it is (a label: the physics is the material's)")
+    kind: Literal["wall", "door", "rubble"] = Field("wall", description="what it is: a wall or a door is on the "
+                                                    "site's plan (the robot may know it), rubble is not; the "
+                                                    "physics is the material's")
     material: str = Field(description="an ITU-R P.2040 material: " + ", ".join(sorted(ITU_P2040)))
     p0: tuple[float, float] = Field(description="one end on the floor [east, north] (m)")
     p1: tuple[float, float] = Field(description="the other end (m), at least 1 mm from p0")
@@ -80,6 +82,10 @@ class Scene(_Model):
 
     slabs: tuple[Slab, ...] = Field((), description="[[scene.slabs]] tables")
     bodies: tuple[Body, ...] = Field((), description="[[scene.bodies]] tables")
+
+    def plan(self) -> "Scene":
+        """The building's plan: its walls and doors (not the rubble, not the bodies)."""
+        return Scene(slabs=tuple(s for s in self.slabs if s.kind != "rubble"))
 
 
 def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, SlabCrossing]]:
@@ -338,6 +344,15 @@ def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:
 
 
 
+
+
+def plan_responses(f_hz: np.ndarray, anchors_m: np.ndarray, position_m: np.ndarray,
+                   plan: Scene) -> list[np.ndarray | None]:
+    """What the plan's walls and doors do to each anchor's direct path to ``position_m``:
+    its transmission on ``f_hz`` (None for a link that crosses nothing)."""
+    a = np.asarray(anchors_m, float).reshape(-1, 3)
+    b = np.repeat(np.asarray(position_m, float).reshape(1, 3), len(a), axis=0)
+    return [crossings_response(f_hz, hits) if hits else None for hits in segment_crossings(a, b, plan)]
 
 
 def path_response(f_hz: np.ndarray, points, scene: Scene) -> np.ndarray | None:

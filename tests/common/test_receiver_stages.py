@@ -174,3 +174,60 @@ def test_measure_links_on_clean_free_space_links_finds_the_direct_path():
     assert res.trace.rounds[0].all() and np.array_equal(res.trace.rounds[-1], res.used)
     assert np.linalg.norm(res.fix.position_m - ROBOT) < 0.005
     assert process_epoch(frames, ctx, geo, get_estimator("dt_leading_edge"), cfg, DETECTOR).trace is None
+
+
+EIGHT = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 0.3], [0.1, 5.9, 1.5], [5.9, 5.9, 2.9], [3.0, 5.9, 0.4],
+                  [3.0, 0.1, 2.5], [0.1, 3.0, 0.8], [5.9, 3.0, 2.0]])
+
+
+@pytest.mark.parametrize("late", [(1, 4), (0, 2, 6)])
+def test_several_blocked_links_are_left_out_together(late):
+    # a body beside the robot hides two or three links at once, each metres late and
+    # attenuated: the largest subset that agrees with itself is the clear links
+    geo = EpochGeometry(EIGHT, np.zeros(8), None, H, BOUNDS)
+    rho = np.linalg.norm(EIGHT - ROBOT, axis=1) + BIAS_M
+    extra = np.zeros(8)
+    for i, d in zip(late, (2.1, 3.4, 1.6)):
+        rho[i] += d
+        extra[i] = 15.0
+    links = measurements(rho, clear_stats(geo, extra_db=extra), geo)
+    first = first_fix(Solver(geo, rho, PARAMS), links, None)
+    assert first.fix is not None
+    assert np.linalg.norm(first.fix.position_m - ROBOT) < 1e-6
+    assert set(np.flatnonzero(~first.used)) == set(late)
+    assert first.all_links_rms_m > PARAMS.wild_rms_m
+
+
+def test_the_subset_search_is_bounded():
+    from common.estimation.fixing import largest_consistent_subset
+    geo = EpochGeometry(EIGHT, np.zeros(8), None, H, BOUNDS)
+    rho = np.linalg.norm(EIGHT - ROBOT, axis=1) + BIAS_M
+    rho[[0, 2, 6]] += (2.1, 3.4, 1.6)
+    links = measurements(rho, clear_stats(geo), geo)
+    solver = Solver(geo, rho, PARAMS)
+    # with two links out tried only (28 subsets), no consistent subset is found in budget
+    assert largest_consistent_subset(solver, links, None, budget=28) is None
+    assert largest_consistent_subset(solver, links, None, budget=200) is not None
+
+
+def test_a_wall_on_the_plan_is_taken_off_the_range_and_the_features():
+    from common.estimation.receiver import planned_ranges
+    from common.propagation.scene import Scene, Slab
+    from common.estimation.links import linear_delay_m
+    from common.propagation.materials import slab_transmission
+    wall = Slab(material="concrete", p0=(1.0, 0.0), p1=(1.0, 6.0), height=3.0, thickness=0.2)
+    plan = Scene(slabs=(wall,))
+    geo = EpochGeometry(ANCHORS, np.zeros(5), None, H, BOUNDS, plan=plan)
+    crossing = [i for i in range(5) if (ANCHORS[i, 0] - 1.0) * (ROBOT[0] - 1.0) < 0]
+    assert crossing == [0, 2]
+    f = np.linspace(3.5e9, 10e9, 64)
+    rho = exact_rho()
+    hs = geo.plan_responses(f, ROBOT)
+    delayed = rho + np.array([0.0 if h is None else linear_delay_m(f, h) for h in hs])
+    links = measurements(delayed, clear_stats(geo), geo)
+    prior = Prior(ROBOT, 1.0)
+    assert np.allclose(planned_ranges(geo, links, PARAMS, prior), rho, atol=1e-9)
+    # a link whose transfer function is the wall's reads as free space once the plan is divided out
+    h = slab_transmission(f, "concrete", 0.2, cos_incidence=0.9)
+    st = LinkMeasurements(np.zeros(1), (LinkStats(10.0, 0.5, 0.0),), ((f, h),)).stats_against(0, h)
+    assert st.att_raw_db == pytest.approx(0.0, abs=1e-9) and st.phase_nl_rad == pytest.approx(0.0, abs=1e-9)
