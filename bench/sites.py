@@ -72,18 +72,36 @@ def slab_material(anchor, robot, scene) -> str:
     return best
 
 
-def run_site(seed: int, gps: str, max_epochs: int | None) -> dict:
+def wrong_plan(scene: Scene, rng) -> Scene:
+    """The plan after a collapse, as out of date as plans are: one wall or door (not an
+    exterior one when there are partitions) missing, every other moved by up to 30 cm
+    across itself."""
+    plan = list(scene.plan().slabs)
+    if plan:
+        plan.pop(int(rng.integers(len(plan))))
+    moved = []
+    for s in plan:
+        d = np.subtract(s.p1, s.p0)
+        nrm = np.array([-d[1], d[0]]) / np.hypot(*d)
+        off = nrm * rng.uniform(-0.3, 0.3)
+        moved.append(s.model_copy(update={"p0": tuple(np.add(s.p0, off)), "p1": tuple(np.add(s.p1, off))}))
+    return Scene(slabs=tuple(moved))
+
+
+def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -> dict:
     g = generate_site(seed, gps=gps)
     sc = g.scenario
+    robot_plan = {"known": sc.scene.plan(), "none": None,
+                  "wrong": wrong_plan(sc.scene, np.random.default_rng([seed, 7]))}[plan]
     detector = default_detector()
     t0 = time.perf_counter()
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
-    fix_err, epochs, no_fix = [], 0, 0
+    fix_err, epochs, no_fix, resets = [], 0, 0, 0
     calls: dict[str, list[int]] = {}
     for k, r in enumerate(sc.robots):
         rng = np.random.default_rng([seed, k])
-        emu = sc.emulator(r, rng, detector)
+        emu = sc.emulator(r, rng, detector, plan=robot_plan)
         views = anchor_views(sc, np.random.default_rng([seed, 99]))
         pts = np.vstack([r.path, r.path[:1]])
         length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
@@ -109,6 +127,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None) -> dict:
                 c = calls.setdefault(cls, [0, 0])
                 c[0] += int(ft.human)
                 c[1] += 1
+        resets += emu.resets
     victims = grid.victims()
     errs, false = match(victims, truth)
     fe = np.asarray(fix_err) if fix_err else np.array([np.inf])
@@ -119,7 +138,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None) -> dict:
             "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
             "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1]}
                                                        for k, v in sorted(calls.items())},
-            "wall_time_s": time.perf_counter() - t0,
+            "resets": resets, "wall_time_s": time.perf_counter() - t0,
             "timing": sc.site_timing.describe()}
 
 
@@ -168,6 +187,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="5 sites, at most 300 epochs per robot")
     ap.add_argument("--max-epochs", type=int, help="epochs per robot at most (default: one loop)")
     ap.add_argument("--gps", choices=("rtk", "standalone", "mixed"), default="rtk")
+    ap.add_argument("--plan", choices=("known", "none", "wrong"), default="known",
+                    help="the site's walls and doors as the robots know them: exactly, not at all, or out of "
+                         "date (one missing, the others moved by up to 30 cm)")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
@@ -188,13 +210,13 @@ def main(argv=None) -> int:
     bar = Bar(n)
     runs, t0 = [], time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(run_site, s, args.gps, max_epochs) for s in seeds]
+        futures = [pool.submit(run_site, s, args.gps, max_epochs, args.plan) for s in seeds]
         for f in futures:
             r = f.result()
             runs.append(r)
             bar.step(f"site {r['seed']}")
     bar.close()
-    out = {"seeds": seeds, "held_out": all(s >= HELD_OUT_BASE for s in seeds), "gps": args.gps,
+    out = {"seeds": seeds, "held_out": all(s >= HELD_OUT_BASE for s in seeds), "gps": args.gps, "plan": args.plan,
            "max_epochs": max_epochs, "wall_time_s": time.perf_counter() - t0,
            "summary": summarize(runs), "sites": runs}
     args.json.parent.mkdir(parents=True, exist_ok=True)

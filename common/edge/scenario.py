@@ -348,14 +348,18 @@ class Scenario(_M):
         return Room(tuple(self.room.size_m), (0.0, 0.0, 0.0), dict(self.room.reflection))
 
     def emulator(self, robot: RobotSpec, rng: np.random.Generator, detector,
-                 params: ReceiverParams | None = None) -> RobotEmulator:
+                 params: ReceiverParams | None = None, plan: Scene | None | str = "site") -> RobotEmulator:
         """The emulated robot ``robot`` of this site (its path, clock and radio) with ``detector``
-        (``params``: the receiver's tuning; default :meth:`receiver_params`)."""
+        (``params``: the receiver's tuning, default :meth:`receiver_params`; ``plan``: the
+        walls and doors the robot believes in, default the site's own when its ``plan`` is
+        known; a bench passes a wrong one to see what a plan out of date costs)."""
         params = self.receiver_params() if params is None else params
+        if isinstance(plan, str):
+            plan = self.scene.plan() if self.plan == "known" else None
         return RobotEmulator(robot.path, robot.speed_m_s, robot.height_m, robot.loop, self.radio.config(),
                              self.room_(), self.scene, robot.clock_offset_s, robot.clock_drift,
                              self.radio.snr_1m_db, self.radio.estimator, rng, detector, params,
-                             plan=self.scene.plan() if self.plan == "known" else None)
+                             plan=plan)
 
     def anchor_enu(self, anchor: AnchorSpec) -> np.ndarray:
         return wgs84_to_enu(anchor.lat_deg, anchor.lon_deg, anchor.alt_m, self.origin_())

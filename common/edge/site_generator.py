@@ -239,7 +239,7 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
         half = rng.uniform(0.3, 0.9)
         d = np.array([np.cos(ang), np.sin(ang)]) * half
         low = rng.random() < 0.5
-        rubble.append({"kind": "wall", "material": "concrete", "p0": [round(float(x), 3) for x in c - d],
+        rubble.append({"kind": "rubble", "material": "concrete", "p0": [round(float(x), 3) for x in c - d],
                        "p1": [round(float(x), 3) for x in c + d], "height": round(float(rng.uniform(0.3, 0.6) if low else rng.uniform(0.8, 1.6)), 2),
                        "thickness": round(float(rng.uniform(0.1, 0.2)), 3)})
         keep.append((c, half + 0.4))
