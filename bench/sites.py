@@ -8,8 +8,11 @@
 Each site (``common.edge.site_generator``) runs without the network, as
 ``bench/victims.py`` does: every robot drives one loop of its path (or
 ``--max-epochs``) at the site's epoch rate through the emulated front end and
-the shipped receiver; all robots' detections fuse into one shadow grid, as at
-the command center.  Reported per site, pooled, and by category (anchors
+the shipped receiver; its odometry and fixes are tracked
+(``common.estimation.tracking``); all robots' detections, placed at the
+tracked positions, fuse into one shadow grid, as at the command center.  The
+fix error figures are the tracked estimate's over every epoch (``raw_*``: the
+UWB fixes alone, over the epochs that had one).  Reported per site, pooled, and by category (anchors
 outside / inside, concrete / none, standing / sitting / lying victims): fix
 error median, p95 and the fraction over 0.5 m; victims found within 0.3 and
 0.5 m, false victims per site; the detector's calls per link class.
@@ -97,8 +100,9 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -
     t0 = time.perf_counter()
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
-    fix_err, epochs, no_fix, resets = [], 0, 0, 0
+    fix_err, track_err, epochs, no_fix, resets = [], [], 0, 0, 0
     calls: dict[str, list[int]] = {}
+    track_counts: dict[str, int] = {}
     for k, r in enumerate(sc.robots):
         rng = np.random.default_rng([seed, k])
         emu = sc.emulator(r, rng, detector, plan=robot_plan)
@@ -113,14 +117,19 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -
             out = emu.epoch(t, views, sc.timing.mode == "simultaneous")
             epochs += 1
             res = out.result
+            track_err.append(float(np.linalg.norm(out.track_m[:2] - out.truth_m[:2])) if out.track_m is not None
+                             else np.inf)
             if res.fix is None:
                 no_fix += 1
                 continue
             fix_err.append(float(np.linalg.norm(res.fix.position_m[:2] - out.truth_m[:2])))
+            # detections are placed where the robot is tracked (the command center's input)
+            where, cov = (out.track_m, out.track_cov_m2) if out.track_m is not None else (res.fix.position_m,
+                                                                                          res.fix.cov_m2)
             for i, ft in enumerate(res.features):
                 if ft is None:
                     continue
-                grid.add(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t, ft.confidence))
+                grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence))
                 cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
                 if cls == "slab":
                     cls = "slab:" + slab_material(views[i].true_enu_m, out.truth_m, sc.scene)
@@ -128,17 +137,25 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -
                 c[0] += int(ft.human)
                 c[1] += 1
         resets += emu.resets
+        for k_, v_ in emu.track.counts.items():
+            track_counts[k_] = track_counts.get(k_, 0) + v_
     victims = grid.victims()
     errs, false = match(victims, truth)
     fe = np.asarray(fix_err) if fix_err else np.array([np.inf])
+    te = np.asarray(track_err) if track_err else np.array([np.inf])
     return {"seed": seed, "labels": g.labels, "symbol_period_s": sc.radio.symbol_period_s,
             "epochs": epochs, "epochs_without_fix": no_fix,
-            "fix_error_median_m": float(np.median(fe)), "fix_error_p95_m": float(np.percentile(fe, 95)),
-            "fraction_over_0_5_m": float((np.sum(fe > 0.5) + no_fix) / max(epochs, 1)),
+            # the tracked estimate (odometry and fixes) over every epoch: what the robot reports
+            "fix_error_median_m": float(np.quantile(te, 0.5, method="higher")),
+            "fix_error_p95_m": float(np.quantile(te, 0.95, method="higher")),
+            "fraction_over_0_5_m": float(np.mean(te > 0.5)),
+            # the UWB fixes alone, over the epochs that had one
+            "raw_fix_error_median_m": float(np.median(fe)), "raw_fix_error_p95_m": float(np.percentile(fe, 95)),
+            "raw_fraction_over_0_5_m": float((np.sum(fe > 0.5) + no_fix) / max(epochs, 1)),
             "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
             "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1]}
                                                        for k, v in sorted(calls.items())},
-            "resets": resets, "wall_time_s": time.perf_counter() - t0,
+            "resets": resets, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
             "timing": sc.site_timing.describe()}
 
 
@@ -149,6 +166,9 @@ def summarize(runs: list[dict]) -> dict:
         errs = [e for r in rs for e in r["victim_errors_m"]]
         fe_med = float(np.median([r["fix_error_median_m"] for r in rs]))
         return {"sites": len(rs), "fix_error_median_of_sites_m": fe_med,
+                "raw_fix_error_median_of_sites_m": float(np.median([r["raw_fix_error_median_m"] for r in rs])),
+                "raw_fraction_over_0_5_m": float(np.sum([r["raw_fraction_over_0_5_m"] * r["epochs"] for r in rs])
+                                                 / max(1, sum(r["epochs"] for r in rs))),
                 "fix_error_p95_worst_site_m": float(max(r["fix_error_p95_m"] for r in rs)),
                 "fraction_over_0_5_m": float(np.sum([r["fraction_over_0_5_m"] * r["epochs"] for r in rs])
                                              / max(1, sum(r["epochs"] for r in rs))),

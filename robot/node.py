@@ -165,13 +165,18 @@ class RobotNode:
         enu = res.fix.position_m
         lat, lon, alt = enu_to_wgs84(enu, self.origin)
         cov = tuple(tuple(float(x) for x in row) for row in res.fix.cov_m2)
+        track = None if out.track_m is None else tuple(float(x) for x in out.track_m)
+        track_cov = None if out.track_cov_m2 is None else tuple(tuple(float(x) for x in row)
+                                                                for row in out.track_cov_m2)
         t_now = gps_now_ns() / 1e9
         fix = Fix(robot_id=spec.id, t=t_now, epoch=int(epoch), t_tx_ns=int(t_tx_ns),
                   enu_m=tuple(float(x) for x in enu), lat_deg=lat, lon_deg=lon, alt_m=alt, cov_m2=cov,
                   bias_m=float(res.fix.bias_m), anchors=tuple(a for a, u in zip(ids, res.used) if u),
                   residuals_m=tuple(float(x) for x in res.fix.residuals_m),
                   excluded=tuple(a for a, u in zip(ids, res.used) if not u),
-                  estimator=self.emu.estimator_name, solver=res.fix.method)
+                  excluded_why=tuple(w for w, u in zip(res.why, res.used) if not u) if res.why else (),
+                  estimator=self.emu.estimator_name, solver=res.fix.method,
+                  track_enu_m=track, track_cov_m2=track_cov, track_event=out.track_event)
         payload = encode(fix)
         self.pub_fix.put(payload)
         records = [(int(epoch), "fix", payload)]
@@ -180,7 +185,8 @@ class RobotNode:
                 continue
             det = Detection(robot_id=spec.id, t=t_now, epoch=int(epoch), anchor_id=v.anchor_id,
                             anchor_enu_m=tuple(float(x) for x in v.enu_m),
-                            robot_enu_m=tuple(float(x) for x in enu), robot_cov_m2=cov,
+                            # where the robot is tracked (odometry and fixes), else the fix
+                            robot_enu_m=track or tuple(float(x) for x in enu), robot_cov_m2=track_cov or cov,
                             excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
                             excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
                             peak_ratio_db=ft.peak_ratio_db, confidence=ft.confidence, human=ft.human)

@@ -7,6 +7,8 @@ from typing import TypeVar
 import msgpack
 from pydantic import BaseModel, ValidationError
 
+from common.edge.messages import SCHEMA_VERSION
+
 __all__ = ["DecodeError", "encode", "decode", "decode_keyed", "encode_map", "decode_map"]
 
 M = TypeVar("M", bound=BaseModel)
@@ -34,8 +36,9 @@ def decode(payload: bytes, model: type[M]) -> M:
         raise DecodeError(model.__name__, f"not msgpack ({exc.__class__.__name__}: {exc})") from None
     if not isinstance(data, dict):
         raise DecodeError(model.__name__, f"expected a map, got {type(data).__name__}")
-    if data.get("v") != 1:
-        raise DecodeError(model.__name__, f"unsupported schema version {data.get('v')!r} (this node speaks 1)")
+    if data.get("v") != SCHEMA_VERSION:
+        raise DecodeError(model.__name__, f"unsupported schema version {data.get('v')!r} "
+                                          f"(this node speaks {SCHEMA_VERSION})")
     try:
         return model.model_validate(data)
     except ValidationError as exc:

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from common.edge.keys import check_id
 
 __all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "Control", "VictimOut",
            "RobotOut", "AnchorOut"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -23,7 +23,7 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 
 class _Msg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-    v: Literal[1] = SCHEMA_VERSION
+    v: Literal[2] = SCHEMA_VERSION
 
 
 class Announce(_Msg):
@@ -80,8 +80,23 @@ class Fix(_Msg):
     anchors: tuple[str, ...]
     residuals_m: tuple[float, ...]
     excluded: tuple[str, ...] = ()
+    #: why each excluded anchor was left out, in the order of ``excluded``: "inconsistent"
+    #: (its range disagreed with the others: a wild or blocked link), "body" (the
+    #: detector called it one) or "attenuated" (as through a wall)
+    excluded_why: tuple[str, ...] = ()
     estimator: str
     solver: str
+    #: the tracked estimate (odometry fused with the fixes), its covariance and what the
+    #: filter did with this fix: init, accepted, rejected (the motion ruled it out), reinit
+    track_enu_m: Vec3 | None = None
+    track_cov_m2: Mat3 | None = None
+    track_event: str = ""
+
+    @model_validator(mode="after")
+    def _why(self):
+        if self.excluded_why and len(self.excluded_why) != len(self.excluded):
+            raise ValueError("excluded_why needs one reason per excluded anchor")
+        return self
 
 
 class Detection(_Msg):

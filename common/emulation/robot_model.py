@@ -27,6 +27,7 @@ from common.emulation.frontend import simulate_epoch
 from common.estimation.fixing import rms_residual
 from common.estimation.params import EpochGeometry, ReceiverParams
 from common.estimation.receiver import EpochResult, process_epoch
+from common.estimation.tracking import Track
 from common.propagation.radio import RadioConfig, anchor_symbols, build_link, n0_for_snr, toa_context
 from common.propagation.scene import Scene
 from common.estimation.toa import get_estimator
@@ -74,6 +75,40 @@ class EpochOutput:
     result: EpochResult
     truth_m: np.ndarray
     anchor_ids: tuple[str, ...]
+    #: the tracked estimate (odometry and fixes, :mod:`common.estimation.tracking`): position
+    #: (3,) at the known height and its 3x3 covariance, None before the filter starts
+    track_m: np.ndarray | None = None
+    track_cov_m2: np.ndarray | None = None
+    #: what the filter did with this epoch's fix (init, accepted, rejected, reinit, bridged)
+    track_event: str = ""
+
+
+class Odometry:
+    """Emulated wheel odometry: the true displacement since the last reading, scaled by a
+    per-robot error, turned by a heading error that random-walks with the distance
+    driven, plus noise (the drift of a real robot's odometry: a few percent)."""
+
+    def __init__(self, rng: np.random.Generator, scale_sigma: float = 0.01,
+                 heading_walk_rad_per_sqrt_m: float = np.deg2rad(0.5), noise_m: float = 0.001):
+        self.rng = rng
+        self.scale = 1.0 + rng.normal(0.0, scale_sigma)
+        self.walk = heading_walk_rad_per_sqrt_m
+        self.noise = noise_m
+        self.heading = 0.0
+        self.last: np.ndarray | None = None
+
+    def read(self, true_xy: np.ndarray) -> np.ndarray:
+        """Displacement (m, floor) reported for the motion to ``true_xy`` since the last reading."""
+        xy = np.asarray(true_xy, float)[:2]
+        if self.last is None:
+            self.last = xy.copy()
+            return np.zeros(2)
+        d = xy - self.last
+        self.last = xy.copy()
+        dist = float(np.hypot(*d))
+        self.heading += self.rng.normal(0.0, self.walk * np.sqrt(dist)) if dist > 0 else 0.0
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        return self.scale * np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]]) + self.rng.normal(0, self.noise, 2)
 
 
 def path_position(path: np.ndarray, t_s: float, speed_m_s: float, loop: bool) -> np.ndarray:
@@ -139,6 +174,8 @@ class RobotEmulator:
         self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
+        self.odometry = Odometry(np.random.default_rng(rng.integers(1 << 62)))
+        self.track = Track()
 
     def true_position(self, t_s: float) -> np.ndarray:
         return np.r_[path_position(self.path, t_s, self.speed, self.loop), self.height]
@@ -310,4 +347,14 @@ class RobotEmulator:
             self.misses = 0
         else:
             self.misses += 1
-        return EpochOutput(res, self.true_position(t_s), tuple(a.anchor_id for a in anchors))
+        truth = self.true_position(t_s)
+        self.track.predict(self.odometry.read(truth))
+        usable = res.fix is not None and rms_residual(res.fix) < p.good_fix_rms_m
+        event = self.track.update(res.fix.position_m if usable else None, res.fix.cov_m2 if usable else None,
+                                  self._good(res, t_s))
+        track = cov = None
+        if self.track.ready:
+            track = np.r_[self.track.x, self.height]
+            cov = np.zeros((3, 3))
+            cov[:2, :2] = self.track.P
+        return EpochOutput(res, truth, tuple(a.anchor_id for a in anchors), track, cov, event)

@@ -59,6 +59,9 @@ class EpochResult:
     #: RMS residual of the fix of all links before any was left out (m; inf without one):
     #: how well the epoch's links agree with each other at all
     all_links_rms_m: float = float("inf")
+    #: per link, why it is out of the fix ("" if in it): "inconsistent" (left out by the
+    #: range checks: a wild or blocked link), "body" (called one) or "attenuated"
+    why: tuple[str, ...] = ()
 
 
 def planned_ranges(geometry: EpochGeometry, links: LinkMeasurements, params: ReceiverParams,
@@ -133,5 +136,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         if alt is not None:
             out = settle(solver, links, alt, solver.solve(alt), detector)
             rounds, rechoice = rounds + out.rounds, True
+    why = tuple("" if out.used[i] else "inconsistent" if not first.used[i] or out.features[i] is None
+                else "body" if out.features[i].human else "attenuated" for i in range(n))
     return EpochResult(out.fix, links.toas_s, out.features, out.used, None,
-                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree)
+                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree, why)

@@ -14,6 +14,7 @@ import sys
 import msgpack
 
 from common.edge import keys
+from common.edge.messages import SCHEMA_VERSION
 
 from .conftest import ROOT, SC, SITE, wait_for
 
@@ -28,7 +29,7 @@ def test_the_robot_fixes_with_every_scenario_anchor(shared_site):
 def test_garbage_on_every_key_is_logged_and_the_nodes_carry_on(shared_site):
     site = shared_site
     junk = [b"", b"\xff\xfe", msgpack.packb([1, 2, 3]), msgpack.packb({"v": 99}),
-            msgpack.packb({"v": 1, "anchor_id": "A1", "seq": -5, "epoch": 1, "t_tx_ns": 1})]
+            msgpack.packb({"v": SCHEMA_VERSION, "anchor_id": "A1", "seq": -5, "epoch": 1, "t_tx_ns": 1})]
     for key in (keys.tx(SITE, "A1"), keys.announce(SITE, "A2"), keys.fix(SITE, "R1"), keys.detection(SITE, "R1"),
                 keys.control(SITE, "A3"), keys.tx(SITE, "ZZ"), keys.announce(SITE, "ZZ"),
                 f"uwb/{SITE}/alive/robot"):
