@@ -16,7 +16,7 @@ import numpy as np
 
 from common.propagation.channel import Clock, Room
 from common.propagation.radio import RadioConfig, build_link, frame, n0_for_snr
-from common.propagation.scene import Scene, crossings_response, paths_crossings
+from common.propagation.scene import Scene, crossings_response, paths_crossings, slab_reflections
 
 __all__ = ["simulate_epoch", "smooth_response"]
 
@@ -33,10 +33,13 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     """
     links = []
     obstruction = partial(_scene_responses, scene=scene) if scene is not None and (scene.slabs or scene.bodies) else None
+    # the walls, doors and rubble reflect as well as transmit (first order)
+    reflectors = partial(slab_reflections, scene=scene, path_loss_exponent=cfg.path_loss_exponent) \
+        if scene is not None and scene.slabs else None
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
-                                obstruction=obstruction, diffuse_rng=drng))
+                                obstruction=obstruction, diffuse_rng=drng, reflectors=reflectors))
     if n0 is None:
         if snr_db is None:
             raise ValueError("give snr_db or n0")

@@ -182,7 +182,7 @@ def anchor_symbols(n_symbols: int, code_seed: int | None) -> np.ndarray:
 def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pulse: Callable,
                symbols: np.ndarray, cfg: RadioConfig, room: Room | None, tx_offset_s: float = 0.0,
                extra_paths: Sequence[Path] = (), obstruction=None, gain_scale: float = 1.0,
-               diffuse_rng: np.random.Generator | None = None) -> Link:
+               diffuse_rng: np.random.Generator | None = None, reflectors=None) -> Link:
     """One anchor-to-robot link: direct path, reflections, diffuse multipath.
 
     ``obstruction(polylines)`` gives, for each polyline (tx, bounce points..., rx),
@@ -196,6 +196,8 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     amplitude).  The diffuse realization comes from ``diffuse_rng`` (default
     ``rng``); the scatterers are drawn after it from the same generator, and only
     when ``obstruction`` is given (a run without a scene draws what it always did).
+    ``reflectors(tx, rx)`` adds specular paths off the scene's slabs (their own
+    response, the reflection coefficient, is multiplied by what their legs cross).
     """
     tx = np.asarray(tx_m, float)
     rx = np.asarray(rx_m, float)
@@ -203,6 +205,8 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     paths = [d]
     if room is not None and cfg.image_order > 0:
         paths += image_paths(tx, rx, room, cfg.image_order, cfg.path_loss_exponent)
+    if reflectors is not None and cfg.image_order > 0:
+        paths += reflectors(tx, rx)
     n_specular = len(paths)
     paths += list(extra_paths)
     if gain_scale != 1.0:
@@ -225,7 +229,8 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
         responses = obstruction(polylines)       # one call: the scene tests all legs at once
         for k, resp in enumerate(responses[:n_specular]):
             if resp is not None:
-                paths[k] = replace(paths[k], response=resp)
+                own = paths[k].response
+                paths[k] = replace(paths[k], response=resp if own is None else _Product(own, resp))
         shadowed = []
         for (j, q), resp in zip(early, responses[n_specular:]):
             if resp is not None:
@@ -233,6 +238,16 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
                 shadowed.append(j)
         dd, dg = np.delete(dd, shadowed), np.delete(dg, shadowed)
     return Link(pulse, paths, symbols, tx_offset_s, dd, dg)
+
+
+class _Product:
+    """``f -> a(f) b(f)``: a path's own response times what its legs cross."""
+
+    def __init__(self, a, b):
+        self.a, self.b = a, b
+
+    def __call__(self, f):
+        return self.a(f) * self.b(f)
 
 
 def diffuse_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, lengths_m: np.ndarray,

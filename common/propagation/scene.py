@@ -22,9 +22,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from common.propagation.body import POSTURES, BodyScreen, body_response
-from common.propagation.materials import ITU_P2040, slab_transmission
+from common.propagation.channel import C_M_S, Path
+from common.propagation.materials import ITU_P2040, slab_reflection, slab_transmission
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "path_response", "path_crossings", "paths_crossings",
+__all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "path_response", "path_crossings", "paths_crossings",
            "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing"]
 
 
@@ -353,6 +354,61 @@ def plan_responses(f_hz: np.ndarray, anchors_m: np.ndarray, position_m: np.ndarr
     a = np.asarray(anchors_m, float).reshape(-1, 3)
     b = np.repeat(np.asarray(position_m, float).reshape(1, 3), len(a), axis=0)
     return [crossings_response(f_hz, hits) if hits else None for hits in segment_crossings(a, b, plan)]
+
+
+class _SlabEcho:
+    """``f -> R(f)`` of one slab's face at one incidence (hashable by its parameters)."""
+
+    def __init__(self, material: str, thickness_m: float, cos_incidence: float, te_weight: float):
+        self.args = (material, thickness_m, cos_incidence, te_weight)
+
+    def __call__(self, f_hz: np.ndarray) -> np.ndarray:
+        m, t, c, te = self.args
+        return slab_reflection(np.asarray(f_hz, float), m, t, cos_incidence=c, te_weight=te)
+
+
+def slab_reflections(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene, path_loss_exponent: float = 2.0) -> list[Path]:
+    """First-order specular reflections of the scene's walls, doors and rubble (image method).
+
+    For each slab with both ends of the link on the same side of it, the
+    transmitter is mirrored in the slab's face on that side; the path bounces where
+    the image-to-receiver segment meets the face, if that point lies on the slab
+    (within its length and height).  Its amplitude is ``(1 m / unfolded length)^(n/2)``
+    times the slab's reflection coefficient (ITU-R P.2040 Fresnel and internal
+    reflections, :func:`common.propagation.materials.slab_reflection`) at the
+    bounce's incidence and TE/TM split, as a frequency response.
+    """
+    if not scene.slabs:
+        return []
+    tx = np.asarray(tx_m, float)
+    rx = np.asarray(rx_m, float)
+    p0, t_dir, nrm, length, half, z0, z1 = _slab_arrays(scene)
+    dt = np.einsum("nk,nk->n", tx[:2] - p0, nrm)
+    dr = np.einsum("nk,nk->n", rx[:2] - p0, nrm)
+    out = []
+    for k in np.flatnonzero((np.sign(dt) == np.sign(dr)) & (np.abs(dt) > half) & (np.abs(dr) > half)):
+        side = np.sign(dt[k])
+        n3 = np.r_[nrm[k], 0.0]
+        face = side * half[k]                      # the face towards the link, along the normal
+        img = tx - 2 * (dt[k] - face) * n3
+        d_img, d_rx = float(np.dot(img[:2] - p0[k], nrm[k])), dr[k]
+        den = d_rx - d_img
+        if abs(den) < 1e-12:
+            continue
+        q = img + (rx - img) * ((face - d_img) / den)
+        along = float(np.dot(q[:2] - p0[k], t_dir[k]))
+        if not (0.0 <= along <= length[k] and z0[k] <= q[2] <= z1[k]):
+            continue
+        dist = float(np.linalg.norm(rx - img))
+        if dist <= 0:
+            continue
+        u = (rx - q)[None, :]
+        cos_i, te = _incidence(u, nrm[k:k + 1])
+        sl = scene.slabs[k]
+        out.append(Path(dist / C_M_S, dist ** (-path_loss_exponent / 2),
+                        _SlabEcho(sl.material, sl.thickness, float(cos_i[0]), float(te[0])),
+                        f"reflection:slab{k}", (q,)))
+    return out
 
 
 def path_response(f_hz: np.ndarray, points, scene: Scene) -> np.ndarray | None:
