@@ -62,16 +62,19 @@ def anchor_views(sc, rng):
     return out
 
 
-def slab_material(anchor, robot, scene) -> str:
-    """The most attenuating slab material on a link (for the per-material detector table)."""
+def slab_class(anchor, robot, scene) -> str:
+    """The link class of a link through slabs, for the per-material detector table:
+    ``slab:<material>`` for the most attenuating material of the plan's walls and doors
+    on it, or ``rubble:<material>`` when rubble attenuates it more."""
     f = np.linspace(3.5e9, 10e9, 8)
-    best, loss_best = "none", 0.0
-    for mat in sorted({s.material for s in scene.slabs}):
-        h = link_response(f, anchor, robot, Scene(slabs=tuple(s for s in scene.slabs if s.material == mat)))
+    best, loss_best = "slab:none", 0.0
+    for kind, mat in sorted({("rubble" if s.kind == "rubble" else "slab", s.material) for s in scene.slabs}):
+        part = tuple(s for s in scene.slabs if s.material == mat and (s.kind == "rubble") == (kind == "rubble"))
+        h = link_response(f, anchor, robot, Scene(slabs=part))
         if h is not None:
             loss = float(np.mean(-20 * np.log10(np.abs(h) + 1e-30)))
             if loss > loss_best:
-                best, loss_best = mat, loss
+                best, loss_best = f"{kind}:{mat}", loss
     return best
 
 
@@ -132,7 +135,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -
                 grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence))
                 cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
                 if cls == "slab":
-                    cls = "slab:" + slab_material(views[i].true_enu_m, out.truth_m, sc.scene)
+                    cls = slab_class(views[i].true_enu_m, out.truth_m, sc.scene)
                 c = calls.setdefault(cls, [0, 0])
                 c[0] += int(ft.human)
                 c[1] += 1
