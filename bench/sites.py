@@ -41,7 +41,8 @@ import common.edge.one_thread  # noqa: E402,F401  (one BLAS thread per process: 
 from bench._progress import Bar  # noqa: E402
 from bench.victims import link_truth, match  # noqa: E402
 from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
-from common.edge.detector_file import default_detector  # noqa: E402
+from common.detection.detector import DetectorParams, fit_classes, log_likelihood_ratio  # noqa: E402
+from common.edge.detector_file import load_detector, save_detector  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.edge.site_generator import generate_site  # noqa: E402
 from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
@@ -94,12 +95,14 @@ def wrong_plan(scene: Scene, rng) -> Scene:
     return Scene(slabs=tuple(moved))
 
 
-def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -> dict:
+def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
+             detector_model: Path | None = None, keep_rows: bool = False) -> dict:
     g = generate_site(seed, gps=gps)
     sc = g.scenario
     robot_plan = {"known": sc.scene.plan(), "none": None,
                   "wrong": wrong_plan(sc.scene, np.random.default_rng([seed, 7]))}[plan]
-    detector = default_detector()
+    detector = load_detector(detector_model)
+    rows = []
     t0 = time.perf_counter()
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
     grid = ShadowGrid((0, 0), sc.room.size_m[:2])
@@ -139,6 +142,11 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -
                 c = calls.setdefault(cls, [0, 0])
                 c[0] += int(ft.human)
                 c[1] += 1
+                if keep_rows:
+                    rows.append({"site": seed, "case": cls, "human": cls == "body",
+                                 "features": [ft.excess_att_db, ft.phase_nl_rad,
+                                              None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
+                                              ft.peak_ratio_db]})
         resets += emu.resets
         for k_, v_ in emu.track.counts.items():
             track_counts[k_] = track_counts.get(k_, 0) + v_
@@ -158,8 +166,24 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known") -
             "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
             "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1]}
                                                        for k, v in sorted(calls.items())},
-            "resets": resets, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
+            "rows": rows, "resets": resets, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
             "timing": sc.site_timing.describe()}
+
+
+def fit_detector(rows: list[dict], pfa: float) -> DetectorParams:
+    """The likelihood test fitted on generated sites' links: a Gaussian per link class
+    (clear, each plan material, each rubble material, body; classes with too few rows
+    pooled as ``slab:other``), and the offset that puts a fraction ``pfa`` of the
+    not-human rows above 0."""
+    from collections import Counter
+    usable = [r for r in rows if r["features"][2] is not None]
+    counts = Counter(r["case"] for r in usable)
+    labels = [r["case"] if counts[r["case"]] >= 30 else "slab:other" for r in usable]
+    x = np.array([r["features"] for r in usable], float)
+    classes = fit_classes(x, labels, {"body"})
+    s = log_likelihood_ratio(np.clip(x, -1e9, 1e9), classes)
+    human = np.array([r["human"] for r in usable])
+    return DetectorParams(classes=classes, offset=-float(np.quantile(s[~human], 1 - pfa)))
 
 
 def summarize(runs: list[dict]) -> dict:
@@ -213,6 +237,11 @@ def main(argv=None) -> int:
     ap.add_argument("--plan", choices=("known", "none", "wrong"), default="known",
                     help="the site's walls and doors as the robots know them: exactly, not at all, or out of "
                          "date (one missing, the others moved by up to 30 cm)")
+    ap.add_argument("--detector-model", type=Path, help="detector model JSON (default: the shipped one)")
+    ap.add_argument("--fit-detector", type=Path, metavar="MODEL",
+                    help="fit the detector on these sites' links and write it (train on some seeds, then run "
+                         "other seeds with --detector-model MODEL)")
+    ap.add_argument("--fit-pfa", type=float, default=0.002, help="false-alarm rate of the fitted detector's offset")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
@@ -233,13 +262,22 @@ def main(argv=None) -> int:
     bar = Bar(n)
     runs, t0 = [], time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(run_site, s, args.gps, max_epochs, args.plan) for s in seeds]
+        futures = [pool.submit(run_site, s, args.gps, max_epochs, args.plan, args.detector_model,
+                               args.fit_detector is not None) for s in seeds]
         for f in futures:
             r = f.result()
             runs.append(r)
             bar.step(f"site {r['seed']}")
     bar.close()
+    if args.fit_detector is not None:
+        model = fit_detector([row for r in runs for row in r["rows"]], args.fit_pfa)
+        save_detector(model, args.fit_detector)
+        print(f"fitted {len(model.classes)} classes on {sum(len(r['rows']) for r in runs)} links of seeds "
+              f"{seeds[0]}-{seeds[-1]}; wrote {args.fit_detector}")
+    for r in runs:
+        r.pop("rows", None)
     out = {"seeds": seeds, "held_out": all(s >= HELD_OUT_BASE for s in seeds), "gps": args.gps, "plan": args.plan,
+           "detector_model": str(args.detector_model) if args.detector_model else "shipped",
            "max_epochs": max_epochs, "wall_time_s": time.perf_counter() - t0,
            "summary": summarize(runs), "sites": runs}
     args.json.parent.mkdir(parents=True, exist_ok=True)

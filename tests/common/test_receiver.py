@@ -310,3 +310,28 @@ def test_acquisition_stops_when_the_epoch_is_out_of_time():
     out = cut.epoch(0.0, views, False, out_of_time=lambda: True)
     assert not cut._good(out.result)
     assert cut.budget_stops == 1 and cut.misses == 1
+
+
+def test_a_robot_left_in_a_wrong_state_finds_its_fix_again_within_two_seconds():
+    # whatever a bad stretch left (a clock estimate 27 ns off tracked with a wrong rate,
+    # a prior 2 m away), the robot acquires afresh: good fixes again within 2 s
+    from common.edge.scenario import default_scenario
+    from common.estimation.fixing import rms_residual
+    sc = default_scenario()
+    views = _views(sc)
+    emu = sc.emulator(sc.robots[0], np.random.default_rng(4), DETECTOR)
+    for k in range(10):
+        emu.epoch(k / 10, views, False)
+    assert emu.last_good_t is not None
+    t0 = 1.0
+    emu.bias_hist = [(0.8, emu.bias_hist[-1][1] + 27e-9), (0.9, emu.bias_hist[-1][1] + 29e-9)]
+    emu.last_fix = (0.9, emu.last_fix[1] + np.array([2.0, 0.0, 0.0]))
+    recovered = None
+    for k in range(40):
+        t = t0 + k / 10
+        out = emu.epoch(t, views, False)
+        fix = out.result.fix
+        if fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05:
+            recovered = t - t0
+            break
+    assert recovered is not None and recovered <= 2.0, recovered

@@ -251,3 +251,17 @@ def test_a_generated_site_runs_end_to_end(tmp_path):
     assert isinstance(final["victims"], list)
     for v in final["victims"]:
         assert 0 <= v["enu_m"][0] <= sc.room.size_m[0] and 0 <= v["enu_m"][1] <= sc.room.size_m[1]
+
+
+def test_the_victims_bench_runs_an_old_scenario_file(tmp_path):
+    # a file written before the derived timing, the plan and the rubble kind (explicit
+    # 60 ns, no plan field) still validates and runs (new fields take their defaults)
+    old = tmp_path / "old.toml"
+    old.write_text((ROOT / "bench/scenarios/five_anchors.toml").read_text())
+    assert "symbol_period_s = 60e-9" in old.read_text() and "plan" not in old.read_text()
+    out = tmp_path / "v.json"
+    r = subprocess.run([sys.executable, str(ROOT / "bench/victims.py"), "--scenario", str(old), "--loops", "0.06",
+                        "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=str(ROOT))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["epochs"] >= 20 and res["fix_error_median_m"] < 0.05
