@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
-           "transfer_function", "spectrum_stats", "peak_ratio_db", "excess_attenuation_db",
+           "transfer_function", "spectrum_stats", "linear_phase_fit", "peak_ratio_db", "excess_attenuation_db",
            "classify", "classify_many", "score", "scores"]
 
 
@@ -304,13 +304,19 @@ def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectr
     return f, spec / rx_pulse_spectrum(f)
 
 
-def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
+def linear_phase_fit(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:
+    """The best linear phase of ``h`` over ``f`` weighted by ``|h|``: its slope (rad/Hz)
+    and the RMS residual around it (rad)."""
     w = np.abs(h)
     ph = np.unwrap(np.angle(h))
     A = np.column_stack([np.ones_like(f), f - f.mean()])
     coef = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
     res = ph - A @ coef
-    return float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
+    return float(coef[1]), float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
+
+
+def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
+    return linear_phase_fit(f, h)[1]
 
 
 def scores(x: np.ndarray, params: DetectorParams) -> np.ndarray:

@@ -14,7 +14,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from common.detection.detector import DetectorParams, peak_ratio_db, spectrum_stats, transfer_function
+from common.detection.detector import (DetectorParams, linear_phase_fit, peak_ratio_db, spectrum_stats,
+                                      transfer_function)
 from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, context_response, envelope,
                                    matched_filter)
 from common.propagation.channel import C_M_S
@@ -93,11 +94,7 @@ def linear_delay_m(f_hz: np.ndarray, h: np.ndarray) -> float:
     """The delay (m) of the best linear phase of ``h`` over ``f_hz``, weighted by ``|h|``:
     what a wall adds to a link's first arrival (a lossless slab of ``n`` and ``d``
     gives ``(n - 1) d``)."""
-    w = np.abs(h)
-    ph = np.unwrap(np.angle(h))
-    A = np.column_stack([np.ones_like(f_hz), f_hz - np.mean(f_hz)])
-    coef = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
-    return float(-coef[1] / (2 * np.pi) * C_M_S)
+    return -linear_phase_fit(np.asarray(f_hz, float), h)[0] / (2 * np.pi) * C_M_S
 
 
 def rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
