@@ -37,7 +37,7 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
     if g.plan is not None:
         # what the plan's walls and doors do on each link, at that link's reference fix
         positions = np.array([ref_of[i][0] for i in range(n)])
-        planned = g.plan_link_responses(_plan_grid(links), positions)
+        planned = g.plan_link_responses(links.band_hz(), positions)
     for i in range(n):
         st = links.stats[i]
         if st is None:
@@ -66,17 +66,9 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
     return full, out
 
 
-def _plan_grid(links: LinkMeasurements) -> np.ndarray:
-    """The frequencies the links' transfer functions share (the detector's band)."""
-    for t in links.transfers:
-        if t is not None:
-            return t[0]
-    return np.linspace(3.5e9, 10e9, 64)
-
-
 def _on_link_grid(links: LinkMeasurements, i: int, h: np.ndarray) -> np.ndarray:
     f_link = links.transfers[i][0]
-    f_grid = _plan_grid(links)
+    f_grid = links.band_hz()
     if f_link.shape == f_grid.shape and np.allclose(f_link, f_grid):
         return h
     return np.interp(f_link, f_grid, h.real) + 1j * np.interp(f_link, f_grid, h.imag)

@@ -41,6 +41,14 @@ class LinkMeasurements:
     #: per link, its direct-path transfer function ``(f_hz, h)`` (None where it had none)
     transfers: tuple = ()
 
+    def band_hz(self) -> np.ndarray:
+        """The frequencies the links' transfer functions share (the detector's band), or a
+        64-point grid of 3.5-10 GHz when no link has one."""
+        for t in self.transfers:
+            if t is not None:
+                return t[0]
+        return np.linspace(3.5e9, 10e9, 64)
+
     def stats_against(self, i: int, expected) -> LinkStats | None:
         """Link ``i``'s stats with what the site's plan predicts on it (``expected``: its
         transmission on the link's own frequencies, or None) divided out: a wall the

@@ -81,7 +81,7 @@ def planned_ranges(geometry: EpochGeometry, links: LinkMeasurements, params: Rec
             at = Solver(geometry, rho, params).solve(np.ones(geometry.n, bool)).position_m
         except GeometryError:
             return rho
-    f = np.linspace(3.5e9, 10e9, 64)
+    f = links.band_hz()
     return rho - np.array([0.0 if h is None else linear_delay_m(f, h) for h in geometry.plan_responses(f, at)])
 
 
