@@ -54,7 +54,7 @@ def link_truth(anchor, robot, scene) -> str:
 
     def loss(part):
         h = link_response(f, anchor, robot, part)
-        return 0.0 if h is None else float(np.mean(-20 * np.log10(np.abs(h))))
+        return 0.0 if h is None else float(np.mean(-20 * np.log10(np.abs(h) + 1e-30)))
     if scene.bodies and loss(Scene(bodies=scene.bodies)) >= 3.0:
         return "body"
     if scene.slabs and loss(Scene(slabs=scene.slabs)) >= 1.0:

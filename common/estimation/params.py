@@ -158,6 +158,8 @@ class EpochGeometry:
     #: plan's slab from one of these neighbours and not from another grazes its edge,
     #: and the plan cannot say what it does (it is judged against free space).
     PLAN_MARGIN_M = 0.1
+    #: A plan's response whose peak is under this (-60 dB) is opaque, not a prediction.
+    PLAN_OPAQUE = 1e-3
 
     def plan_link_responses(self, f_hz: np.ndarray, positions: np.ndarray) -> list:
         """Per link ``i``, the plan's transmission on ``f_hz`` from anchor ``i`` to
@@ -176,7 +178,10 @@ class EpochGeometry:
         for i in range(self.n):
             crossed = {tuple(id(obj) for obj, _ in hits[k * self.n + i]) for k in range(len(offsets))}
             here = hits[i]
-            out.append(crossings_response(f_hz, here) if here and len(crossed) == 1 else None)
+            h = crossings_response(f_hz, here) if here and len(crossed) == 1 else None
+            # a slab the plan says lets nothing through (a metal door: under -60 dB) says
+            # nothing about what arrives instead (it went round): judged against free space
+            out.append(None if h is None or float(np.max(np.abs(h))) < self.PLAN_OPAQUE else h)
         return out
 
     @property

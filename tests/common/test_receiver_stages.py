@@ -231,3 +231,17 @@ def test_a_wall_on_the_plan_is_taken_off_the_range_and_the_features():
     h = slab_transmission(f, "concrete", 0.2, cos_incidence=0.9)
     st = LinkMeasurements(np.zeros(1), (LinkStats(10.0, 0.5, 0.0),), ((f, h),)).stats_against(0, h)
     assert st.att_raw_db == pytest.approx(0.0, abs=1e-9) and st.phase_nl_rad == pytest.approx(0.0, abs=1e-9)
+
+
+def test_an_opaque_slab_on_the_plan_predicts_nothing():
+    # a metal door lets nothing through: what arrives went round it, so the plan has no
+    # prediction for the link (and no NaN reaches the ranges)
+    from common.estimation.receiver import planned_ranges
+    from common.propagation.scene import Scene, Slab
+    door = Slab(kind="door", material="metal", p0=(1.0, 0.0), p1=(1.0, 6.0), height=3.0, thickness=0.005)
+    geo = EpochGeometry(ANCHORS, np.zeros(5), None, H, BOUNDS, plan=Scene(slabs=(door,)))
+    f = np.linspace(3.5e9, 10e9, 64)
+    assert geo.plan_responses(f, ROBOT) == [None] * 5
+    rho = exact_rho()
+    out = planned_ranges(geo, measurements(rho, clear_stats(geo), geo), PARAMS, Prior(ROBOT, 1.0))
+    assert np.all(np.isfinite(out)) and np.allclose(out, rho)
