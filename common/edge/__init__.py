@@ -5,7 +5,8 @@
 - ``bus`` -- Zenoh sessions, declarations and the inbox a node drains.
 - ``node_util`` -- logging, stop signals, GPS time, the node's scenario loading.
 - ``geodesy`` -- WGS84 <-> ENU (pymap3d).
-- ``scenario`` -- the site file (TOML) and its validation.
+- ``scenario`` -- the site file (TOML), its validation, its derived timing and link budget.
+- ``site_generator`` -- generated sites (buildings, anchors outside, victims, rubble, robots) as TOML.
 - ``pulse_library`` -- the shipped pulse sets; ``detector_file`` -- detector models as JSON.
 - ``pulse_cli`` -- ``uwb-design-pulses``.
 """
