@@ -215,20 +215,8 @@ def _free_point(rng, room, keep, margin=0.5, clear=0.6, tries=200):
     return None
 
 
-def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple[dict, dict]:
-    rng = np.random.default_rng([site, draw])
-    n_rooms = int(rng.integers(1, 5))
-    w = float(rng.uniform(6, 9) * (1 + 0.5 * (n_rooms - 1)) if n_rooms < 4 else rng.uniform(9, 14))
-    h = float(rng.uniform(5, 9) if n_rooms < 4 else rng.uniform(8, 12))
-    w, h = min(w, 24.0), min(h, 24.0)
-    outside = bool(rng.random() < 0.75) if anchors_outside is None else anchors_outside
-    ring = float(rng.uniform(2.0, 6.0)) if outside else 0.0
-    site_w, site_h = (min(w + 2 * ring + 1.0, 40.0), min(h + 2 * ring + 1.0, 40.0)) if outside else (w, h)
-    bx0, by0 = (site_w - w) / 2, (site_h - h) / 2
-    plan = _Plan(rng, bx0, by0, w, h, n_rooms, exterior_slabs=outside)
-    keep: list[tuple[np.ndarray, float]] = [(np.array(d), 0.6) for d in plan.doorways]
-
-    # rubble: concrete slabs at random angles, some lying low
+def _draw_rubble(rng, plan: _Plan, keep: list) -> list[dict]:
+    """Concrete slabs at random angles, some lying low (each kept clear of by what follows)."""
     rubble = []
     for _ in range(int(rng.integers(0, 4))):
         room = plan.rooms[int(rng.integers(len(plan.rooms)))]
@@ -244,7 +232,11 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
                        "thickness": round(float(rng.uniform(0.1, 0.2)), 3)})
         keep.append((c, half + 0.4))
 
-    # victims
+    return rubble
+
+
+def _draw_victims(rng, plan: _Plan, keep: list, rubble: list[dict], outside: bool) -> tuple[list, list]:
+    """Victims: standing, sitting or lying, in the open, behind a partition, by rubble, in pairs."""
     bodies, kinds = [], []
     n_vict = int(rng.integers(1, 5))
     for v in range(n_vict):
@@ -282,12 +274,17 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
         kinds.append(where)
         keep.append((p, 0.9 if posture == "lying" else 0.5))
 
-    # anchors
+    return bodies, kinds
+
+
+def _draw_anchors(rng, centre, w: float, h: float, site_wh, ring: float, outside: bool, gps: str) -> list:
+    """Anchors around the building (outside: on the ground or tripods; inside: at mixed heights), with their GPS error."""
     n_anchors = int(rng.integers(4, 9))
     anchors = []
     angles = np.sort((rng.uniform(0, 2 * np.pi) + np.arange(n_anchors) * 2 * np.pi / n_anchors
                       + rng.normal(0, 0.25, n_anchors)) % (2 * np.pi))
-    cx, cy = bx0 + w / 2, by0 + h / 2
+    cx, cy = centre
+    site_w, site_h = site_wh
     for k, ang in enumerate(angles):
         u = np.array([np.cos(ang), np.sin(ang)])
         # the building's edge along u, then out by 1 m to the ring
@@ -305,7 +302,11 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
             (0.02 if rng.random() < 0.7 else float(rng.uniform(2.0, 5.0)))
         anchors.append((f"A{k + 1}", np.array([x, y, z]), k, sigma))
 
-    # robots: closed paths visiting every room through the doorways, out and back
+    return anchors
+
+
+def _draw_robots(rng, plan: _Plan, keep: list, rubble: list[dict]) -> list[dict]:
+    """Robots on closed tours of the rooms through the doorways, none of whose legs meets a slab."""
     robots = []
     walls = Scene.model_validate({"slabs": plan.slabs + rubble})
     for r in range(int(rng.integers(1, 4))):
@@ -323,6 +324,29 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
                        "speed_m_s": round(speed, 3), "height_m": round(float(rng.uniform(0.1, 0.3)), 2),
                        "clock_offset_s": float(rng.uniform(-10e-9, 10e-9)),
                        "clock_drift": float(rng.uniform(-0.1e-6, 0.1e-6)), "loop": True})
+
+    return robots
+
+
+def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple[dict, dict]:
+    rng = np.random.default_rng([site, draw])
+    n_rooms = int(rng.integers(1, 5))
+    w = float(rng.uniform(6, 9) * (1 + 0.5 * (n_rooms - 1)) if n_rooms < 4 else rng.uniform(9, 14))
+    h = float(rng.uniform(5, 9) if n_rooms < 4 else rng.uniform(8, 12))
+    w, h = min(w, 24.0), min(h, 24.0)
+    outside = bool(rng.random() < 0.75) if anchors_outside is None else anchors_outside
+    ring = float(rng.uniform(2.0, 6.0)) if outside else 0.0
+    site_w, site_h = (min(w + 2 * ring + 1.0, 40.0), min(h + 2 * ring + 1.0, 40.0)) if outside else (w, h)
+    bx0, by0 = (site_w - w) / 2, (site_h - h) / 2
+    plan = _Plan(rng, bx0, by0, w, h, n_rooms, exterior_slabs=outside)
+    keep: list[tuple[np.ndarray, float]] = [(np.array(d), 0.6) for d in plan.doorways]
+
+    rubble = _draw_rubble(rng, plan, keep)
+    bodies, kinds = _draw_victims(rng, plan, keep, rubble, outside)
+    cx, cy = bx0 + w / 2, by0 + h / 2
+    anchors = _draw_anchors(rng, (cx, cy), w, h, (site_w, site_h), ring, outside, gps)
+    n_anchors = len(anchors)
+    robots = _draw_robots(rng, plan, keep, rubble)
 
     lat0, lon0 = 48.39 + rng.uniform(0, 0.02), -4.51 + rng.uniform(0, 0.02)
     origin = Origin(lat0, lon0, 50.0)

@@ -177,6 +177,11 @@ class RobotEmulator:
         self.odometry = Odometry(np.random.default_rng(rng.integers(1 << 62)))
         self.track = Track()
 
+    @property
+    def links_needed(self) -> int:
+        """Links a fix needs: three, the antenna height being known (as ``EpochGeometry.need``)."""
+        return 3 if self.height is not None else 4
+
     def true_position(self, t_s: float) -> np.ndarray:
         return np.r_[path_position(self.path, t_s, self.speed, self.loop), self.height]
 
@@ -284,7 +289,7 @@ class RobotEmulator:
         ranges, right or wrong), or the robot hears no more anchors than a fix needs."""
         if res.fix is None or rms_residual(res.fix) >= self.params.good_fix_rms_m:
             return False
-        need = 3 if self.height is not None else 4
+        need = self.links_needed
         if int(np.sum(res.used)) > need or len(res.used) <= need or res.all_links_rms_m <= self.params.trust_rms_m:
             return True
         prior = self.prior(t_s) if t_s is not None else None
@@ -322,7 +327,7 @@ class RobotEmulator:
             self.resets += 1
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
-        need = 3 if self.height is not None else 4
+        need = self.links_needed
         if not self._good(res, t_s) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
             # every window of the grid (one symbol period's worth) until one gives a good
             # fix with a link to spare; else the best of them: most links, then the
