@@ -22,7 +22,7 @@ from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, node_session, reports_unreachable, serve_queries
 from common.edge.codec import DecodeError, decode, encode
 from common.edge.geodesy import enu_to_wgs84, wgs84_to_enu
-from common.edge.messages import Announce, Control, TxEvent
+from common.edge.messages import AnchorTruth, Announce, Control, TxEvent
 from common.edge.node_util import DefaultsHelp, StopFlag, gps_now_ns, node_scenario, number_arg, setup_logging
 from common.edge.pulse_library import load_pulse_set
 from common.edge.scenario import ScenarioError, robot_points, tdma_slot_s
@@ -53,6 +53,13 @@ def build_parser(prog: str = "uwb-anchor") -> argparse.ArgumentParser:
                    help="transmission period (s; default: 1 / scenario rate)")
     p.add_argument("--announce-every", type=number_arg(0, 3600, "--announce-every", open_lo=True), default=2.0,
                    help="seconds between announcements")
+    em = p.add_argument_group("emulated faults (the emulator's physics; a real anchor has none of these)")
+    em.add_argument("--emulate-announce-offset", nargs=3, metavar=("EAST", "NORTH", "UP"),
+                    type=number_arg(-10000, 10000, "--emulate-announce-offset"),
+                    help="announce a position this far (m) from where the anchor really stands (--lat/--lon/--alt): "
+                         "a survey or datum mistake")
+    em.add_argument("--emulate-clock-offset-ns", type=number_arg(-1e6, 1e6, "--emulate-clock-offset-ns"),
+                    default=0.0, help="transmit this late (ns) against the times the anchor stamps: a clock fault")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     add_zenoh_args(p)
     return p
@@ -91,6 +98,11 @@ def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | No
                   "site a longer radio.symbol_period_s", args.id, far, need * 1e9, sc.radio.symbol_period_s * 1e9)
         return 2
     enu_meas = enu_true + rng.normal(0, args.gps_sigma, 3) if args.gps_sigma > 0 else enu_true
+    faulty = args.emulate_announce_offset is not None or args.emulate_clock_offset_ns != 0
+    if args.emulate_announce_offset is not None:
+        enu_meas = enu_meas + np.asarray(args.emulate_announce_offset, float)
+    truth = encode(AnchorTruth(anchor_id=args.id, enu_m=tuple(float(x) for x in enu_true),
+                               clock_offset_ns=args.emulate_clock_offset_ns)) if faulty else None
     lat_m, lon_m, alt_m = enu_to_wgs84(enu_meas, origin)
     b = ps.basis
     e_s = float(ps.energy_v2s()[args.pulse])
@@ -114,10 +126,19 @@ def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | No
                                                  handler=zenoh.handlers.FifoChannel(64)))
         pub_ann = decl.add(session.declare_publisher(keys.announce(site, args.id)))
         pub_tx = decl.add(session.declare_publisher(keys.tx(site, args.id)))
+        pub_truth = decl.add(session.declare_publisher(keys.anchor_truth(site, args.id))) if faulty else None
+
+        def announce():
+            if pub_truth is not None:          # the physics first, so that no frame is synthesized without it
+                pub_truth.put(truth)
+            pub_ann.put(payload)
 
         threading.Thread(target=serve_queries, daemon=True, name="announce-queryable",
                          args=(qbl, stop, lambda q: q.reply(keys.announce(site, args.id), payload))).start()
-        pub_ann.put(payload)
+        announce()
+        if faulty:
+            log.warning("emulated fault: announcing %s m off where it stands, clock %+g ns",
+                        np.round(enu_meas - enu_true, 3), args.emulate_clock_offset_ns)
         log.info("up: site %s, ENU %s m, pulse %d, %s mode, period %.3f s", site, np.round(enu_meas, 3),
                  args.pulse, sc.timing.mode, period)
         seq, last_ann = 0, time.monotonic()
@@ -132,7 +153,7 @@ def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | No
                                       t_tx_ns=int(epoch * period_ns + slot_ns * slot))))
             seq += 1
             if time.monotonic() - last_ann > args.announce_every:
-                pub_ann.put(payload)
+                announce()
                 last_ann = time.monotonic()
             while (item := inbox.get(0.0)) is not None:
                 _, key, data, _ = item

@@ -24,13 +24,15 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from command_center.intake import Intake, Limits, refusal
 from command_center.localizer import Localizer
 from command_center.store import Store
 from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, BusUnreachable, node_session, reports_unreachable
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.edge.geodesy import enu_to_wgs84
-from common.edge.messages import AnchorOut, Announce, Detection, Fix, RobotOut, VictimOut
+from common.edge.messages import (AnchorOut, Announce, Detection, Fix, IntegrityWarning, RobotOut, VictimOut,
+                                  WarningOut)
 from common.edge.node_util import GPS_MINUS_UTC_S, StopFlag, gps_now_ns, node_scenario, setup_logging
 from common.edge.scenario import ScenarioError
 
@@ -60,6 +62,11 @@ class State:
         self._victims: dict = {"victims": []}
         self._dirty = True
         self.localizer: Localizer | None = None
+        self.pinned: set[str] = set()           # live anchors whose first announcement stands
+        self.warnings: list[IntegrityWarning] = []
+        self.anchor_warning: dict[str, str] = {}
+        for (p,) in store.warnings():
+            self._warning(decode(p, IntegrityWarning))
         for (p,) in store.fixes():
             self._fix(decode(p, Fix))
         for (p,) in store.anchors():
@@ -80,19 +87,59 @@ class State:
         else:
             self.robots[f.robot_id] = (prev[0], n)
 
-    def add_fix(self, f: Fix, payload: bytes) -> None:
+    def add_epoch(self, robot_id: str, epoch: int, ep) -> tuple[bool, int]:
+        """An epoch from the intake (:class:`command_center.intake.Epoch`): its fix and detections
+        stored in one transaction."""
+        fix = None if ep.fix is None else (ep.fix[0].t, ep.fix[1], ep.fix[0].t_tx_ns, gps_now_ns())
+        dets = [(aid, d.t, payload) for aid, (d, payload) in sorted(ep.detections.items())]
         with self.lock:
-            if self.store.add_fix(f.robot_id, f.epoch, f.t, payload, f.t_tx_ns, gps_now_ns()):
-                self._fix(f)
-
-    def add_detection(self, d: Detection, payload: bytes) -> None:
-        if self.store.add_detection(d.robot_id, d.epoch, d.anchor_id, d.t, payload):
+            got_fix, n = self.store.add_epoch(robot_id, epoch, fix, dets)
+            if got_fix:
+                self._fix(ep.fix[0])
+        if n:
             self._dirty = True
+        return got_fix, n
 
-    def add_anchor(self, a: Announce, payload: bytes) -> None:
+    def add_anchor(self, a: Announce, payload: bytes, alive: bool) -> str | None:
+        """An announcement; while the anchor is alive the first one stands, and one that moves
+        it (a forgery, or a second node on its id) is refused: returns why."""
         with self.lock:
+            known = self.anchors.get(a.anchor_id)
+            if alive and known is not None and known.anchor_id in self.pinned:
+                d = float(np.linalg.norm(np.subtract(a.enu_m, known.enu_m)))
+                tol = 5 * float(np.hypot(a.gps_sigma_m, known.gps_sigma_m)) + 0.05
+                if d > tol or a.pulse_index != known.pulse_index:
+                    return (f"it moves live anchor {a.anchor_id} by {d:.2f} m (its GPS sigmas allow {tol:.2f} m) "
+                            f"or changes its pulse; the first announcement stands")
+                return None
             self.anchors[a.anchor_id] = a
+            if alive:
+                self.pinned.add(a.anchor_id)
             self.store.put_anchor(a.anchor_id, payload)
+        return None
+
+    def anchor_left(self, aid: str) -> None:
+        with self.lock:
+            self.pinned.discard(aid)
+
+    def add_warning(self, w: IntegrityWarning, payload: bytes) -> bool:
+        with self.lock:
+            if not self.store.add_warning(w.robot_id, w.t, w.anchor_id, w.kind, payload):
+                return False
+            self._warning(w)
+        return True
+
+    def _warning(self, w: IntegrityWarning) -> None:
+        self.warnings.append(w)
+        del self.warnings[:-500]
+        if w.anchor_id:
+            self.anchor_warning[w.anchor_id] = "" if w.kind == "cleared" else f"{w.robot_id}: {w.kind}: {w.detail}"
+
+    def warnings_map(self) -> dict:
+        with self.lock:
+            return {"warnings": [_reply(WarningOut(robot_id=w.robot_id, t=w.t, anchor_id=w.anchor_id, kind=w.kind,
+                                                   excluded=w.excluded, detail=w.detail))
+                                 for w in self.warnings]}
 
     def victims(self) -> dict:
         """The latest victim estimates (queries answer at once, from the last pass)."""
@@ -146,7 +193,8 @@ class State:
         with self.lock:
             return {"anchors": [_reply(AnchorOut(anchor_id=a.anchor_id, lat_deg=a.lat_deg, lon_deg=a.lon_deg,
                                                  alt_m=a.alt_m, enu_m=a.enu_m, pulse_index=a.pulse_index,
-                                                 alive=a.anchor_id in alive_anchors))
+                                                 alive=a.anchor_id in alive_anchors,
+                                                 warning=self.anchor_warning.get(a.anchor_id, "")))
                                 for a in sorted(self.anchors.values(), key=lambda a: a.anchor_id)]}
 
 
@@ -154,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uwb-cc", description="The site's command center.")
     sub = p.add_subparsers(dest="cmd")
     q = sub.add_parser("query", help="ask a running command center")
-    q.add_argument("what", choices=["victims", "robots", "anchors"])
+    q.add_argument("what", choices=list(keys.CC_QUERIES))
     q.add_argument("--json", action="store_true", help="print JSON instead of a table")
     q.add_argument("--site", default=None)
     q.add_argument("--scenario", type=Path)
@@ -222,11 +270,16 @@ def query(args) -> int:
         for r in rows:
             print(f"{r['robot_id']:<8} {str(r['alive']):<6} {_utc(r['t']) + ' (' + _ago(now - r['t']) + ')':>28} "
                   f"{r['enu_m'][0]:8.3f} {r['enu_m'][1]:8.3f} {r['fixes']:7d} {','.join(r['anchors'])}")
+    elif args.what == "warnings":
+        print(f"{'time (UTC)':>28} {'robot':<8} {'anchor':<8} {'kind':<15} {'out':<5} detail")
+        for w in rows:
+            print(f"{_utc(w['t']) + ' (' + _ago(now - w['t']) + ')':>28} {w['robot_id']:<8} {w['anchor_id'] or '-':<8} "
+                  f"{w['kind']:<15} {str(w['excluded']):<5} {w['detail']}")
     else:
-        print(f"{'anchor':<8} {'alive':<6} {'lat':>12} {'lon':>12} {'alt m':>8} {'pulse':>5}")
+        print(f"{'anchor':<8} {'alive':<6} {'lat':>12} {'lon':>12} {'alt m':>8} {'pulse':>5} warning")
         for a in rows:
             print(f"{a['anchor_id']:<8} {str(a['alive']):<6} {a['lat_deg']:12.7f} {a['lon_deg']:12.7f} "
-                  f"{a['alt_m']:8.2f} {a['pulse_index']:5d}")
+                  f"{a['alt_m']:8.2f} {a['pulse_index']:5d} {a.get('warning', '')}")
     return 0
 
 
@@ -256,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         decl.add(session.declare_subscriber(keys.fix(site), inbox.callback("fix")))
         decl.add(session.declare_subscriber(keys.detection(site), inbox.callback("detection")))
         decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
+        decl.add(session.declare_subscriber(keys.warning(site), inbox.callback("warning")))
         decl.add(session.liveliness().declare_subscriber(keys.alive_all(site), inbox.callback("alive"),
                                                          history=True))
         qbls = {w: decl.add(session.declare_queryable(keys.cc(site, w), handler=zenoh.handlers.FifoChannel(64)))
@@ -276,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
                         data = state.victims()
                     elif what == "robots":
                         data = state.robots_map(set(alive["robot"]))
+                    elif what == "warnings":
+                        data = state.warnings_map()
                     else:
                         data = state.anchors_map(set(alive["anchor"]))
                     query_.reply(keys.cc(site, what), encode_map(data))
@@ -288,10 +344,31 @@ def main(argv: list[str] | None = None) -> int:
                 inbox.callback("announce")(rep.ok)
         backfilled: set[str] = set()
         # the history is fetched from the last epoch stored before the live stream began: live fixes
-        # that arrive before the fetch must not move its start past the gap
-        resume = store.last_epochs()
+        # that arrive before the fetch must not move its start past the gap (nor can a record from
+        # the future: only fixes transmitted before now count)
+        resume = store.last_epochs(gps_now_ns())
+        intake = Intake()
+        limits = Limits(int(round(1e9 / sc.timing.rate_hz)), (0.0, 0.0, 0.0), tuple(sc.room.size_m))
         n_msgs = 0
         last_refresh = time.monotonic()
+
+        def take(rid: str, epoch: int, ep, complete: bool, source: str) -> None:
+            state.add_epoch(rid, epoch, ep)
+            if not complete and rid in alive["robot"]:
+                # part of the epoch is missing: its history has it
+                resume[rid] = min(resume.get(rid, epoch - 1), epoch - 1)
+                backfilled.discard(rid)
+                log.info("epoch %d of robot %s incomplete (%s); fetching it from its history", epoch, rid, source)
+
+        def offer(tag: str, rec, payload: bytes, members: set[str], source: str) -> None:
+            why = refusal(rec, gps_now_ns(), limits, members, set(state.anchors) | set(alive["anchor"]))
+            if why is not None:
+                raise ValueError(f"refused: {why}")
+            now = gps_now_ns()
+            ready = intake.offer_fix(rec, payload, now) if tag == "fix" else intake.offer_detection(rec, payload, now)
+            for rid, epoch, ep, complete in ready:
+                take(rid, epoch, ep, complete, source)
+
         while not stop.is_set():
             # localization starts at most every three times its last run time: a third of a core
             if state.collect():
@@ -303,23 +380,37 @@ def main(argv: list[str] | None = None) -> int:
             # a pass starts at most every three times the last one took: a third of a core
             if time.monotonic() - last_refresh > max(3.0, 3 * state.last_duration_s) and state.refresh():
                 last_refresh = time.monotonic()
+            for rid, epoch, ep, complete in intake.expire(gps_now_ns()):
+                take(rid, epoch, ep, complete, "its fix did not come")
             item = inbox.get(0.05)
             while item is not None:
                 tag, key, data, kind = item
                 try:
                     if tag == "fix":
-                        state.add_fix(decode_keyed(data, Fix, key, "robot_id"), data)
+                        offer(tag, decode_keyed(data, Fix, key, "robot_id"), data, alive["robot"], "live")
                     elif tag == "detection":
-                        state.add_detection(decode_keyed(data, Detection, key, "robot_id"), data)
+                        offer(tag, decode_keyed(data, Detection, key, "robot_id"), data, alive["robot"], "live")
                     elif tag == "announce":
-                        state.add_anchor(decode_keyed(data, Announce, key, "anchor_id"), data)
+                        ann = decode_keyed(data, Announce, key, "anchor_id")
+                        why = state.add_anchor(ann, data, ann.anchor_id in alive["anchor"])
+                        if why is not None:
+                            raise ValueError(f"refused: {why}")
+                    elif tag == "warning":
+                        w = decode_keyed(data, IntegrityWarning, key, "robot_id")
+                        if w.robot_id not in alive["robot"]:
+                            raise ValueError(f"refused: robot {w.robot_id!r} is not a live member of the site")
+                        if state.add_warning(w, data):
+                            (log.info if w.kind == "cleared" else log.warning)(
+                                "robot %s: anchor %s %s: %s", w.robot_id, w.anchor_id or "-", w.kind, w.detail)
                     elif tag == "alive":
                         _, role, nid = keys.parse_alive(key)
                         if role in alive:
                             (alive[role].discard if kind == zenoh.SampleKind.DELETE else alive[role].add)(nid)
+                        if role == "anchor" and kind == zenoh.SampleKind.DELETE:
+                            state.anchor_left(nid)
                         if role == "robot" and kind == zenoh.SampleKind.DELETE:
                             # what it publishes while out of reach is fetched when it comes back
-                            resume[nid] = store.last_epoch(nid)
+                            resume[nid] = store.last_epoch(nid, gps_now_ns())
                             backfilled.discard(nid)
                     n_msgs += 1
                 except (DecodeError, ValueError) as exc:
@@ -334,15 +425,25 @@ def main(argv: list[str] | None = None) -> int:
                     if rep.ok is None:
                         continue
                     try:
+                        if keys.parse_id(str(rep.ok.key_expr)) != rid:
+                            raise ValueError(f"a reply on {rep.ok.key_expr} is not robot {rid}'s history")
                         items = decode_map(rep.ok.payload.to_bytes()).get("items", [])
-                        for kind_, payload in items:
-                            if kind_ == "fix":
-                                state.add_fix(decode(payload, Fix), payload)
-                            elif kind_ == "detection":
-                                state.add_detection(decode(payload, Detection), payload)
-                            got += 1
-                    except (DecodeError, ValueError, TypeError) as exc:
+                    except (DecodeError, ValueError) as exc:
                         log.warning("bad history reply from %s: %s", rid, exc)
+                        continue
+                    for item_ in items:
+                        try:
+                            kind_, payload = item_
+                            model = {"fix": Fix, "detection": Detection}.get(kind_)
+                            if model is None:
+                                raise ValueError(f"unknown record kind {kind_!r}")
+                            rec = decode(payload, model)
+                            if rec.robot_id != rid:
+                                raise ValueError(f"a record of robot {rec.robot_id!r} in robot {rid}'s history")
+                            offer(kind_, rec, payload, {rid}, "history")
+                            got += 1
+                        except (DecodeError, ValueError, TypeError) as exc:
+                            log.warning("bad history record from %s: %s", rid, getattr(exc, "reason", exc))
                 if got:
                     log.info("fetched %d messages robot %s published since epoch %d", got, rid, since)
     state.localizer.close()

@@ -3,6 +3,8 @@
 Fixes and detections are stored as their wire payloads (msgpack) with the
 fields needed to query them; ``(robot_id, epoch[, anchor_id])`` is unique, so a
 message received twice (live and again from a robot's history) is stored once.
+An epoch's fix and its detections are written in one transaction
+(:meth:`Store.add_epoch`).  Robots' integrity warnings are kept too.
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ CREATE TABLE IF NOT EXISTS detections (
     payload BLOB NOT NULL, PRIMARY KEY (robot_id, epoch, anchor_id));
 CREATE TABLE IF NOT EXISTS anchors (
     anchor_id TEXT PRIMARY KEY, payload BLOB NOT NULL);
+CREATE TABLE IF NOT EXISTS warnings (
+    robot_id TEXT NOT NULL, t REAL NOT NULL, anchor_id TEXT NOT NULL, kind TEXT NOT NULL,
+    payload BLOB NOT NULL, PRIMARY KEY (robot_id, t, anchor_id, kind));
 CREATE TABLE IF NOT EXISTS victims_snapshot (
     k INTEGER PRIMARY KEY CHECK (k = 0), computed_at REAL NOT NULL, n_links INTEGER NOT NULL,
     payload BLOB NOT NULL);
@@ -45,6 +50,31 @@ class Store:
                               (robot_id, epoch, anchor_id, t, payload))
         return cur.rowcount > 0
 
+    def add_epoch(self, robot_id: str, epoch: int, fix: tuple | None, detections) -> tuple[bool, int]:
+        """An epoch's fix ``(t, payload, t_tx_ns, stored_ns)`` (or None) and its detections
+        ``[(anchor_id, t, payload)]`` in one transaction: ``(fix stored, detections stored)``,
+        each only once."""
+        with self.db:
+            self.db.execute("BEGIN IMMEDIATE")
+            got_fix = False
+            if fix is not None:
+                t, payload, t_tx_ns, stored_ns = fix
+                got_fix = self.db.execute("INSERT OR IGNORE INTO fixes VALUES (?, ?, ?, ?, ?, ?)",
+                                          (robot_id, epoch, t, payload, t_tx_ns, stored_ns)).rowcount > 0
+            n = 0
+            for anchor_id, t, payload in detections:
+                n += self.db.execute("INSERT OR IGNORE INTO detections VALUES (?, ?, ?, ?, ?)",
+                                     (robot_id, epoch, anchor_id, t, payload)).rowcount
+        return got_fix, n
+
+    def add_warning(self, robot_id: str, t: float, anchor_id: str, kind: str, payload: bytes) -> bool:
+        cur = self.db.execute("INSERT OR IGNORE INTO warnings VALUES (?, ?, ?, ?, ?)",
+                              (robot_id, t, anchor_id, kind, payload))
+        return cur.rowcount > 0
+
+    def warnings(self):
+        return self.db.execute("SELECT payload FROM warnings ORDER BY t").fetchall()
+
     def put_anchor(self, anchor_id: str, payload: bytes) -> None:
         self.db.execute("INSERT OR REPLACE INTO anchors VALUES (?, ?)", (anchor_id, payload))
 
@@ -63,13 +93,17 @@ class Store:
     def anchors(self):
         return self.db.execute("SELECT payload FROM anchors ORDER BY anchor_id").fetchall()
 
-    def last_epoch(self, robot_id: str) -> int:
-        row = self.db.execute("SELECT MAX(epoch) FROM fixes WHERE robot_id = ?", (robot_id,)).fetchone()
+    def last_epoch(self, robot_id: str, before_ns: int | None = None) -> int:
+        """The newest stored fix epoch of a robot (-1 if none), of fixes transmitted before
+        ``before_ns`` when given (a record from the future cannot move the fetch-back's start)."""
+        row = self.db.execute("SELECT MAX(epoch) FROM fixes WHERE robot_id = ? AND t_tx_ns <= ?",
+                              (robot_id, (1 << 62) if before_ns is None else before_ns)).fetchone()
         return -1 if row[0] is None else int(row[0])
 
-    def last_epochs(self) -> dict[str, int]:
-        """The newest stored fix epoch of every robot."""
-        rows = self.db.execute("SELECT robot_id, MAX(epoch) FROM fixes GROUP BY robot_id").fetchall()
+    def last_epochs(self, before_ns: int | None = None) -> dict[str, int]:
+        """The newest stored fix epoch of every robot (as :meth:`last_epoch`)."""
+        rows = self.db.execute("SELECT robot_id, MAX(epoch) FROM fixes WHERE t_tx_ns <= ? GROUP BY robot_id",
+                               ((1 << 62) if before_ns is None else before_ns,)).fetchall()
         return {str(r): int(e) for r, e in rows}
 
     def counts(self) -> tuple[int, int]:

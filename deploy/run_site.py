@@ -36,7 +36,7 @@ import zenoh  # noqa: E402
 from common.edge import keys  # noqa: E402
 from common.edge.bus import Declarations, make_config, open_session, reports_unreachable  # noqa: E402
 from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E402
-from common.edge.messages import Control, Fix, Truth  # noqa: E402
+from common.edge.messages import Control, Fix, IntegrityWarning, Truth  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
 from common.edge.node_util import DefaultsHelp, node_scenario, number_arg  # noqa: E402
 from common.edge.scenario import BUILTIN, ScenarioError  # noqa: E402
@@ -222,8 +222,21 @@ def run(argv) -> int:
             return
         (alive_anchors.discard if sample.kind == zenoh.SampleKind.DELETE else alive_anchors.add)(aid)
 
+    held: dict[str, dict[str, str]] = {}         # robot -> anchor -> kind, from the integrity warnings
+
+    def on_warning(sample):
+        try:
+            w = decode(sample.payload.to_bytes(), IntegrityWarning)
+        except DecodeError:
+            return
+        say(f"integrity warning from {w.robot_id}: anchor {w.anchor_id or '-'} {w.kind}: {w.detail}")
+        if w.anchor_id:
+            (held.setdefault(w.robot_id, {}).__setitem__(w.anchor_id, w.kind) if w.excluded
+             else held.setdefault(w.robot_id, {}).pop(w.anchor_id, None))
+
     decl = Declarations()
     decl.add(monitor.declare_subscriber(keys.truth(site), on_truth))
+    decl.add(monitor.declare_subscriber(keys.warning(site), on_warning))
     decl.add(monitor.declare_subscriber(keys.fix(site), on_fix))
     decl.add(monitor.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), on_alive, history=True))
     t0 = time.monotonic()
@@ -244,7 +257,9 @@ def run(argv) -> int:
                     recent = [x for x in ts if x > now - 5]
                     err = errors.get(rid, [])[-20:]
                     e = f", error {1000 * sorted(err)[len(err) // 2]:.1f} mm" if err else ""
-                    parts.append(f"{rid}: {len(recent) / 5:.1f} fixes/s{e}")
+                    out = held.get(rid)
+                    h = f", holding out {','.join(f'{a}({k})' for a, k in sorted(out.items()))}" if out else ""
+                    parts.append(f"{rid}: {len(recent) / 5:.1f} fixes/s{e}{h}")
                 vic = []
                 for rep in monitor.get(keys.cc(site, "victims"), timeout=0.5):
                     if rep.ok is not None:
@@ -254,7 +269,8 @@ def run(argv) -> int:
                             pass
                 parts.append(f"victims {len(vic)}" + (" " + " ".join(
                     f"#{v['id']}({v['enu_m'][0]:.2f},{v['enu_m'][1]:.2f})" for v in vic) if vic else ""))
-                summary = {"victims": vic, "alive_anchors": sorted(alive_anchors)}
+                summary = {"victims": vic, "alive_anchors": sorted(alive_anchors),
+                           "held_out": {r: dict(sorted(h.items())) for r, h in held.items() if h}}
                 say(" | ".join(parts))
             time.sleep(0.05)
     finally:

@@ -30,10 +30,11 @@ from common.edge.bus import Inbox, add_zenoh_args, node_session, reports_unreach
 from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
 from common.edge.detector_file import load_detector
 from common.edge.geodesy import enu_to_wgs84
-from common.edge.messages import Announce, Detection, Fix, Truth, TxEvent
+from common.edge.messages import AnchorTruth, Announce, Detection, Fix, IntegrityWarning, Truth, TxEvent
 from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
 from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
+from common.estimation.integrity import AnchorIntegrity
 from robot.schedule import EpochScheduler
 
 HISTORY = 20000
@@ -53,24 +54,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class AnchorTable:
-    """Anchors known from announcements, and which are alive."""
+    """Anchors known from announcements, which are alive, and which the integrity
+    checks (:class:`common.estimation.integrity.AnchorIntegrity`) let the robot use."""
 
-    def __init__(self, scenario):
+    def __init__(self, scenario, integrity: AnchorIntegrity):
         self.sc = scenario
         self.ann: dict[str, Announce] = {}
         self.alive: set[str] = set()
+        self.integrity = integrity
+        # the emulated physics: scenario anchors stand where the scenario puts them, an
+        # anchor with an emulated fault where its AnchorTruth says, any other where it says
         self.truth = {a.id: scenario.anchor_enu(a) for a in scenario.anchors}
+        self.fault_truth: dict[str, AnchorTruth] = {}
+        self.slot_ns: dict[str, int] = {}
 
     def view(self, aid: str) -> AnchorView:
         a = self.ann[aid]
         pulse = CoefficientPulse(a.pulse_coefficients, a.pulse_order, a.pulse_knot_s)
-        enu = np.asarray(a.enu_m, float)
-        # the front end places scenario anchors at their true position; an anchor
-        # added at run time is where it says it is
-        return AnchorView(aid, enu, self.truth.get(aid, enu), pulse, a.code_seed, a.tx_gain)
+        pinned = self.integrity.position(aid)
+        enu = np.asarray(a.enu_m, float) if pinned is None else pinned
+        ft = self.fault_truth.get(aid)
+        true = np.asarray(ft.enu_m, float) if ft is not None else self.truth.get(aid, enu)
+        return AnchorView(aid, enu, true, pulse, a.code_seed, a.tx_gain,
+                          true_tx_offset_s=0.0 if ft is None else ft.clock_offset_ns * 1e-9,
+                          slot=self.slot_ns.get(aid))
 
-    def usable(self) -> list[str]:
+    def live(self) -> list[str]:
         return sorted(self.alive & set(self.ann))
+
+    def usable(self, t_s: float) -> list[str]:
+        return self.integrity.admitted(t_s, self.live())
+
+    def held_out(self, t_s: float) -> list[tuple[str, str]]:
+        """``(anchor, kind)`` of the live anchors the integrity checks hold out."""
+        return [(a, r[0]) for a in self.live() if (r := self.integrity.reason(t_s, a)) is not None]
 
 
 class RobotNode:
@@ -81,7 +98,9 @@ class RobotNode:
         self.site = sc.site_id
         self.origin = sc.origin_()
         self.simultaneous = sc.timing.mode == "simultaneous"
-        self.table = AnchorTable(sc)
+        self.integrity = AnchorIntegrity(sc.site_volume(), emu.links_needed, emu.params.range_sigma_m)
+        self.table = AnchorTable(sc, self.integrity)
+        self.n_warnings = 0
         self.period_ns = int(round(1e9 / sc.timing.rate_hz))
         self.schedule = EpochScheduler(self.period_ns)
         self.need = 3                                   # the robot knows its antenna height
@@ -93,11 +112,13 @@ class RobotNode:
         k = keys
         self.pub_fix = decl.add(session.declare_publisher(k.fix(self.site, spec.id)))
         self.pub_det = decl.add(session.declare_publisher(k.detection(self.site, spec.id)))
+        self.pub_warn = decl.add(session.declare_publisher(k.warning(self.site, spec.id)))
         self.pub_truth = decl.add(session.declare_publisher(k.truth(self.site, spec.id))) if publish_truth else None
 
     # -- messages ---------------------------------------------------------------------------
     def on_message(self, tag: str, key: str, data: bytes, kind) -> None:
         """One inbox item; a bad one is logged with its key and dropped."""
+        now = gps_now_ns() / 1e9
         try:
             if tag == "alive":
                 self._on_alive(keys.parse_alive(key)[2], kind == zenoh.SampleKind.DELETE)
@@ -107,22 +128,54 @@ class RobotNode:
                     raise DecodeError("Announce", f"site {ann.site!r} is not {self.site!r}")
                 if ann.anchor_id not in self.table.ann:
                     self.log.info("anchor %s announced at ENU %s", ann.anchor_id, np.round(ann.enu_m, 3))
-                self.table.ann[ann.anchor_id] = ann
+                if ann.anchor_id not in self.table.alive or self.integrity.position(ann.anchor_id) is None:
+                    self.table.ann[ann.anchor_id] = ann        # pinned once the anchor is alive
+                if ann.anchor_id in self.table.alive:
+                    self.warn(self.integrity.announce(now, ann.anchor_id, ann.enu_m, ann.gps_sigma_m,
+                                                      (ann.pulse_index, ann.code_seed)))
             elif tag == "tx":
                 ev = decode_keyed(data, TxEvent, key, "anchor_id")
+                slot = ev.t_tx_ns - ev.epoch * self.period_ns
+                if not 0 <= slot < self.period_ns:
+                    raise DecodeError("TxEvent", f"transmit time {ev.t_tx_ns} ns is not in epoch {ev.epoch}")
+                self.table.slot_ns[ev.anchor_id] = int(slot)
+                self.warn(self.integrity.slot(now, ev.anchor_id, int(slot)))
                 self.schedule.add(ev.epoch, ev.anchor_id, ev)
+            elif tag == "anchor_truth":
+                tr = decode_keyed(data, AnchorTruth, key, "anchor_id")
+                self.table.fault_truth[tr.anchor_id] = tr
         except (DecodeError, ValueError) as exc:
             self.log.warning("dropped message on %s: %s", key, getattr(exc, "reason", exc))
+
+    def warn(self, events) -> None:
+        """Integrity events: each said once in the log and published to the command center."""
+        for w in events:
+            self.n_warnings += 1
+            what = (f"anchor {w.anchor_id}" if w.anchor_id else "anchors") + (" left out of the fixes: "
+                                                                              if w.excluded else ": ")
+            (self.log.warning if w.kind != "cleared" else self.log.info)("integrity: %s%s (%s)", what, w.detail,
+                                                                          w.kind)
+            self.pub_warn.put(encode(IntegrityWarning(robot_id=self.spec.id, t=gps_now_ns() / 1e9,
+                                                      anchor_id=w.anchor_id, kind=w.kind, excluded=w.excluded,
+                                                      detail=w.detail[:500])))
 
     def _on_alive(self, aid: str, gone: bool) -> None:
         if gone:
             if aid in self.table.alive:
                 self.log.info("anchor %s left", aid)
             self.table.alive.discard(aid)
+            # a node that comes back on the id is judged afresh (its announcement pinned anew)
+            self.table.fault_truth.pop(aid, None)
+            self.table.slot_ns.pop(aid, None)
+            self.warn(self.integrity.left(gps_now_ns() / 1e9, aid))
         else:
             if aid not in self.table.alive:
                 self.log.info("anchor %s alive", aid)
             self.table.alive.add(aid)
+            ann = self.table.ann.get(aid)
+            if ann is not None and self.integrity.position(aid) is None:
+                self.warn(self.integrity.announce(gps_now_ns() / 1e9, aid, ann.enu_m, ann.gps_sigma_m,
+                                                  (ann.pulse_index, ann.code_seed)))
 
     def answer_history(self, q) -> None:
         try:
@@ -136,7 +189,9 @@ class RobotNode:
     # -- epochs -----------------------------------------------------------------------------
     def step(self) -> bool:
         """Process the newest ready epoch, if any (True if one was processed)."""
-        usable = self.table.usable()
+        now_s = gps_now_ns() / 1e9
+        self.warn(self.integrity.tick(now_s))
+        usable = self.table.usable(now_s)
         got = self.schedule.next_epoch(gps_now_ns(), set(usable), self.need)
         if got is None:
             return False
@@ -152,9 +207,14 @@ class RobotNode:
         out = self.emu.epoch(t_s, views, self.simultaneous, out_of_time=lambda: gps_now_ns() > deadline)
         res = out.result
         if res.fix is None:
+            self.warn(self.integrity.observe(now_s, ids, np.full(len(ids), np.nan), np.zeros(len(ids), bool),
+                                             res.all_links_rms_m))
             self.n_nofix += 1
             self.log.debug("epoch %d: no fix (%s)", epoch, res.error)
             return True
+        att = [np.nan if ft is None else ft.excess_att_db for ft in res.features]
+        self.warn(self.integrity.observe(now_s, ids, res.range_residuals_m, res.used, res.all_links_rms_m, att,
+                                         res.fix.position_m[:2]))
         self.publish(epoch, evs[ids[0]].t_tx_ns, ids, views, out)
         self.log.debug("epoch %d: %.1f ms after the first transmission, %.1f ms of processing", epoch,
                        (gps_now_ns() - evs[ids[0]].t_tx_ns) / 1e6, 1e3 * (time.perf_counter() - t_proc))
@@ -169,6 +229,7 @@ class RobotNode:
         track_cov = None if out.track_cov_m2 is None else tuple(tuple(float(x) for x in row)
                                                                 for row in out.track_cov_m2)
         t_now = gps_now_ns() / 1e9
+        held = self.table.held_out(t_now)
         fix = Fix(robot_id=spec.id, t=t_now, epoch=int(epoch), t_tx_ns=int(t_tx_ns),
                   enu_m=tuple(float(x) for x in enu), lat_deg=lat, lon_deg=lon, alt_m=alt, cov_m2=cov,
                   bias_m=float(res.fix.bias_m), anchors=tuple(a for a, u in zip(ids, res.used) if u),
@@ -176,10 +237,9 @@ class RobotNode:
                   excluded=tuple(a for a, u in zip(ids, res.used) if not u),
                   excluded_why=tuple(w for w, u in zip(res.why, res.used) if not u) if res.why else (),
                   estimator=self.emu.estimator_name, solver=res.fix.method,
-                  track_enu_m=track, track_cov_m2=track_cov, track_event=out.track_event)
-        payload = encode(fix)
-        self.pub_fix.put(payload)
-        records = [(int(epoch), "fix", payload)]
+                  track_enu_m=track, track_cov_m2=track_cov, track_event=out.track_event,
+                  held_out=tuple(a for a, _ in held), held_out_why=tuple(k for _, k in held))
+        records = []
         for v, ft in zip(views, res.features):
             if ft is None:
                 continue
@@ -193,6 +253,12 @@ class RobotNode:
             dp = encode(det)
             self.pub_det.put(dp)
             records.append((int(epoch), "detection", dp))
+        # the fix last, with the number of detections before it: the command center stores
+        # an epoch's fix and detections in one transaction, once the fix is in
+        fix = fix.model_copy(update={"n_detections": len(records)})
+        payload = encode(fix)
+        self.pub_fix.put(payload)
+        records.append((int(epoch), "fix", payload))
         with self.hist_lock:
             self.hist.extend(records)
         if self.pub_truth is not None:
@@ -207,7 +273,7 @@ class RobotNode:
         # the epoch after the last one processed; one whose start has passed and whose
         # transmissions are still in flight comes first
         nxt = max(self.last_epoch + 1, gps_now_ns() // self.period_ns)
-        usable = self.table.usable()
+        usable = self.table.usable(gps_now_ns() / 1e9)
         if nxt != self.prepared_epoch and len(usable) >= self.need:
             self.emu.prepare((nxt * self.period_ns - self.t_start_ns) / 1e9, [self.table.view(a) for a in usable],
                              self.simultaneous)
@@ -217,8 +283,9 @@ class RobotNode:
         c = self.schedule.counts
         return (f"{self.n_fix} fixes, {self.n_nofix} epochs without a fix, {c.dropped_late} dropped late, "
                 f"{c.dropped_superseded} superseded, {c.too_few_anchors} with too few anchors, "
-                f"{self.emu.budget_stops} acquisition searches cut at their deadline; "
-                f"anchors in use {self.table.usable()}")
+                f"{self.emu.budget_stops} acquisition searches cut at their deadline, "
+                f"{self.emu.clock_refused} fixes kept out of the clock tracking; anchors in use "
+                f"{self.table.usable(gps_now_ns() / 1e9)}, held out {self.table.held_out(gps_now_ns() / 1e9)}")
 
 
 @reports_unreachable
@@ -253,6 +320,7 @@ def main(argv: list[str] | None = None) -> int:
                                                          history=True))
         decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
         decl.add(session.declare_subscriber(keys.tx(site), inbox.callback("tx")))
+        decl.add(session.declare_subscriber(keys.anchor_truth(site), inbox.callback("anchor_truth")))
         qbl = decl.add(session.declare_queryable(keys.history(site, spec.id),
                                                  handler=zenoh.handlers.FifoChannel(32)))
         threading.Thread(target=serve_queries, args=(qbl, stop, node.answer_history, 0.02), daemon=True,

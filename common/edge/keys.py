@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 __all__ = ["ROLES", "check_id", "alive", "alive_all", "announce", "tx", "control", "fix", "detection",
-           "truth", "history", "cc", "parse_id", "parse_alive"]
+           "truth", "anchor_truth", "warning", "history", "cc", "CC_QUERIES", "parse_id", "parse_alive"]
 
 ROLES = ("anchor", "robot", "cc")
 _ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -63,14 +63,28 @@ def truth(site: str, robot_id: str = "*") -> str:
     return f"{_base(site)}/robot/{_node(robot_id)}/truth"
 
 
+def anchor_truth(site: str, anchor_id: str = "*") -> str:
+    """Emulator-only: where an anchor really stands and how late it really transmits
+    (published by an anchor started with an emulated fault), for the robots' front ends."""
+    return f"{_base(site)}/anchor/{_node(anchor_id)}/truth"
+
+
+def warning(site: str, robot_id: str = "*") -> str:
+    """A robot's anchor-integrity warnings."""
+    return f"{_base(site)}/robot/{_node(robot_id)}/warning"
+
+
 def history(site: str, robot_id: str = "*") -> str:
     """Queryable of a robot's recent fixes and detections (``?since=<epoch>``)."""
     return f"{_base(site)}/robot/{_node(robot_id)}/history"
 
 
+CC_QUERIES = ("victims", "robots", "anchors", "warnings")
+
+
 def cc(site: str, what: str) -> str:
-    if what not in ("victims", "robots", "anchors"):
-        raise ValueError("cc queryables are victims, robots and anchors")
+    if what not in CC_QUERIES:
+        raise ValueError(f"cc queryables are {', '.join(CC_QUERIES)}")
     return f"{_base(site)}/cc/{what}"
 
 

@@ -12,10 +12,10 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from common.edge.keys import check_id
 
-__all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "Control", "VictimOut",
-           "RobotOut", "AnchorOut"]
+__all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "AnchorTruth", "Control",
+           "IntegrityWarning", "WARNING_KINDS", "VictimOut", "RobotOut", "AnchorOut", "WarningOut"]
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -23,7 +23,7 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 
 class _Msg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-    v: Literal[2] = SCHEMA_VERSION
+    v: Literal[3] = SCHEMA_VERSION
 
 
 class Announce(_Msg):
@@ -91,11 +91,20 @@ class Fix(_Msg):
     track_enu_m: Vec3 | None = None
     track_cov_m2: Mat3 | None = None
     track_event: str = ""
+    #: live anchors the robot's integrity checks hold out of every fix, and why (one of
+    #: WARNING_KINDS each)
+    held_out: tuple[str, ...] = ()
+    held_out_why: tuple[str, ...] = ()
+    #: how many Detection messages of this epoch the robot published before this fix
+    #: (the command center stores a fix and its detections in one transaction)
+    n_detections: int = Field(0, ge=0, le=256)
 
     @model_validator(mode="after")
     def _why(self):
         if self.excluded_why and len(self.excluded_why) != len(self.excluded):
             raise ValueError("excluded_why needs one reason per excluded anchor")
+        if len(self.held_out_why) != len(self.held_out):
+            raise ValueError("held_out_why needs one reason per held-out anchor")
         return self
 
 
@@ -123,6 +132,38 @@ class Truth(_Msg):
     robot_id: str
     epoch: int
     enu_m: Vec3
+
+
+class AnchorTruth(_Msg):
+    """Emulator only: where an anchor with an emulated fault really stands, and how late it
+    really transmits against the time it stamps.  Key ``uwb/<site>/anchor/<id>/truth``."""
+
+    anchor_id: str
+    enu_m: Vec3
+    clock_offset_ns: float = Field(0.0, ge=-1e6, le=1e6)
+
+
+#: what an integrity warning says (common.estimation.integrity)
+WARNING_KINDS = ("outside_volume", "moved", "duplicate", "ranges", "clock_jump", "unidentified", "cleared")
+
+
+class IntegrityWarning(_Msg):
+    """An anchor-integrity event seen by a robot, said once.  Key ``uwb/<site>/robot/<id>/warning``.
+
+    ``anchor_id`` is "" when the links disagree and no anchor can be named;
+    ``excluded`` says whether the anchor is now out of the robot's fixes."""
+
+    robot_id: str
+    t: float
+    anchor_id: str = ""
+    kind: Literal[WARNING_KINDS]
+    excluded: bool
+    detail: str = Field(max_length=500)
+
+    @field_validator("anchor_id")
+    @classmethod
+    def _aid(cls, v):
+        return v if v == "" else check_id(v)
 
 
 class Control(_Msg):
@@ -164,4 +205,15 @@ class AnchorOut(_Msg):
     enu_m: Vec3
     pulse_index: int
     alive: bool
+    #: the latest integrity warning a robot gave about it ("" if none, or cleared since)
+    warning: str = ""
+
+
+class WarningOut(_Msg):
+    robot_id: str
+    t: float
+    anchor_id: str
+    kind: str
+    excluded: bool
+    detail: str
 

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 
 from common.edge.pulse_library import load_pulse_set
 from common.propagation.channel import C_M_S, IEEE_802_15_4A, Room
+from common.estimation.integrity import SiteVolume
 from common.propagation.timing import SiteTiming, auto_period_s, site_timing
 from common.estimation.bounds import effective_bandwidth_hz
 from common.estimation.budget import PathBudget, path_budget
@@ -314,6 +315,12 @@ class Scenario(_M):
     def site_timing(self) -> SiteTiming:
         """The timing the site was validated with (derived symbol period, tail, acquisition grid)."""
         return self._timing
+
+    def site_volume(self):
+        """Where an anchor of this site can plausibly stand (:class:`common.estimation.integrity.SiteVolume`):
+        near its floor and top, and within the longest link the symbol period holds of the robots' paths."""
+        return SiteVolume.of(0.0, float(self.room.size_m[2]), np.vstack([robot_points(r) for r in self.robots]),
+                             self._timing.max_link_m)
 
     def budget(self, step_m: float = 0.25) -> dict[str, PathBudget]:
         """Each robot's link budget along its path (:mod:`common.estimation.budget`)."""

@@ -25,11 +25,15 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
                    symbols: Sequence[np.ndarray], cfg: RadioConfig, room: Room | None, scene: Scene | None,
                    clock: Clock, snr_db: float | None = None, n0: float | None = None,
                    simultaneous: bool = False, diffuse_seed: int | None = None,
-                   noise_bank=None) -> tuple[list, np.ndarray]:
+                   noise_bank=None, tx_offsets_s=None, slots=None) -> tuple[list, np.ndarray]:
     """Frames a robot at ``robot_m`` receives from every anchor through the scene.
 
     Noise: ``n0`` directly, or ``snr_db`` (Es/N0 per symbol of the weakest link
-    without obstruction).  Returns (frames, true direct-path delays in s).
+    without obstruction).  ``tx_offsets_s``: per anchor, how late it really transmits
+    against the time it stamps (a clock fault; 0 by default).  ``slots``: per anchor, its
+    TDMA slot; anchors in one slot reach the antenna together, so each of their
+    captures holds all of their frames (by default every anchor has its own).
+    Returns (frames, true direct-path delays in s).
     """
     links = []
     obstruction = partial(_scene_responses, scene=scene) if scene is not None and (scene.slabs or scene.bodies) else None
@@ -39,6 +43,7 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
+                                tx_offset_s=0.0 if tx_offsets_s is None else float(tx_offsets_s[i]),
                                 obstruction=obstruction, diffuse_rng=drng, reflectors=reflectors))
     if n0 is None:
         if snr_db is None:
@@ -49,6 +54,12 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     if simultaneous:
         fr = frame(links, cfg, clock, n0, rng, noise_bank)
         frames = [fr] * len(links)
+    elif slots is not None and len(set(slots)) < len(links):
+        shared = {}
+        for i, sl in enumerate(slots):
+            shared.setdefault(sl, []).append(i)
+        by_slot = {sl: frame([links[i] for i in ids], cfg, clock, n0, rng, noise_bank) for sl, ids in shared.items()}
+        frames = [by_slot[sl] for sl in slots]
     else:
         frames = [frame([lk], cfg, clock, n0, rng, noise_bank) for lk in links]
     return frames, np.array([lk.paths[0].delay_s for lk in links])

@@ -68,6 +68,10 @@ class AnchorView:
     pulse: CoefficientPulse
     code_seed: int
     tx_gain: float = 1.0
+    #: the physics only (emulated faults): how late the anchor really transmits against the
+    #: time it stamps, and its TDMA slot (anchors in one slot reach the antenna together)
+    true_tx_offset_s: float = 0.0
+    slot: int | None = None
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,8 @@ class RobotEmulator:
         self.resets = 0             # times the robot forgot its tracking and acquired afresh
         self.last_good_t: float | None = None
         self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
+        self.clock_refused = 0      # good fixes kept out of the clock tracking (its bias jumped)
+        self.refused_since: float | None = None     # first refused fix since the last that fed the clock
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
         self.odometry = Odometry(np.random.default_rng(rng.integers(1 << 62)))
@@ -237,9 +243,11 @@ class RobotEmulator:
         b_true = self.clock[0] + self.clock[1] * t_s
         clock = Clock(b_true - b_hat + self.params.guard_s, self.clock[1])
         true_pos = np.array([a.true_enu_m for a in anchors])
+        slots = [a.slot for a in anchors]
         frames, _ = simulate_epoch(self.rng, truth, true_pos, [a.pulse for a in anchors], codes, self.cfg,
                                    self.room, self.scene, clock, n0=self._n0(anchors), simultaneous=simultaneous,
-                                   noise_bank=self.noise)
+                                   noise_bank=self.noise, tx_offsets_s=[a.true_tx_offset_s for a in anchors],
+                                   slots=None if None in slots else slots)
         return frames
 
     def _estimate(self, frames, anchors, simultaneous, b_hat, t_s: float) -> EpochResult:
@@ -265,8 +273,8 @@ class RobotEmulator:
 
     @staticmethod
     def _capture_key(t_s, anchors, simultaneous, b_hat) -> tuple:
-        return (round(t_s, 9), tuple((a.anchor_id, a.code_seed, hash(a.pulse), a.true_enu_m.tobytes())
-                                     for a in anchors), simultaneous, b_hat)
+        return (round(t_s, 9), tuple((a.anchor_id, a.code_seed, hash(a.pulse), a.true_enu_m.tobytes(),
+                                      a.true_tx_offset_s, a.slot) for a in anchors), simultaneous, b_hat)
 
     def prepare(self, t_s: float, anchors: list[AnchorView], simultaneous: bool) -> None:
         """Synthesize the next epoch's capture ahead of its transmissions.
@@ -294,6 +302,23 @@ class RobotEmulator:
             return True
         prior = self.prior(t_s) if t_s is not None else None
         return prior is not None and float(np.linalg.norm(res.fix.position_m - prior[0])) <= prior[1]
+
+    def feeds_clock(self, res: EpochResult, t_s: float) -> bool:
+        """A fix the clock tracking may learn from: over-determined (a link to spare in it),
+        consistent (``params.fde_rms_m``), and with a bias where the tracking predicts it,
+        within ``params.clock_jump_m`` plus ``params.clock_jump_rate_m_s`` per second since the
+        last fix that fed it (modulo a whole symbol period, which is the same frame timing).
+        A bias that jumps is a fault, not a new truth; after ``params.reset_after_s``
+        of such fixes refused, the tracking starts again from the next one."""
+        p = self.params
+        if res.fix is None or int(np.sum(res.used)) <= self.links_needed or rms_residual(res.fix) > p.fde_rms_m:
+            return False
+        if not self.bias_hist:
+            return True
+        period_m = C_M_S * self.cfg.symbol_period_s
+        d = res.fix.bias_m - C_M_S * self.bias_estimate(t_s)
+        d -= period_m * np.round(d / period_m)
+        return abs(d) <= p.clock_jump_m + p.clock_jump_rate_m_s * max(t_s - self.bias_hist[-1][0], 0.0)
 
     def _rank(self, res: EpochResult, t_s: float) -> tuple:
         """How much an acquisition trial's result is worth: good, links used, agreement."""
@@ -323,7 +348,11 @@ class RobotEmulator:
         p = self.params
         if self.last_good_t is not None and t_s - self.last_good_t > p.reset_after_s:
             # the tracked solution has stopped explaining the links: start again cold
-            self.bias_hist, self.last_fix, self.last_good_t = [], None, None
+            self.bias_hist, self.last_fix, self.last_good_t, self.refused_since = [], None, None, None
+            self.resets += 1
+        elif self.refused_since is not None and t_s - self.refused_since > p.reset_after_s:
+            # consistent fixes whose bias the tracking refused for that long: it learns afresh
+            self.bias_hist, self.refused_since = [], None
             self.resets += 1
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
@@ -346,7 +375,12 @@ class RobotEmulator:
                     break
             res = best
         if self._good(res, t_s):
-            self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
+            if self.feeds_clock(res, t_s):
+                self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
+                self.refused_since = None
+            elif int(np.sum(res.used)) > need and rms_residual(res.fix) <= p.fde_rms_m:
+                self.clock_refused += 1
+                self.refused_since = t_s if self.refused_since is None else self.refused_since
             self.last_fix = (t_s, res.fix.position_m.copy())
             self.last_good_t = t_s
             self.misses = 0

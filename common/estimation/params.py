@@ -62,6 +62,12 @@ class ReceiverParams:
     #: if the fix of all the epoch's links agreed within this (m), or it lies inside
     #: the prior.
     trust_rms_m: float = 0.05
+    #: A good fix feeds the clock tracking only if its bias is within this of the
+    #: tracking's prediction (m) ...
+    clock_jump_m: float = 1.0
+    #: ... plus this per second since the last fix that fed it (m/s): the rate of two
+    #: fixes 0.1 s apart is good to about 0.15 m/s.
+    clock_jump_rate_m_s: float = 1.0
     #: The capture opens this long before the predicted first arrival (s).
     guard_s: float = 3e-9
     #: Acquisition: a capture with no good fix is retried with the window moved by

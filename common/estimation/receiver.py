@@ -21,7 +21,7 @@ Pure: numpy in, numpy out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -62,6 +62,10 @@ class EpochResult:
     #: per link, why it is out of the fix ("" if in it): "inconsistent" (left out by the
     #: range checks: a wild or blocked link), "body" (called one) or "attenuated"
     why: tuple[str, ...] = ()
+    #: per link, its range (the plan's delay taken off) less what the final fix predicts for
+    #: it (m): near zero for the links in the fix, the link's error for those left out
+    #: (what the anchor integrity checks read); empty without a fix
+    range_residuals_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def planned_ranges(geometry: EpochGeometry, links: LinkMeasurements, params: ReceiverParams,
@@ -138,5 +142,6 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             rounds, rechoice = rounds + out.rounds, True
     why = tuple("" if out.used[i] else "inconsistent" if not first.used[i] or out.features[i] is None
                 else "body" if out.features[i].human else "attenuated" for i in range(n))
+    resid = solver.rho - np.linalg.norm(geometry.anchors_m - out.fix.position_m, axis=1) - out.fix.bias_m
     return EpochResult(out.fix, links.toas_s, out.features, out.used, None,
-                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree, why)
+                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree, why, resid)

@@ -64,6 +64,11 @@ class SiteTiming:
     symbol_period_s: float
 
     @property
+    def max_link_m(self) -> float:
+        """The longest anchor-robot link the symbol period holds (m)."""
+        return C_M_S * (self.symbol_period_s - self.guard_s - self.tail_s)
+
+    @property
     def free_s(self) -> float:
         """The part of a symbol where the capture's start may fall with every link of an
         epoch in the same symbol: what acquisition must land in."""
