@@ -162,17 +162,24 @@ def _without_culprit(solver: Solver, links: LinkMeasurements, prior: Prior | Non
     others is taken (the body hiding its direct path leaves its first arrival
     weak); a link with no usable signal, or when no signal is usable at all, by its
     lateness.  With a ``prior``, the hypotheses whose fix is inside it come first.
+    With two links to spare, a hypothesis whose links agree (``params.fde_rms_m``) comes
+    before all: the link it leaves out is then wrong whichever way (an anchor announced
+    in the wrong place, or with its clock off, reads early too).
     """
     params, g = solver.params, solver.geometry
-    best, pick = (False, -np.inf, -np.inf), None
+    best, pick = (False, False, -np.inf, -np.inf), None
+    checkable = solver.n - 1 > g.need
     for i, _, cand in solver.one_link_out():
         d_hat, amp = g.expected_amplitude(i, cand.position_m)
         late = solver.rho[i] - d_hat - cand.bias_m
-        if late < -params.early_m:
+        # the others agree with a link to spare: whatever is wrong is link i itself, early or
+        # not (an anchor announced in the wrong place, or its clock, makes a link early)
+        consistent = checkable and rms_residual(cand) <= params.fde_rms_m
+        if late < -params.early_m and not consistent:
             continue
         st = links.stats[i]
         att = excess_attenuation_db(st.att_raw_db, amp) if st is not None else np.inf
-        merit = (prior is None or prior.holds(cand.position_m), att,
+        merit = (consistent, prior is None or prior.holds(cand.position_m), att,
                  late - params.culprit_rms_weight * rms_residual(cand))
         if merit > best:
             best, pick = merit, (cand, i)
@@ -188,9 +195,10 @@ def largest_consistent_subset(solver: Solver, links: LinkMeasurements, prior: Pr
     Subsets are tried with 2, 3, ... links left out (one left out is
     :func:`_without_culprit`'s), up to ``params.fde_budget`` fixes.  Among the
     consistent subsets of the largest size: those whose fix lies inside the prior
-    first, then the ones that leave out the most attenuated links (an obstruction
-    attenuates as it delays), then the best fit.  No link that would have to be
-    early against the subset's fix is left out (an obstruction only delays).
+    first, then those that leave out no link that would have to be early against the
+    subset's fix (an obstruction only delays; a wrong anchor may read early), then the
+    ones that leave out the most attenuated links (an obstruction attenuates as it
+    delays), then the best fit.
     """
     params, g, n = solver.params, solver.geometry, solver.n
     budget = params.fde_budget if budget is None else budget
@@ -216,9 +224,7 @@ def largest_consistent_subset(solver: Solver, links: LinkMeasurements, prior: Pr
                 late.append(solver.rho[i] - d_hat - cand.bias_m)
                 st = links.stats[i]
                 att += excess_attenuation_db(st.att_raw_db, amp) if st is not None else 60.0
-            if min(late) < -params.early_m:
-                continue
-            merit = (prior is None or prior.holds(cand.position_m), att, -rms)
+            merit = (prior is None or prior.holds(cand.position_m), min(late) >= -params.early_m, att, -rms)
             if best is None or merit > best:
                 best, pick = merit, (cand, mask)
         if pick is not None:

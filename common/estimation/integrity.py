@@ -27,8 +27,9 @@ Checks, each with its reason in the warning:
   only while its signal is not attenuated (an obstruction that delays by metres
   attenuates too) and only once the robot has moved ``late_travel_m`` with it late
   (a body's shadow is decimetres wide).  An anchor whose ranges stepped between two
-  epochs while the robot barely moved is called a clock jump.  Out for
-  ``range_hold_s`` (doubling on each repeat), then tried again;
+  epochs while the robot barely moved is called a clock jump (a position that
+  changed at once reads the same).  Out for ``range_hold_s`` (doubling on each
+  repeat), then tried again on probation: one more bad epoch puts it out again;
 - **unidentified**: the links disagree with no link to spare once the wrong one
   would be left out (``n == need + 1``): detected, and said, without naming one.
 
@@ -79,6 +80,9 @@ class IntegrityParams:
     #: repeat up to ``range_hold_max_s`` (s).
     range_hold_s: float = 5.0
     range_hold_max_s: float = 120.0
+    #: Back from a range fault, an anchor is on probation: one early or late epoch puts it
+    #: out again, this many checked epochs in agreement clear its record.
+    probation_epochs: int = 50
     #: A residual that steps by more than this between two epochs at most
     #: ``jump_travel_m`` apart is a clock jump (m).
     jump_m: float = 1.0
@@ -157,6 +161,7 @@ class _Anchor:
     range_until: float = -np.inf
     range_hold_s: float = 0.0
     range_kind: str = ""
+    clean: int = 0                          # checked epochs in agreement since it came back
     slot: int | None = None
     votes: deque = field(default_factory=lambda: deque(maxlen=64))     # (t, travel, kind, residual)
     last_residual: tuple | None = None      # (travel, residual) of the last judged epoch
@@ -282,7 +287,12 @@ class AnchorIntegrity:
             a.votes.append((t_s, self.travel_m, kind, float(r[i]), jump))
             if t_s < a.range_until:
                 continue
-            verdict = self._range_verdict(a)
+            if a.range_hold_s > 0 and kind == "ok":
+                a.clean += 1
+                if a.clean >= self.p.probation_epochs:       # its record is cleared
+                    a.range_hold_s, a.clean = 0.0, 0
+            # back from a range fault, on probation: one bad epoch puts it out again
+            verdict = (a.range_kind if a.range_hold_s > 0 and kind in ("early", "late") else self._range_verdict(a))
             if verdict is not None:
                 a.range_hold_s = min(max(2 * a.range_hold_s, self.p.range_hold_s), self.p.range_hold_max_s)
                 a.range_until = t_s + a.range_hold_s
@@ -341,7 +351,8 @@ class AnchorIntegrity:
         if t_s < a.moved_until:
             return "moved", a.moved_detail
         if t_s < a.range_until:
-            what = ("its ranges jumped between two epochs (a clock jump)" if a.range_kind == "clock_jump" else
+            what = ("its ranges stepped between two epochs with the robot nearly still (a clock jump, or its "
+                    "announced position is wrong)" if a.range_kind == "clock_jump" else
                     "its ranges disagree with the other anchors' (a wrong position or clock)")
             return a.range_kind, f"{what}; out for {a.range_hold_s:.0f} s, then tried again"
         return None

@@ -27,7 +27,7 @@ from typing import Sequence
 import numpy as np
 
 from common.detection.detector import DetectorParams, LinkFeatures
-from common.estimation.fixing import FirstFix, Solver, best_inside_prior, first_fix
+from common.estimation.fixing import FirstFix, Solver, best_inside_prior, first_fix, rms_residual
 from common.estimation.judging import settle
 from common.estimation.links import LinkMeasurements, linear_delay_m, measure_links
 from common.estimation.params import EpochGeometry, ReceiverParams, check_prior
@@ -89,6 +89,26 @@ def planned_ranges(geometry: EpochGeometry, links: LinkMeasurements, params: Rec
     return rho - np.array([0.0 if h is None else linear_delay_m(f, h) for h in geometry.plan_responses(f, at)])
 
 
+def _readmit(solver: Solver, links: LinkMeasurements, first: FirstFix, out, detector: DetectorParams):
+    """Links the wild-link search left out that agree with the settled fix after all
+    (within ``params.fde_rms_m``, read clear by the detector) go back in: with two links
+    wrong at once the search can leave out a good one, and a fix with a link to spare
+    is one that can be checked.  Kept only if the fix of them all stays consistent."""
+    params = solver.params
+    resid = solver.rho - np.linalg.norm(solver.geometry.anchors_m - out.fix.position_m, axis=1) - out.fix.bias_m
+    back = [i for i in range(solver.n) if not first.used[i] and not out.used[i] and out.features[i] is not None
+            and not out.features[i].human and out.features[i].excess_att_db <= params.nlos_att_db
+            and abs(resid[i]) <= params.fde_rms_m]
+    if not back:
+        return out
+    used = out.used.copy()
+    used[back] = True
+    again = settle(solver, links, used, solver.solve_from(used, out.fix, warm_first=True), detector)
+    if again.used.sum() > out.used.sum() and rms_residual(again.fix) <= params.fde_rms_m:
+        return again
+    return out
+
+
 def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], geometry: EpochGeometry,
                   estimator: ToaEstimator, cfg: RadioConfig, detector: DetectorParams,
                   params: ReceiverParams = ReceiverParams(), prior: tuple[np.ndarray, float] | None = None,
@@ -131,6 +151,7 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         if np.max(np.abs(rho - solver.rho)) > 1e-3:
             solver = Solver(geometry, rho, params)
             out = settle(solver, links, out.used, solver.solve_from(out.used, out.fix, warm_first=True), detector)
+    out = _readmit(solver, links, first, out, detector)
     rounds, rechoice = out.rounds, False
     if prior is not None and not out.used.all() and not prior.holds(out.fix.position_m):
         # the links left out were the wrong ones: a link whose first arrival is a strong
