@@ -2,7 +2,7 @@
 
 A robot publishes an epoch's detections first and its fix last, the fix saying
 how many detections came before it (``Fix.n_detections``).  :class:`Intake`
-holds the detections until their fix arrives and hands the epoch over whole, so
+holds each half until the other is in and hands the epoch over whole, so
 that the store writes a fix and its detections in one transaction: a kill
 between two messages loses neither half for good (the robot's history holds the
 epoch, and the command center fetches it again from the last epoch it stored).
@@ -75,15 +75,16 @@ class Epoch:
 
 
 class Intake:
-    """Detections held until their fix; whole epochs handed over.
+    """Detections held until their fix, fixes until their detections; whole epochs handed over.
 
     ``offer_detection`` and ``offer_fix`` return the epochs ready to store, each as
-    ``(robot_id, epoch, Epoch, complete)`` (complete: every detection the fix counted
-    is there).  ``expire`` hands over, incomplete, the detections whose fix has not
-    come within ``wait_s``: what is missing is then fetched from the robot's history.
+    ``(robot_id, epoch, Epoch, complete)``: an epoch is ready once its fix and every
+    detection the fix counted are in (subscriptions on two keys need not deliver in
+    the order the robot published).  ``expire`` hands over, incomplete, what has waited
+    longer than ``wait_s``: what is missing is then fetched from the robot's history.
     """
 
-    def __init__(self, wait_s: float = 5.0, max_pending: int = 20000):
+    def __init__(self, wait_s: float = 3.0, max_pending: int = 20000):
         self.wait_ns = int(wait_s * 1e9)
         self.max_pending = max_pending
         self.pending: dict[tuple[str, int], Epoch] = {}
@@ -92,16 +93,23 @@ class Intake:
         key = (d.robot_id, d.epoch)
         ep = self.pending.setdefault(key, Epoch(first_ns=now_ns))
         ep.detections[d.anchor_id] = (d, payload)
+        out = self._ready(key)
         if len(self.pending) > self.max_pending:        # a flood: the oldest go first
             oldest = min(self.pending, key=lambda k: self.pending[k].first_ns)
-            return [self._out(oldest, False)]
-        return []
+            out.append(self._out(oldest, False))
+        return out
 
     def offer_fix(self, f: Fix, payload: bytes, now_ns: int) -> list:
         key = (f.robot_id, f.epoch)
         ep = self.pending.setdefault(key, Epoch(first_ns=now_ns))
         ep.fix = (f, payload)
-        return [self._out(key, len(ep.detections) >= f.n_detections)]
+        return self._ready(key)
+
+    def _ready(self, key) -> list:
+        ep = self.pending[key]
+        if ep.fix is not None and len(ep.detections) >= ep.fix[0].n_detections:
+            return [self._out(key, True)]
+        return []
 
     def expire(self, now_ns: int) -> list:
         late = [k for k, ep in self.pending.items() if now_ns - ep.first_ns > self.wait_ns]

@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         decl.add(session.liveliness().declare_subscriber(keys.alive_all(site), inbox.callback("alive"),
                                                          history=True))
         qbls = {w: decl.add(session.declare_queryable(keys.cc(site, w), handler=zenoh.handlers.FifoChannel(64)))
-                for w in ("victims", "robots", "anchors")}
+                for w in keys.CC_QUERIES}
 
         def serve():
             while not stop.is_set():
@@ -420,30 +420,38 @@ def main(argv: list[str] | None = None) -> int:
             for rid in sorted(alive["robot"] - backfilled):
                 backfilled.add(rid)
                 since = resume.pop(rid, -1)
-                got = 0
-                for rep in session.get(f"{keys.history(site, rid)}?since={since}", timeout=2.0):
-                    if rep.ok is None:
-                        continue
-                    try:
-                        if keys.parse_id(str(rep.ok.key_expr)) != rid:
-                            raise ValueError(f"a reply on {rep.ok.key_expr} is not robot {rid}'s history")
-                        items = decode_map(rep.ok.payload.to_bytes()).get("items", [])
-                    except (DecodeError, ValueError) as exc:
-                        log.warning("bad history reply from %s: %s", rid, exc)
-                        continue
-                    for item_ in items:
+                got, start, more = 0, since, True
+                while more and not stop.is_set():
+                    # page by page (the robot's journal answers whole epochs, about 2000 records a page)
+                    more = False
+                    for rep in session.get(f"{keys.history(site, rid)}?since={start}", timeout=5.0):
+                        if rep.ok is None:
+                            continue
                         try:
-                            kind_, payload = item_
-                            model = {"fix": Fix, "detection": Detection}.get(kind_)
-                            if model is None:
-                                raise ValueError(f"unknown record kind {kind_!r}")
-                            rec = decode(payload, model)
-                            if rec.robot_id != rid:
-                                raise ValueError(f"a record of robot {rec.robot_id!r} in robot {rid}'s history")
-                            offer(kind_, rec, payload, {rid}, "history")
-                            got += 1
+                            if keys.parse_id(str(rep.ok.key_expr)) != rid:
+                                raise ValueError(f"a reply on {rep.ok.key_expr} is not robot {rid}'s history")
+                            page = decode_map(rep.ok.payload.to_bytes())
+                            items = page.get("items", [])
+                            last = int(page.get("last", start))
                         except (DecodeError, ValueError, TypeError) as exc:
-                            log.warning("bad history record from %s: %s", rid, getattr(exc, "reason", exc))
+                            log.warning("bad history reply from %s: %s", rid, exc)
+                            continue
+                        for item_ in items:
+                            try:
+                                kind_, payload = item_
+                                model = {"fix": Fix, "detection": Detection}.get(kind_)
+                                if model is None:
+                                    raise ValueError(f"unknown record kind {kind_!r}")
+                                rec = decode(payload, model)
+                                if rec.robot_id != rid:
+                                    raise ValueError(f"a record of robot {rec.robot_id!r} in robot {rid}'s history")
+                                offer(kind_, rec, payload, {rid}, "history")
+                                got += 1
+                            except (DecodeError, ValueError, TypeError) as exc:
+                                log.warning("bad history record from %s: %s", rid, getattr(exc, "reason", exc))
+                        more = bool(page.get("more")) and last > start
+                        start = last
+                        break
                 if got:
                     log.info("fetched %d messages robot %s published since epoch %d", got, rid, since)
     state.localizer.close()

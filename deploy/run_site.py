@@ -113,8 +113,14 @@ def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
                                              "--pulse", str(a.pulse), "--gps-sigma", repr(a.gps_sigma_m),
                                              *(["--slot", str(a.slot)] if a.slot is not None else []), *conn]))
     for r in sc.robots:
-        out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *det, *conn]))
+        out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *det,
+                                           "--journal", str(journal_path(db, r.id)), *conn]))
     return out
+
+
+def journal_path(db: Path, robot_id: str) -> Path:
+    """Where a robot of this run keeps its journal: beside the command center's database."""
+    return db.parent / f"{db.stem}.robot-{robot_id}.journal.sqlite"
 
 
 def start_router(listen: str, zenohd: str | None):
@@ -169,6 +175,11 @@ def run(argv) -> int:
     scenario_path = None if args.scenario is None else (
         args.scenario if str(args.scenario) in BUILTIN and not args.scenario.exists() else args.scenario.resolve())
     args.logdir.mkdir(parents=True, exist_ok=True)
+    for r in sc.robots:
+        # each launch is a new run: the robots start with empty journals (a robot the launcher
+        # restarts within the run keeps its own)
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(journal_path(args.db, r.id)) + suffix).unlink(missing_ok=True)
     site = sc.site_id
     stopping = {"flag": False}
 

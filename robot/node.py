@@ -16,10 +16,10 @@ history that a restarted command center can fetch
 from __future__ import annotations
 
 import argparse
+import sqlite3
 import sys
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +35,11 @@ from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_log
 from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
 from common.estimation.integrity import AnchorIntegrity
+from robot.journal import Journal
 from robot.schedule import EpochScheduler
 
-HISTORY = 20000
+HISTORY_PAGE = 2000        # records per history reply at most
+JOURNAL_RETENTION_S = 900  # the journal keeps 15 minutes of epochs
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--publish-truth", action="store_true", help="emulator only: publish the true pose")
     p.add_argument("--detector-model", type=Path,
                    help="detector model JSON (bench/detection.py --write-model); default: the shipped one")
+    p.add_argument("--journal", type=Path,
+                   help="the robot's record of what it published (SQLite; it survives a restart and answers "
+                        "the history queryable); default: uwb_logs/robot-<id>.journal.sqlite")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_args(p)
     return p
@@ -93,7 +98,7 @@ class AnchorTable:
 class RobotNode:
     """One robot process's state: what it knows of the anchors, its epochs, what it published."""
 
-    def __init__(self, sc, spec, emu, log, session, decl, publish_truth: bool):
+    def __init__(self, sc, spec, emu, log, session, decl, publish_truth: bool, journal: Journal):
         self.sc, self.spec, self.emu, self.log = sc, spec, emu, log
         self.site = sc.site_id
         self.origin = sc.origin_()
@@ -104,8 +109,7 @@ class RobotNode:
         self.period_ns = int(round(1e9 / sc.timing.rate_hz))
         self.schedule = EpochScheduler(self.period_ns)
         self.need = 3                                   # the robot knows its antenna height
-        self.hist: deque = deque(maxlen=HISTORY)        # (epoch, kind, payload)
-        self.hist_lock = threading.Lock()
+        self.journal = journal
         self.t_start_ns: int | None = None
         self.n_fix = self.n_nofix = 0
         self.prepared_epoch, self.last_epoch = None, -1
@@ -164,7 +168,8 @@ class RobotNode:
             if aid in self.table.alive:
                 self.log.info("anchor %s left", aid)
             self.table.alive.discard(aid)
-            # a node that comes back on the id is judged afresh (its announcement pinned anew)
+            # a node that comes back on the id is judged afresh: its next announcement is pinned
+            self.table.ann.pop(aid, None)
             self.table.fault_truth.pop(aid, None)
             self.table.slot_ns.pop(aid, None)
             self.warn(self.integrity.left(gps_now_ns() / 1e9, aid))
@@ -178,13 +183,17 @@ class RobotNode:
                                                   (ann.pulse_index, ann.code_seed)))
 
     def answer_history(self, q) -> None:
+        """``?since=E&limit=N``: the journal's records after epoch E, whole epochs of at most
+        about N records (default and cap: HISTORY_PAGE), and whether more follow."""
         try:
             since = int(q.parameters.get("since") or -1)
+            limit = min(max(int(q.parameters.get("limit") or HISTORY_PAGE), 1), HISTORY_PAGE)
         except (ValueError, TypeError):
-            since = -1
-        with self.hist_lock:
-            items = [[k, p] for e, k, p in self.hist if e > since]
-        q.reply(keys.history(self.site, self.spec.id), encode_map({"items": items}))
+            since, limit = -1, HISTORY_PAGE
+        rows, more = self.journal.since(since, limit)
+        q.reply(keys.history(self.site, self.spec.id),
+                encode_map({"items": [[k, p] for _, k, p in rows], "more": more,
+                            "last": rows[-1][0] if rows else since}))
 
     # -- epochs -----------------------------------------------------------------------------
     def step(self) -> bool:
@@ -250,17 +259,15 @@ class RobotNode:
                             excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
                             excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
                             peak_ratio_db=ft.peak_ratio_db, confidence=ft.confidence, human=ft.human)
-            dp = encode(det)
-            self.pub_det.put(dp)
-            records.append((int(epoch), "detection", dp))
+            records.append((int(epoch), "detection", encode(det)))
         # the fix last, with the number of detections before it: the command center stores
         # an epoch's fix and detections in one transaction, once the fix is in
         fix = fix.model_copy(update={"n_detections": len(records)})
-        payload = encode(fix)
-        self.pub_fix.put(payload)
-        records.append((int(epoch), "fix", payload))
-        with self.hist_lock:
-            self.hist.extend(records)
+        records.append((int(epoch), "fix", encode(fix)))
+        # on disk first: what is published survives the robot's own SIGKILL
+        self.journal.add_epoch(int(epoch), [(k, p) for _, k, p in records])
+        for _, k, p in records:
+            (self.pub_fix if k == "fix" else self.pub_det).put(p)
         if self.pub_truth is not None:
             self.pub_truth.put(encode(Truth(robot_id=spec.id, epoch=int(epoch),
                                             enu_m=tuple(float(x) for x in out.truth_m))))
@@ -311,11 +318,18 @@ def main(argv: list[str] | None = None) -> int:
                  detector.offset)
     site = sc.site_id
     emu = sc.emulator(spec, np.random.default_rng(args.seed), detector)
+    jpath = args.journal or Path("uwb_logs") / f"robot-{spec.id}.journal.sqlite"
+    try:
+        journal = Journal(jpath, retention_epochs=int(JOURNAL_RETENTION_S * sc.timing.rate_hz))
+    except (OSError, sqlite3.Error) as exc:
+        print(f"error: cannot open the journal {jpath}: {exc}", file=sys.stderr)
+        return 2
     stop = StopFlag()
     inbox = Inbox(20000)
     with node_session(args) as (session, decl):
         decl.add(session.liveliness().declare_token(keys.alive(site, "robot", spec.id)))
-        node = RobotNode(sc, spec, emu, log, session, decl, args.publish_truth)
+        node = RobotNode(sc, spec, emu, log, session, decl, args.publish_truth, journal)
+        log.info("journal %s (last epoch recorded before: %d)", jpath, journal.last_epoch())
         decl.add(session.liveliness().declare_subscriber(keys.alive_all(site, "anchor"), inbox.callback("alive"),
                                                          history=True))
         decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
@@ -342,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
                 log.info("%s", node.report())
                 last_report = time.monotonic()
         log.info("down: %s", node.report())
+    journal.close()
     return 0
 
 
