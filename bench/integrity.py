@@ -128,7 +128,7 @@ def _remove(sc_path: Path, aid: str, port: int) -> None:
                     str(sc_path), "--connect", f"tcp/127.0.0.1:{port}"], cwd=ROOT, capture_output=True, timeout=30)
 
 
-def run_case(case: str, scen: str, fault_s: float, clean_s: float = 5.0) -> dict:
+def run_case(case: str, scen: str, fault_s: float, clean_s: float = 5.0, keep_logs: Path | None = None) -> dict:
     import zenoh
     sc_path = SCENARIOS[scen]
     sc = load_scenario(sc_path)
@@ -138,9 +138,10 @@ def run_case(case: str, scen: str, fault_s: float, clean_s: float = 5.0) -> dict
     stop_spoof = threading.Event()
     with tempfile.TemporaryDirectory() as td:
         db = Path(td) / "cc.sqlite"
+        logdir = keep_logs / f"{scen}-{case}" if keep_logs else Path(td) / "logs"
         site = subprocess.Popen([sys.executable, str(ROOT / "deploy/run_site.py"), str(sc_path), "--duration",
                                  str(clean_s + fault_s + 120), "--listen", f"tcp/127.0.0.1:{port}", "--db", str(db),
-                                 "--logdir", str(Path(td) / "logs")], stdout=subprocess.DEVNULL,
+                                 "--logdir", str(logdir)], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, cwd=td)
         session = None
         try:
@@ -224,30 +225,64 @@ def run_case(case: str, scen: str, fault_s: float, clean_s: float = 5.0) -> dict
     return out
 
 
+def _r(x, nd):
+    return None if x is None else round(x, nd)
+
+
+def _median(xs):
+    xs = [x for x in xs if x is not None]
+    return float(np.median(xs)) if xs else None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench/integrity.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
     ap.add_argument("--scenario", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     ap.add_argument("--fault-s", type=float, default=20.0, help="seconds watched after the fault")
+    ap.add_argument("--keep-logs", type=Path, help="keep each case's node logs under this folder")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs per case and scenario, the fault 5, 12, 19 ... s after the robot fixes (it then "
+                         "meets the robot at another point of its path)")
     args = ap.parse_args(argv)
-    results = []
+    results, summary = [], []
     for scen in args.scenario:
         for case in args.cases:
-            t = time.monotonic()
-            r = run_case(case, scen, args.fault_s)
-            d, c = r["during"], r["clean"]
-            print(f"{scen:12s} {case:14s} detected {str(r['detected']):5s} "
-                  f"({'-' if r['time_to_exclude_s'] is None else format(r['time_to_exclude_s'], '.1f')} s) "
-                  f"unidentified {str(r['unidentified']):5s} fixes {c['fix_rate_hz']:.1f} -> {d['fix_rate_hz']:.1f}/s, "
-                  f"error median {d['error_m_median'] if d['error_m_median'] is None else round(d['error_m_median'], 4)}"
-                  f" m p95 {d['error_m_p95'] if d['error_m_p95'] is None else round(d['error_m_p95'], 3)} m, "
-                  f"{d['over_0_5_m']} over 0.5 m; wrongly excluded {r['wrongly_excluded']} "
-                  f"[{time.monotonic() - t:.0f} s]", flush=True)
-            results.append(r)
+            runs = []
+            for k in range(args.repeat):
+                t = time.monotonic()
+                r = run_case(case, scen, args.fault_s, clean_s=5.0 + 7.0 * k,
+                             keep_logs=None if args.keep_logs is None else args.keep_logs / f"run{k}")
+                r["run"] = k
+                d, c = r["during"], r["clean"]
+                print(f"{scen:12s} {case:14s} run {k}: detected {str(r['detected']):5s} "
+                      f"({'-' if r['time_to_exclude_s'] is None else format(r['time_to_exclude_s'], '.1f')} s) "
+                      f"unidentified {str(r['unidentified']):5s} fixes {c['fix_rate_hz']:.1f} -> "
+                      f"{d['fix_rate_hz']:.1f}/s, error median {_r(d['error_m_median'], 4)} m p95 "
+                      f"{_r(d['error_m_p95'], 3)} m, {d['over_0_5_m']} over 0.5 m; wrongly excluded "
+                      f"{r['wrongly_excluded']} [{time.monotonic() - t:.0f} s]", flush=True)
+                runs.append(r)
+                results.append(r)
+            times = [r["time_to_exclude_s"] for r in runs if r["detected"]]
+            med = lambda key: _median([r["during"][key] for r in runs])      # noqa: E731
+            summary.append({"scenario": scen, "case": case, "runs": len(runs),
+                            "detected": sum(r["detected"] for r in runs),
+                            "unidentified": sum(r["unidentified"] for r in runs),
+                            "time_to_exclude_s_median": _median(times),
+                            "wrongly_excluded_runs": sum(bool(r["wrongly_excluded"]) for r in runs),
+                            "fix_rate_hz_median": med("fix_rate_hz"), "error_m_median": med("error_m_median"),
+                            "error_m_p95_median": med("error_m_p95"),
+                            "over_0_5_m_per_run": [r["during"]["over_0_5_m"] for r in runs]})
+    print("\nscenario     case           detected unidentified exclude_s  fixes/s  error median  p95 (medians of runs)")
+    for row in summary:
+        print(f"{row['scenario']:12s} {row['case']:14s} {row['detected']}/{row['runs']}      "
+              f"{row['unidentified']}/{row['runs']}          {_r(row['time_to_exclude_s_median'], 1)!s:8s} "
+              f"{_r(row['fix_rate_hz_median'], 1)!s:8s} {_r(row['error_m_median'], 4)!s:12s} "
+              f"{_r(row['error_m_p95_median'], 3)}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"fault_s": args.fault_s, "results": results}, indent=1))
+        args.json.write_text(json.dumps({"fault_s": args.fault_s, "repeat": args.repeat, "summary": summary,
+                                         "results": results}, indent=1))
     return 0
 
 

@@ -58,6 +58,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def history_params(params) -> tuple[int, int]:
+    """``(since, limit)`` of a history query's parameters (a mapping of strings): ``since``
+    an epoch (default -1: everything), ``limit`` 1..HISTORY_PAGE records; anything else
+    falls back to the defaults (a query's text is another node's input)."""
+    def number(name: str, default: int) -> int:
+        try:
+            text = params.get(name)
+        except Exception:
+            return default
+        if text is None or not isinstance(text, str) or not text.strip().lstrip("-").isdigit() or len(text) > 18:
+            return default
+        return int(text)
+    since = max(number("since", -1), -1)
+    return since, min(max(number("limit", HISTORY_PAGE), 1), HISTORY_PAGE)
+
+
 class AnchorTable:
     """Anchors known from announcements, which are alive, and which the integrity
     checks (:class:`common.estimation.integrity.AnchorIntegrity`) let the robot use."""
@@ -185,11 +201,7 @@ class RobotNode:
     def answer_history(self, q) -> None:
         """``?since=E&limit=N``: the journal's records after epoch E, whole epochs of at most
         about N records (default and cap: HISTORY_PAGE), and whether more follow."""
-        try:
-            since = int(q.parameters.get("since") or -1)
-            limit = min(max(int(q.parameters.get("limit") or HISTORY_PAGE), 1), HISTORY_PAGE)
-        except (ValueError, TypeError):
-            since, limit = -1, HISTORY_PAGE
+        since, limit = history_params(q.parameters)
         rows, more = self.journal.since(since, limit)
         q.reply(keys.history(self.site, self.spec.id),
                 encode_map({"items": [[k, p] for _, k, p in rows], "more": more,

@@ -62,7 +62,11 @@ def encode_map(data: dict) -> bytes:
 
 
 def decode_map(payload: bytes) -> dict:
-    data = msgpack.unpackb(payload, raw=False)
+    """A plain msgpack map (a query reply); :class:`DecodeError` for anything else."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:                         # msgpack raises several types
+        raise DecodeError("map", f"not msgpack ({exc.__class__.__name__}: {exc})") from None
     if not isinstance(data, dict):
         raise DecodeError("map", f"expected a map, got {type(data).__name__}")
     return data

@@ -87,11 +87,14 @@ class IntegrityParams:
     #: ``jump_travel_m`` apart is a clock jump (m).
     jump_m: float = 1.0
     jump_travel_m: float = 0.2
-    #: The links of an epoch disagree (unidentified fault) when the fix of all of
-    #: them has an RMS residual over this (m) with no link attenuated beyond
-    #: ``late_max_att_db``, for ``unidentified_epochs`` in a row and ``late_travel_m``.
-    unidentified_rms_m: float = 0.3
-    unidentified_epochs: int = 20
+    #: The links disagree (an unidentified fault) when, with one link to spare, the fix of
+    #: all of them has an RMS residual over ``unidentified_rms_m`` (m) in
+    #: ``unidentified_fraction`` of the epochs over the last ``unidentified_travel_m`` the
+    #: robot drove (a body's shadow is crossed in less); cleared when that falls under
+    #: ``1 - unidentified_fraction``.
+    unidentified_rms_m: float = 0.1
+    unidentified_fraction: float = 0.8
+    unidentified_travel_m: float = 3.0
 
     def __post_init__(self):
         for name, value in vars(self).items():
@@ -185,8 +188,7 @@ class AnchorIntegrity:
         self.anchors: dict[str, _Anchor] = {}
         self.travel_m = 0.0                 # how far the robot has moved (its fixes)
         self._last_xy: np.ndarray | None = None
-        self._disagree = 0
-        self._disagree_from = 0.0
+        self._agree: deque = deque(maxlen=2000)      # (travel, the links disagreed), four-link epochs
         self._unidentified_said = False
         self.duplicates: dict[str, str] = {}    # anchor -> the other anchor on its pulse and slot
 
@@ -300,21 +302,24 @@ class AnchorIntegrity:
                 a.votes.clear()
                 events += self._said(t_s, aid)
         # links that disagree with none to spare once one is left out: said, not named
-        clear = not np.any(att[np.isfinite(att)] > self.p.late_max_att_db)
-        if n == self.need + 1 and all_links_rms_m > self.p.unidentified_rms_m and clear:
-            if self._disagree == 0:
-                self._disagree_from = self.travel_m
-            self._disagree += 1
-        elif n >= self.need + 1:
-            self._disagree = 0
-        if (self._disagree >= self.p.unidentified_epochs and not self._unidentified_said
-                and self.travel_m - self._disagree_from >= self.p.late_travel_m):
+        if n == self.need + 1:
+            self._agree.append((self.travel_m, bool(all_links_rms_m > self.p.unidentified_rms_m)))
+        elif n > self.need + 1:
+            self._agree.clear()
+        while self._agree and self.travel_m - self._agree[0][0] > self.p.unidentified_travel_m:
+            self._agree.popleft()
+        span = self._agree[-1][0] - self._agree[0][0] if self._agree else 0.0
+        frac = float(np.mean([d for _, d in self._agree])) if self._agree else 0.0
+        if (not self._unidentified_said and span >= 0.9 * self.p.unidentified_travel_m
+                and frac >= self.p.unidentified_fraction):
             self._unidentified_said = True
             events.append(Warning_(t_s, "", "unidentified", False,
-                                   f"the ranges of {', '.join(ids)} disagree (RMS {all_links_rms_m:.2f} m over "
-                                   f"{self._disagree} epochs); {n} links cannot say which anchor is wrong "
-                                   f"({self.need + 2} are needed)"))
-        elif self._disagree == 0 and self._unidentified_said:
+                                   f"the ranges of {', '.join(ids)} disagree (RMS over "
+                                   f"{self.p.unidentified_rms_m:g} m in {100 * frac:.0f} % of the epochs of the last "
+                                   f"{span:.1f} m driven): an anchor is wrong, or a link has been blocked all along (a body, "
+                                   f"rubble); {n} links cannot say which ({self.need + 2} are needed), and the fixes "
+                                   f"may be off by metres"))
+        elif self._unidentified_said and (not self._agree or frac < 1 - self.p.unidentified_fraction):
             self._unidentified_said = False
             events.append(Warning_(t_s, "", "cleared", False, "the links agree again"))
         return events + self.tick(t_s)

@@ -156,13 +156,26 @@ def test_four_links_that_disagree_are_said_without_naming_an_anchor():
     for k, a in enumerate(ids):
         it.announce(0.0, a, [k, 0.1, 2.9], 0.0, (k, 1000 + k))
     ev = []
-    for k in range(60):
-        used = np.array([False, True, True, True])
-        ev += it.observe(0.1 * k, ids, np.array([0.0, 0, 0, 0]), used, 1.2, np.zeros(4), [1 + 0.04 * k, 1.0])
+    used = np.array([False, True, True, True])
+    for k in range(100):
+        rms = 0.05 if k % 7 == 0 else 0.6           # mostly disagreeing, as with one anchor 3 m off
+        ev += it.observe(0.1 * k, ids, np.zeros(4), used, rms, np.zeros(4), [1 + 0.04 * k, 1.0])
     assert [(w.anchor_id, w.kind, w.excluded) for w in ev] == [("", "unidentified", False)]
-    assert it.admitted(6.0, ids) == ids               # nobody named, nobody out
-    ev = it.observe(6.1, ids, np.zeros(4), np.ones(4, bool), 0.01, np.zeros(4), [3.5, 1.0])
+    assert ev[0].t_s == pytest.approx(0.1 * 68, abs=0.3)        # once 3 m are driven (0.9 of them)
+    assert it.admitted(10.0, ids) == ids               # nobody named, nobody out
+    ev = []
+    for k in range(100, 200):
+        ev += it.observe(0.1 * k, ids, np.zeros(4), np.ones(4, bool), 0.01, np.zeros(4), [1 + 0.04 * k, 1.0])
     assert [w.kind for w in ev] == ["cleared"]
+    # a body's shadow (1 m of disagreement) is not a fault
+    it = _integrity()
+    for k, a in enumerate(ids):
+        it.announce(0.0, a, [k, 0.1, 2.9], 0.0, (k, 1000 + k))
+    ev = []
+    for k in range(200):
+        rms = 0.6 if 50 <= k < 75 else 0.02
+        ev += it.observe(0.1 * k, ids, np.zeros(4), used, rms, np.zeros(4), [1 + 0.04 * k, 1.0])
+    assert ev == []
 
 
 # -- the loop on emulated epochs ----------------------------------------------------------------
