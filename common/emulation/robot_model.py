@@ -307,7 +307,8 @@ class RobotEmulator:
         """A fix the clock tracking may learn from: over-determined (a link to spare in it),
         consistent (``params.fde_rms_m``), and with a bias where the tracking predicts it,
         within ``params.clock_jump_m`` plus ``params.clock_jump_rate_m_s`` per second since the
-        last fix that fed it (modulo a whole symbol period, which is the same frame timing).
+        last fix that fed it (modulo a whole symbol period, which is the same frame timing;
+        ``params.clock_max_drift`` of the oscillator per second while only one fix has fed it).
         A bias that jumps is a fault, not a new truth; after ``params.reset_after_s``
         of such fixes refused, the tracking starts again from the next one."""
         p = self.params
@@ -318,7 +319,9 @@ class RobotEmulator:
         period_m = C_M_S * self.cfg.symbol_period_s
         d = res.fix.bias_m - C_M_S * self.bias_estimate(t_s)
         d -= period_m * np.round(d / period_m)
-        return abs(d) <= p.clock_jump_m + p.clock_jump_rate_m_s * max(t_s - self.bias_hist[-1][0], 0.0)
+        # with one fix the rate is not known yet: anything the oscillator's drift allows
+        rate = p.clock_jump_rate_m_s if len(self.bias_hist) > 1 else C_M_S * p.clock_max_drift
+        return abs(d) <= p.clock_jump_m + rate * max(t_s - self.bias_hist[-1][0], 0.0)
 
     def _rank(self, res: EpochResult, t_s: float) -> tuple:
         """How much an acquisition trial's result is worth: good, links used, agreement."""

@@ -68,6 +68,9 @@ class ReceiverParams:
     #: ... plus this per second since the last fix that fed it (m/s): the rate of two
     #: fixes 0.1 s apart is good to about 0.15 m/s.
     clock_jump_rate_m_s: float = 1.0
+    #: The oscillator's largest drift (dimensionless): the bound while one fix has fed the
+    #: tracking and its rate is not known yet (2 ppm: a temperature-compensated crystal).
+    clock_max_drift: float = 2e-6
     #: The capture opens this long before the predicted first arrival (s).
     guard_s: float = 3e-9
     #: Acquisition: a capture with no good fix is retried with the window moved by
