@@ -366,6 +366,18 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"refused: {why}")
             now = gps_now_ns()
             ready = intake.offer_fix(rec, payload, now) if tag == "fix" else intake.offer_detection(rec, payload, now)
+            if tag == "fix" and source == "live" and rec.prev_fix_epoch >= 0 \
+                    and (rec.robot_id, rec.prev_fix_epoch) not in intake.pending \
+                    and not store.has_fix(rec.robot_id, rec.prev_fix_epoch):
+                # a fix in the chain never came (dropped on the way, or sent while we were
+                # stopped): the robot's journal has it
+                rid = rec.robot_id
+                resume[rid] = min(resume.get(rid, rec.prev_fix_epoch - 1), store.last_epoch(rid, rec.t_tx_ns),
+                                  rec.prev_fix_epoch - 1)
+                if rid in backfilled:
+                    backfilled.discard(rid)
+                    log.info("robot %s: the fix of epoch %d never came; fetching from its history", rid,
+                             rec.prev_fix_epoch)
             for rid, epoch, ep, complete in ready:
                 take(rid, epoch, ep, complete, source)
 

@@ -93,6 +93,10 @@ class Store:
     def anchors(self):
         return self.db.execute("SELECT payload FROM anchors ORDER BY anchor_id").fetchall()
 
+    def has_fix(self, robot_id: str, epoch: int) -> bool:
+        return self.db.execute("SELECT 1 FROM fixes WHERE robot_id = ? AND epoch = ?",
+                               (robot_id, int(epoch))).fetchone() is not None
+
     def last_epoch(self, robot_id: str, before_ns: int | None = None) -> int:
         """The newest stored fix epoch of a robot (-1 if none), of fixes transmitted before
         ``before_ns`` when given (a record from the future cannot move the fetch-back's start)."""

@@ -126,6 +126,7 @@ class RobotNode:
         self.schedule = EpochScheduler(self.period_ns)
         self.need = 3                                   # the robot knows its antenna height
         self.journal = journal
+        self.prev_fix_epoch = journal.last_epoch()      # the chain goes on across restarts
         self.t_start_ns: int | None = None
         self.n_fix = self.n_nofix = 0
         self.prepared_epoch, self.last_epoch = None, -1
@@ -274,7 +275,8 @@ class RobotNode:
             records.append((int(epoch), "detection", encode(det)))
         # the fix last, with the number of detections before it: the command center stores
         # an epoch's fix and detections in one transaction, once the fix is in
-        fix = fix.model_copy(update={"n_detections": len(records)})
+        fix = fix.model_copy(update={"n_detections": len(records), "prev_fix_epoch": self.prev_fix_epoch})
+        self.prev_fix_epoch = int(epoch)
         records.append((int(epoch), "fix", encode(fix)))
         # on disk first: what is published survives the robot's own SIGKILL
         self.journal.add_epoch(int(epoch), [(k, p) for _, k, p in records])

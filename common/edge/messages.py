@@ -98,6 +98,9 @@ class Fix(_Msg):
     #: how many Detection messages of this epoch the robot published before this fix
     #: (the command center stores a fix and its detections in one transaction)
     n_detections: int = Field(0, ge=0, le=256)
+    #: the epoch of the robot's previous fix (-1: none in its journal): a chain through
+    #: every fix, so that the command center sees a fix it never received and fetches it
+    prev_fix_epoch: int = Field(-1, ge=-1)
 
     @model_validator(mode="after")
     def _why(self):

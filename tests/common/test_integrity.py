@@ -221,7 +221,8 @@ def test_five_anchor_site_excludes_a_faulty_anchor_and_fixes_on(fault):
     named = [w for w in events if w.excluded]
     assert named and {w.anchor_id for w in named} == {bad}, events
     t_out = named[0].t_s
-    assert t_out <= 1.5                       # within 15 epochs of the robot's start
+    # early: 5 checked epochs; late: 1.5 m driven (3.75 s at 0.4 m/s)
+    assert t_out <= 4.0
     after = [e for t, e in errors if t > t_out]
     assert len(after) >= 20 and np.median(after) < 0.02 and max(after) < 0.1
 

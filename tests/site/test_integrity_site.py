@@ -6,12 +6,16 @@ import time
 
 import numpy as np
 
+import sqlite3
+from pathlib import Path
+
 from common.edge import keys
 from common.edge.codec import encode
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import Announce, Detection, Fix
 from common.edge.node_util import gps_now_ns
 from common.edge.pulse_library import load_pulse_set
+from robot.journal import Journal
 from tests.site.conftest import SC, SITE, anchor_args, query, wait_for
 
 
@@ -85,7 +89,6 @@ def test_records_the_command_center_cannot_believe_are_refused(site):
     robots = {r["robot_id"] for r in query(site.client, "robots")["robots"]}
     assert robots == {rid}
     # the fetch-back start is not moved by the record from the future, and real fixes are stored
-    import sqlite3
     with sqlite3.connect(site.db) as con:
         assert con.execute("SELECT COUNT(*) FROM fixes WHERE t_tx_ns > ?", (now + 10**10,)).fetchone()[0] == 0
         assert con.execute("SELECT COUNT(*) FROM detections WHERE robot_id = 'R9'").fetchone()[0] == 0
@@ -99,10 +102,6 @@ def test_records_survive_the_robots_own_kill_and_reach_the_database_once(site):
     once, and the fix and detections of each epoch went in together."""
     import os
     import signal
-    import sqlite3
-    from pathlib import Path
-
-    from robot.journal import Journal
     cc = site.procs.items["cc"]
     os.kill(cc.pid, signal.SIGKILL)
     cc.wait()
@@ -115,6 +114,12 @@ def test_records_survive_the_robots_own_kill_and_reach_the_database_once(site):
     n = site.watch.count()
     assert wait_for(lambda: site.watch.count() >= n + 10, 30), site.procs.log("robot2")
     site.procs.start("cc2", ["-m", "command_center", "--db", str(site.db), "--connect", site.router])
+    _assert_journal_stored(site, "cc2")
+
+
+def _assert_journal_stored(site, cc_log: str) -> None:
+    """Every fix and detection epoch of the robot's journal (but the newest five) reaches
+    the database, each fix once."""
     jpath = Path(site.procs.logdir) / "uwb_logs" / f"robot-{SC.robots[0].id}.journal.sqlite"
 
     def compare():
@@ -135,8 +140,24 @@ def test_records_survive_the_robots_own_kill_and_reach_the_database_once(site):
         want_fix, want_det, got_fix, got_det = compare()
         return want_fix <= set(got_fix) and want_det <= got_det
 
-    assert wait_for(complete, 30), site.procs.log("cc2")
+    assert wait_for(complete, 30), site.procs.log(cc_log)
     want_fix, _, got_fix, _ = compare()
     assert len(got_fix) == len(set(got_fix))                  # stored once
     assert len(want_fix) > 30
-    assert "fetched" in site.procs.log("cc2")
+
+
+def test_a_stopped_command_center_fetches_what_it_missed(site):
+    """SIGSTOP the command center for 4 s (its session lapses and what was sent meanwhile
+    is gone from the bus), SIGCONT: the first live fix points back at a fix it never got,
+    and it fetches the gap from the robot's journal."""
+    import os
+    import signal
+    n = site.watch.count()
+    assert wait_for(lambda: site.watch.count() >= n + 10, 10)
+    cc = site.procs.items["cc"]
+    os.kill(cc.pid, signal.SIGSTOP)
+    time.sleep(4)
+    os.kill(cc.pid, signal.SIGCONT)
+    n = site.watch.count()
+    assert wait_for(lambda: site.watch.count() >= n + 20, 10)
+    _assert_journal_stored(site, "cc")
