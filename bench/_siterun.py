@@ -117,21 +117,25 @@ def peak_rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def run_one(n: int, duration: float, port: int) -> dict:
-    """The default room with ``n`` anchors (:func:`scenario_text`) for ``duration`` s."""
-    return {"anchors": n, **run_site(scenario_text(n), duration, port)}
+def run_one(n: int, duration: float, port: int, secure: bool = False) -> dict:
+    """The default room with ``n`` anchors (:func:`scenario_text`) for ``duration`` s
+    (in the secured profile with ``secure``)."""
+    return {"anchors": n, "profile": "secure" if secure else "plain",
+            **run_site(scenario_text(n), duration, port, secure)}
 
 
-def run_site(text: str, duration: float, port: int) -> dict:
+def run_site(text: str, duration: float, port: int, secure: bool = False) -> dict:
     """Run the site of scenario ``text`` through ``deploy/run_site.py`` and measure a
-    window of ``duration`` s after every robot has started fixing."""
+    window of ``duration`` s after every robot has started fixing; with ``secure``, in
+    the secured profile (TLS, users, access control; ``run_site.py --secure``)."""
     robots = [r.id for r in parse_scenario(text).robots]
     with tempfile.TemporaryDirectory() as td:
         scen = Path(td) / "site.toml"
         scen.write_text(text)
         db = Path(td) / "cc.sqlite"
         cmd = [sys.executable, str(ROOT / "deploy/run_site.py"), str(scen), "--duration", str(duration + 90),
-               "--listen", f"tcp/127.0.0.1:{port}", "--db", str(db), "--logdir", str(Path(td) / "logs")]
+               "--listen", f"tcp/127.0.0.1:{port}", "--db", str(db), "--logdir", str(Path(td) / "logs"),
+               *(["--secure", str(Path(td) / "secure")] if secure else [])]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=td)
         # start-up and acquisition: the window opens once the robot fixes (16 anchor
         # processes take several seconds to come up on two cores)

@@ -34,12 +34,13 @@ sys.path.insert(0, str(ROOT))
 import zenoh  # noqa: E402
 
 from common.edge import keys  # noqa: E402
-from common.edge.bus import Declarations, make_config, open_session, reports_unreachable  # noqa: E402
+from common.edge.bus import LEASE_MS, Declarations, make_config, open_session, reports_unreachable  # noqa: E402
 from common.edge.codec import DecodeError, decode, decode_map, encode  # noqa: E402
 from common.edge.messages import Control, Fix, IntegrityWarning, Truth  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
 from common.edge.node_util import DefaultsHelp, node_scenario, number_arg  # noqa: E402
 from common.edge.scenario import BUILTIN, ScenarioError  # noqa: E402
+from common.edge.secure import make_profile  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -101,20 +102,25 @@ class Child:
 
 
 def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
-                  detector_model: Path | None = None) -> list[tuple[str, list[str]]]:
+                  detector_model: Path | None = None, secure: Path | None = None) -> list[tuple[str, list[str]]]:
     py = [sys.executable, "-m"]
     scen = ["--scenario", str(scenario_path)] if scenario_path else []
     det = ["--detector-model", str(detector_model)] if detector_model else []
-    conn = ["--connect", endpoint]
+
+    def via(identity: str) -> list[str]:
+        # the secured profile: each node its own credentials (and the TLS endpoint they name)
+        return ["--config", str(secure / f"{identity}.json5")] if secure else ["--connect", endpoint]
+    conn = via("cc")
     out = [("cc", py + ["command_center", *scen, "--db", str(db), *conn])]
     for a in sc.anchors:
         out.append((f"anchor-{a.id}", py + ["anchors", *scen, "--id", a.id, "--lat", repr(a.lat_deg),
                                              "--lon", repr(a.lon_deg), "--alt", repr(a.alt_m),
                                              "--pulse", str(a.pulse), "--gps-sigma", repr(a.gps_sigma_m),
-                                             *(["--slot", str(a.slot)] if a.slot is not None else []), *conn]))
+                                             *(["--slot", str(a.slot)] if a.slot is not None else []),
+                                             *via(f"anchor-{a.id}")]))
     for r in sc.robots:
         out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *det,
-                                           "--journal", str(journal_path(db, r.id)), *conn]))
+                                           "--journal", str(journal_path(db, r.id)), *via(f"robot-{r.id}")]))
     return out
 
 
@@ -123,12 +129,18 @@ def journal_path(db: Path, robot_id: str) -> Path:
     return db.parent / f"{db.stem}.robot-{robot_id}.journal.sqlite"
 
 
-def start_router(listen: str, zenohd: str | None):
-    """A router: zenohd if given, else a Python session in router mode (returned to close later)."""
+def start_router(listen: str, zenohd: str | None, secure: Path | None = None):
+    """A router: zenohd if given, else a Python session in router mode (returned to close later);
+    in the secured profile, with its TLS listener, users and access control."""
     if zenohd:
-        proc = subprocess.Popen([zenohd, "--listen", listen, "--no-multicast-scouting"],
+        extra = ["--config", str(secure / "router.json5")] if secure else ["--listen", listen]
+        proc = subprocess.Popen([zenohd, *extra, "--no-multicast-scouting"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         return proc, None
+    if secure:
+        conf = zenoh.Config.from_file(str(secure / "router.json5"))
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        return None, zenoh.open(conf)
     return None, zenoh.open(make_config(mode="router", listen=[listen]))
 
 
@@ -153,6 +165,10 @@ def run(argv) -> int:
     ap.add_argument("--detector-model", type=Path,
                     help="detector model JSON for every robot (bench/detection.py --write-model; "
                          "default: the shipped one)")
+    ap.add_argument("--secure", type=Path, metavar="DIR",
+                    help="the secured profile: TLS, a user and password per node and Zenoh access control, "
+                         "from the profile in DIR (made there on first use, for --listen's port over TLS; "
+                         "docs/integrity.md)")
     args = ap.parse_args(argv)
     try:
         sc = node_scenario(args.scenario)
@@ -192,19 +208,33 @@ def run(argv) -> int:
     def say(msg: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
+    if args.secure:
+        args.secure = args.secure.resolve()
+        if not (args.secure / "router.json5").exists():
+            port = args.listen.rsplit(":", 1)[-1]
+            try:
+                make_profile(args.secure, sc, endpoint=f"tls/127.0.0.1:{port}")
+            except (ValueError, OSError) as exc:
+                print(f"error: cannot make the secured profile in {args.secure}: {exc}", file=sys.stderr)
+                return 2
+            print(f"secured profile written to {args.secure}/ (clients: --config {args.secure}/<identity>.json5; "
+                  f"rescuers: {args.secure}/rescuer.json5)", flush=True)
+        args.listen = json.loads(zenoh.Config.from_file(str(args.secure / "router.json5"))
+                                 .get_json("listen/endpoints"))[0]
     try:
-        router_proc, router = start_router(args.listen, args.zenohd)
+        router_proc, router = start_router(args.listen, args.zenohd, args.secure)
     except Exception as exc:
         print(f"error: cannot start the router on {args.listen}: {exc}", file=sys.stderr)
         return 2
     say(f"site {site}: router on {args.listen}; {len(sc.anchors)} anchors, {len(sc.robots)} robot(s), "
         f"{sc.timing.mode} at {sc.timing.rate_hz:g} Hz; logs in {args.logdir}/")
     children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db,
-                                                                    args.detector_model)]
+                                                                    args.detector_model, args.secure)]
     fixes: dict[str, list] = {r.id: [] for r in sc.robots}
     truths: dict[tuple[str, int], list] = {}
     errors: dict[str, list] = {r.id: [] for r in sc.robots}
-    monitor = zenoh.open(make_config(mode="client", connect=[args.listen]))
+    monitor = zenoh.open(zenoh.Config.from_file(str(args.secure / "operator.json5")) if args.secure
+                         else make_config(mode="client", connect=[args.listen]))
     alive_anchors: set[str] = set()
 
     def on_fix(sample):
@@ -309,7 +339,9 @@ def add_anchor(argv) -> int:
     ap = argparse.ArgumentParser(prog="run_site.py add-anchor", add_help=False)
     ap.add_argument("--connect", action="append")
     known, rest = ap.parse_known_args(argv)
-    conn = known.connect or [DEFAULT_LISTEN]
+    # with --config (the secured profile's anchor-<id>.json5) the file names the endpoint
+    conn = known.connect or ([] if any(a == "--config" or a.startswith("--config=") for a in rest)
+                             else [DEFAULT_LISTEN])
     return anchor_main(rest + sum((["--connect", c] for c in conn), []), prog="run_site.py add-anchor",
                        hint="the anchor runs in the foreground: Ctrl-C here, or 'run_site.py remove-anchor "
                             "--id ID' from another terminal, stops it")
@@ -323,6 +355,8 @@ def remove_anchor(argv) -> int:
     ap.add_argument("--site", help="site id (default: the scenario's)")
     ap.add_argument("--scenario", type=Path, help="site scenario (default: embedded)")
     ap.add_argument("--connect", action="append", help=f"router endpoint (default {DEFAULT_LISTEN})")
+    ap.add_argument("--config", type=Path, help="a Zenoh client configuration (the secured profile's "
+                                                "operator.json5: only the operator may stop an anchor)")
     ap.add_argument("--timeout", type=number_arg(0, None, "--timeout", open_lo=True), default=5.0,
                     help="seconds to wait for it to leave")
     args = ap.parse_args(argv)
@@ -333,7 +367,9 @@ def remove_anchor(argv) -> int:
     except (ScenarioError, ValueError) as exc:
         print(exc, file=sys.stderr)
         return 2
-    with open_session(make_config(mode="client", connect=args.connect or [DEFAULT_LISTEN])) as s:
+    conf = zenoh.Config.from_file(str(args.config)) if args.config and not args.connect else \
+        make_config(mode="client", connect=args.connect or [DEFAULT_LISTEN])
+    with open_session(conf) as s:
         if not [r for r in s.liveliness().get(alive_key, timeout=1.0) if r.ok is not None]:
             print(f"error: no anchor {args.id!r} is alive on site {site!r}", file=sys.stderr)
             return 1

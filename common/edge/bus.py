@@ -45,8 +45,9 @@ def make_config(args=None, *, mode: str | None = None, connect=None, listen=None
     """A Zenoh configuration from CLI args or keywords; multicast scouting off by default."""
     if args is not None:
         mode = mode or args.mode
-        connect = connect if connect is not None else (args.connect or
-                                                       ([args._default_connect] if args.mode == "client" else []))
+        # a configuration file names its own endpoints (the secured profile's TLS one)
+        connect = connect if connect is not None else (args.connect or (
+            [args._default_connect] if args.mode == "client" and not args.config else []))
         listen = listen if listen is not None else (args.listen or [])
         config = config or args.config
     conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
