@@ -47,17 +47,6 @@ from common.edge.codec import decode  # noqa: E402
 from common.edge.messages import Detection  # noqa: E402
 from common.edge.scenario import load_scenario  # noqa: E402
 
-ROUTER = """
-import signal, sys, threading, zenoh
-sys.path.insert(0, {root!r})
-from common.edge.bus import make_config
-s = zenoh.open(make_config(mode="router", listen=[sys.argv[1]]))
-done = threading.Event()
-signal.signal(signal.SIGTERM, lambda *_: done.set())
-signal.signal(signal.SIGINT, lambda *_: done.set())
-done.wait()
-s.close()
-"""
 
 
 def free_port() -> int:
@@ -157,7 +146,7 @@ def main(argv=None) -> int:
     db = td / "cc.sqlite"
     py = [sys.executable]
     scen = ["--scenario", str(args.scenario)]
-    nodes: dict[str, Node] = {"router": Node("router", py + ["-c", ROUTER.format(root=str(ROOT)), ep], td)}
+    nodes: dict[str, Node] = {"router": Node("router", py + [str(ROOT / "deploy/router.py"), "--listen", ep], td)}
     nodes["cc"] = Node("cc", py + ["-m", "command_center", *scen, "--db", str(db), "--connect", ep], td)
     for a in sc.anchors:
         nodes[f"anchor-{a.id}"] = Node(f"anchor-{a.id}", py + [
