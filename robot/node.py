@@ -16,6 +16,7 @@ history that a restarted command center can fetch
 from __future__ import annotations
 
 import argparse
+import re
 import sqlite3
 import sys
 import threading
@@ -40,6 +41,7 @@ from robot.schedule import EpochScheduler
 
 HISTORY_PAGE = 2000        # records per history reply at most
 JOURNAL_RETENTION_S = 900  # the journal keeps 15 minutes of epochs
+_INTEGER = re.compile(r"-?[0-9]{1,18}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,7 +69,8 @@ def history_params(params) -> tuple[int, int]:
             text = params.get(name)
         except Exception:
             return default
-        if text is None or not isinstance(text, str) or not text.strip().lstrip("-").isdigit() or len(text) > 18:
+        # ASCII digits only: str.isdigit() takes "³", and int() takes neither it nor control characters
+        if not isinstance(text, str) or not _INTEGER.fullmatch(text):
             return default
         return int(text)
     since = max(number("since", -1), -1)

@@ -20,3 +20,12 @@ def test_no_input_crashes(name):
         fn(x)
 
     run()
+
+
+@pytest.mark.parametrize("params", [{"limit": "1\x1f"}, {"since": "³"}, {"limit": "\x1e7", "since": "\U000fec57"},
+                                    {"since": "9" * 19}, {"since": " 12"}, {"since": "-5", "limit": "0"}])
+def test_history_parameters_found_by_the_fuzz_bench(params):
+    """Inputs bench/fuzz.py found (int() refuses what str.isdigit() and strip() let through)."""
+    from robot.node import HISTORY_PAGE, history_params
+    since, limit = history_params(params)
+    assert since >= -1 and 1 <= limit <= HISTORY_PAGE
