@@ -13,7 +13,8 @@ robot's journal (its own record of every fix and detection it published, kept on
 disk) with the command center's database:
 
 - ``lost``: journal records (fixes by epoch, detections by epoch and anchor) not in
-  the database (target 0);
+  the database (target 0); a fix the command center refused by its rules (and its
+  detections) is counted apart, with the reason, as ``refused_by_the_command_center``;
 - ``duplicated``: records stored more than once (target 0);
 - ``longest_outage_s``: the longest gap between fixes stored, over the run;
 - per fault, ``recovery_s``: from the node being back (or gone, for an anchor) to the
@@ -44,7 +45,8 @@ sys.path.insert(0, str(ROOT))
 
 from bench._progress import Bar  # noqa: E402
 from common.edge.codec import decode  # noqa: E402
-from common.edge.messages import Detection  # noqa: E402
+from command_center.intake import Limits, refusal  # noqa: E402
+from common.edge.messages import Detection, Fix  # noqa: E402
 from common.edge.scenario import load_scenario  # noqa: E402
 
 
@@ -66,7 +68,7 @@ class Node:
                                      env=dict(os.environ, PYTHONPATH=str(ROOT)), start_new_session=True)
         log.close()
 
-    def signal(self, sig) -> None:
+    def send(self, sig) -> None:
         if self.proc is not None and self.proc.poll() is None:
             try:
                 os.killpg(self.proc.pid, sig)
@@ -76,12 +78,12 @@ class Node:
     def stop(self, sig=signal.SIGTERM, wait: float = 10.0) -> None:
         if self.proc is None:
             return
-        self.signal(signal.SIGCONT)
-        self.signal(sig)
+        self.send(signal.SIGCONT)
+        self.send(sig)
         try:
             self.proc.wait(wait)
         except subprocess.TimeoutExpired:
-            self.signal(signal.SIGKILL)
+            self.send(signal.SIGKILL)
             self.proc.wait()
 
 
@@ -102,13 +104,13 @@ def stored_fix_times(db: Path) -> dict[str, list[int]]:
     return out
 
 
-def compare(db: Path, journals: dict[str, Path]) -> dict:
+def compare(db: Path, journals: dict[str, Path], limits: Limits) -> dict:
     with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
         fixes = con.execute("SELECT robot_id, epoch FROM fixes").fetchall()
         dets = con.execute("SELECT robot_id, epoch, anchor_id FROM detections").fetchall()
     got_fix, got_det = set(fixes), set(dets)
     out = {"duplicated": (len(fixes) - len(got_fix)) + (len(dets) - len(got_det)), "per_robot": {}}
-    lost_total = produced_total = 0
+    lost_total = produced_total = refused_total = 0
     for rid, path in journals.items():
         with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5) as con:
             rows = con.execute("SELECT epoch, kind, payload FROM records").fetchall()
@@ -116,14 +118,27 @@ def compare(db: Path, journals: dict[str, Path]) -> dict:
         want_det = {(rid, int(e), decode(bytes(p), Detection).anchor_id) for e, k, p in rows if k == "detection"}
         journal_dup = len([1 for _, k, _ in rows if k == "fix"]) - len(want_fix)
         lost_f, lost_d = want_fix - got_fix, want_det - got_det
+        # a record the command center refused by its rules (a fix outside the site, say) is
+        # not lost: it was judged; say which and why
+        refused = {}
+        for e, k, p in rows:
+            if k == "fix" and (rid, int(e)) in lost_f:
+                f = decode(bytes(p), Fix)
+                why = refusal(f, f.t_tx_ns + 10**9, limits, {rid}, None)
+                if why is not None:
+                    refused[int(e)] = why
+        lost_f = {x for x in lost_f if x[1] not in refused}
+        lost_d = {x for x in lost_d if x[1] not in refused}
+        refused_total += len(refused)
         lost_total += len(lost_f) + len(lost_d)
         produced_total += len(want_fix) + len(want_det)
         out["per_robot"][rid] = {"fixes_produced": len(want_fix), "detections_produced": len(want_det),
                                  "fixes_lost": len(lost_f), "detections_lost": len(lost_d),
-                                 "journal_duplicates": journal_dup,
+                                 "journal_duplicates": journal_dup, "refused": refused,
                                  "lost_examples": sorted(lost_f)[:5] + sorted(lost_d)[:5]}
     out["produced"] = produced_total
     out["lost"] = lost_total
+    out["refused"] = refused_total
     return out
 
 
@@ -184,16 +199,16 @@ def main(argv=None) -> int:
             node = nodes[name]
             t0 = time.monotonic()
             if kind == "kill":
-                node.signal(signal.SIGKILL)
+                node.send(signal.SIGKILL)
                 node.proc.wait()
                 if name == "cc":
                     checks.append({"t_s": round(t0 - t_start, 1), "integrity_check": integrity_ok(db)})
                 time.sleep(down)
                 node.start()
             elif kind == "stop":
-                node.signal(signal.SIGSTOP)
+                node.send(signal.SIGSTOP)
                 time.sleep(down)
-                node.signal(signal.SIGCONT)
+                node.send(signal.SIGCONT)
             else:
                 node.stop()
                 time.sleep(down)
@@ -205,7 +220,12 @@ def main(argv=None) -> int:
         time.sleep(max(0.0, t_start + 60 * args.minutes - time.monotonic()))
         bar.close()
     finally:
-        for name in sorted(nodes, key=lambda n: (n == "router", n.startswith("robot"))):
+        # the robots first, then a few seconds for the command center to store their last
+        # records (what they make after it stops would read as lost), then the rest
+        for name in [n for n in nodes if n.startswith("robot")]:
+            nodes[name].stop(signal.SIGINT)
+        time.sleep(5.0)
+        for name in sorted((n for n in nodes if not n.startswith("robot")), key=lambda n: (n == "router", n)):
             nodes[name].stop(signal.SIGINT)
     from common.edge.node_util import GPS_MINUS_UTC_S
     stored = stored_fix_times(db)
@@ -222,13 +242,14 @@ def main(argv=None) -> int:
     for rid, ts in stored.items():
         t = np.asarray(ts, float) / 1e9
         gaps.append(float(np.max(np.diff(t))) if t.size > 1 else float("inf"))
-    cmp = compare(db, journals)
+    cmp = compare(db, journals, Limits(int(round(1e9 / sc.timing.rate_hz)), (0.0, 0.0, 0.0), tuple(sc.room.size_m)))
     rec = [f["recovery_s"] for f in faults if f["recovery_s"] is not None]
     by_kind: dict[str, list] = {}
     for f in faults:
         by_kind.setdefault(f"{f['node'].split('-')[0]} {f['kind']}", []).append(f["recovery_s"])
     out = {"minutes": args.minutes, "seed": args.seed, "scenario": str(args.scenario.name), "faults": len(faults),
            "lost": cmp["lost"], "duplicated": cmp["duplicated"], "produced": cmp["produced"],
+           "refused_by_the_command_center": cmp["refused"],
            "longest_outage_s": max(gaps) if gaps else None,
            "recovery_s_median": float(np.median(rec)) if rec else None,
            "recovery_s_max": float(np.max(rec)) if rec else None,

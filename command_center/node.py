@@ -352,9 +352,11 @@ def main(argv: list[str] | None = None) -> int:
         n_msgs = 0
         last_refresh = time.monotonic()
 
+        refused_fix: set[tuple[str, int]] = set()      # epochs whose fix was refused: never fetched again
+
         def take(rid: str, epoch: int, ep, complete: bool, source: str) -> None:
             state.add_epoch(rid, epoch, ep)
-            if not complete and rid in alive["robot"]:
+            if not complete and rid in alive["robot"] and (rid, epoch) not in refused_fix:
                 # part of the epoch is missing: its history has it
                 resume[rid] = min(resume.get(rid, epoch - 1), epoch - 1)
                 backfilled.discard(rid)
@@ -362,7 +364,14 @@ def main(argv: list[str] | None = None) -> int:
 
         def offer(tag: str, rec, payload: bytes, members: set[str], source: str) -> None:
             why = refusal(rec, gps_now_ns(), limits, members, set(state.anchors) | set(alive["anchor"]))
+            if why is None and tag == "detection" and (rec.robot_id, rec.epoch) in refused_fix:
+                why = "its epoch's fix was refused"
             if why is not None:
+                if tag == "fix" and rec.robot_id in members:
+                    refused_fix.add((rec.robot_id, rec.epoch))
+                    if len(refused_fix) > 100000:
+                        refused_fix.clear()
+                    intake.pending.pop((rec.robot_id, rec.epoch), None)
                 raise ValueError(f"refused: {why}")
             now = gps_now_ns()
             ready = intake.offer_fix(rec, payload, now) if tag == "fix" else intake.offer_detection(rec, payload, now)

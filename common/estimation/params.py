@@ -62,6 +62,9 @@ class ReceiverParams:
     #: if the fix of all the epoch's links agreed within this (m), or it lies inside
     #: the prior.
     trust_rms_m: float = 0.05
+    #: A settled fix farther than this outside the site's bounds is no fix (m): the closed
+    #: forms keep their roots within 0.5 m of the site, a Gauss-Newton refinement may not.
+    outside_margin_m: float = 1.0
     #: A good fix feeds the clock tracking only if its bias is within this of the
     #: tracking's prediction (m) ...
     clock_jump_m: float = 1.0

@@ -163,6 +163,15 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             rounds, rechoice = rounds + out.rounds, True
     why = tuple("" if out.used[i] else "inconsistent" if not first.used[i] or out.features[i] is None
                 else "body" if out.features[i].human else "attenuated" for i in range(n))
+    if geometry.bounds is not None:
+        lo, hi = (np.asarray(x, float) for x in geometry.bounds)
+        p = out.fix.position_m
+        if np.any(p < lo - params.outside_margin_m) or np.any(p > hi + params.outside_margin_m):
+            # a refinement walked out of the site (the closed forms never root there): no fix,
+            # rather than one metres outside that the command center would refuse
+            return EpochResult(None, links.toas_s, [None] * n, np.zeros(n, bool),
+                               f"the fix left the site ({np.round(p, 1).tolist()} m)",
+                               EpochTrace(links, first, rounds, rechoice) if trace else None, agree)
     resid = solver.rho - np.linalg.norm(geometry.anchors_m - out.fix.position_m, axis=1) - out.fix.bias_m
     return EpochResult(out.fix, links.toas_s, out.features, out.used, None,
                        EpochTrace(links, first, rounds, rechoice) if trace else None, agree, why, resid)

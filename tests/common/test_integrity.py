@@ -217,7 +217,7 @@ def test_five_anchor_site_excludes_a_faulty_anchor_and_fixes_on(fault):
     sc = load_scenario(ROOT / "bench" / "scenarios" / "five_anchors.toml")
     bad = sc.anchors[1].id
     views = _views(sc, bad, offset_m=(3.0, 0.0, 0.0)) if fault == "position_3m" else _views(sc, bad, clock_s=1e-6)
-    events, errors = _run(sc, views)
+    events, errors = _run(sc, views, epochs=70)
     named = [w for w in events if w.excluded]
     assert named and {w.anchor_id for w in named} == {bad}, events
     t_out = named[0].t_s
