@@ -16,7 +16,9 @@ disk) with the command center's database:
   the database (target 0); a fix the command center refused by its rules (and its
   detections) is counted apart, with the reason, as ``refused_by_the_command_center``;
 - ``duplicated``: records stored more than once (target 0);
-- ``longest_outage_s``: the longest gap between fixes stored, over the run;
+- ``longest_fix_gap_s``: the longest the robot went without a fix (its journal), and
+  ``longest_storage_gap_s``: the longest the command center went without storing one
+  (what was made meanwhile is fetched afterwards);
 - per fault, ``recovery_s``: from the node being back (or gone, for an anchor) to the
   next fix of every robot stored by the command center (target 2 s);
 - ``integrity_check``: ``PRAGMA integrity_check`` of the database after every kill
@@ -117,6 +119,8 @@ def compare(db: Path, journals: dict[str, Path], limits: Limits) -> dict:
         want_fix = {(rid, int(e)) for e, k, _ in rows if k == "fix"}
         want_det = {(rid, int(e), decode(bytes(p), Detection).anchor_id) for e, k, p in rows if k == "detection"}
         journal_dup = len([1 for _, k, _ in rows if k == "fix"]) - len(want_fix)
+        epochs = np.array(sorted(e for _, e in want_fix), float)
+        gap_s = float(np.max(np.diff(epochs)) * limits.period_ns / 1e9) if epochs.size > 1 else None
         lost_f, lost_d = want_fix - got_fix, want_det - got_det
         # a record the command center refused by its rules (a fix outside the site, say) is
         # not lost: it was judged; say which and why
@@ -135,6 +139,7 @@ def compare(db: Path, journals: dict[str, Path], limits: Limits) -> dict:
         out["per_robot"][rid] = {"fixes_produced": len(want_fix), "detections_produced": len(want_det),
                                  "fixes_lost": len(lost_f), "detections_lost": len(lost_d),
                                  "journal_duplicates": journal_dup, "refused": refused,
+                                 "longest_gap_between_fixes_s": gap_s,
                                  "lost_examples": sorted(lost_f)[:5] + sorted(lost_d)[:5]}
     out["produced"] = produced_total
     out["lost"] = lost_total
@@ -250,7 +255,10 @@ def main(argv=None) -> int:
     out = {"minutes": args.minutes, "seed": args.seed, "scenario": str(args.scenario.name), "faults": len(faults),
            "lost": cmp["lost"], "duplicated": cmp["duplicated"], "produced": cmp["produced"],
            "refused_by_the_command_center": cmp["refused"],
-           "longest_outage_s": max(gaps) if gaps else None,
+           # the robot's own (no fix made: its anchors out of reach) and the command center's
+           # (no fix stored: it or the router down; filled in afterwards from the journal)
+           "longest_fix_gap_s": max((r["longest_gap_between_fixes_s"] or 0.0) for r in cmp["per_robot"].values()),
+           "longest_storage_gap_s": max(gaps) if gaps else None,
            "recovery_s_median": float(np.median(rec)) if rec else None,
            "recovery_s_max": float(np.max(rec)) if rec else None,
            "recovery_over_2_s": int(sum(r > 2.0 for r in rec)),

@@ -353,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
         last_refresh = time.monotonic()
 
         refused_fix: set[tuple[str, int]] = set()      # epochs whose fix was refused: never fetched again
+        before_token: dict[str, int] = {}             # robot -> first epoch refused as "not a member"
 
         def take(rid: str, epoch: int, ep, complete: bool, source: str) -> None:
             state.add_epoch(rid, epoch, ep)
@@ -367,6 +368,12 @@ def main(argv: list[str] | None = None) -> int:
             if why is None and tag == "detection" and (rec.robot_id, rec.epoch) in refused_fix:
                 why = "its epoch's fix was refused"
             if why is not None:
+                if source == "live" and rec.robot_id not in members:
+                    # perhaps a robot whose token has not reached us yet: if it turns out to be
+                    # a member, what it sent meanwhile is fetched from its journal
+                    before_token[rec.robot_id] = min(before_token.get(rec.robot_id, rec.epoch), rec.epoch)
+                    if len(before_token) > 1000:
+                        before_token.clear()
                 if tag == "fix" and rec.robot_id in members:
                     refused_fix.add((rec.robot_id, rec.epoch))
                     if len(refused_fix) > 100000:
@@ -432,6 +439,10 @@ def main(argv: list[str] | None = None) -> int:
                         if role == "robot" and kind == zenoh.SampleKind.DELETE:
                             # what it publishes while out of reach is fetched when it comes back
                             resume[nid] = store.last_epoch(nid, gps_now_ns())
+                            backfilled.discard(nid)
+                        if role == "robot" and kind != zenoh.SampleKind.DELETE and nid in before_token:
+                            # records it sent before its token reached us were refused: fetch them
+                            resume[nid] = min(resume.get(nid, 1 << 62), before_token.pop(nid) - 1)
                             backfilled.discard(nid)
                     n_msgs += 1
                 except (DecodeError, ValueError) as exc:
