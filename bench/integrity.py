@@ -184,11 +184,10 @@ def run_case(case: str, scen: str, fault_s: float, clean_s: float = 5.0, keep_lo
                 centre = np.array([sc.room.size_m[0] / 2, sc.room.size_m[1] / 2, sc.room.size_m[2] - 0.1])
                 lat, lon, alt = enu_to_wgs84(centre, sc.origin_())
                 slot = other.pulse if other.slot is None else other.slot
-                procs.append(subprocess.Popen(
-                    [sys.executable, "-m", "anchors", "--scenario", str(sc_path), "--id", "DUP", "--lat", repr(lat),
-                     "--lon", repr(lon), "--alt", repr(alt), "--pulse", str(other.pulse), "--slot", str(slot),
-                     "--connect", f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL))
+                dup = other.model_copy(update={"id": "DUP", "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
+                                               "slot": slot})
+                procs.append(subprocess.Popen(_anchor_cmd(sc_path, dup, port, []), cwd=ROOT,
+                                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             t_fault = time.monotonic()
             time.sleep(fault_s)
             t_end = time.monotonic()

@@ -26,6 +26,7 @@ import zenoh
 
 from command_center.intake import Intake, Limits, refusal
 from command_center.localizer import Localizer
+from common.estimation.integrity import moved
 from command_center.store import Store
 from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, BusUnreachable, node_session, reports_unreachable
@@ -106,11 +107,12 @@ class State:
         with self.lock:
             known = self.anchors.get(a.anchor_id)
             if alive and known is not None and known.anchor_id in self.pinned:
-                d = float(np.linalg.norm(np.subtract(a.enu_m, known.enu_m)))
-                tol = 5 * float(np.hypot(a.gps_sigma_m, known.gps_sigma_m)) + 0.05
-                if d > tol or a.pulse_index != known.pulse_index:
-                    return (f"it moves live anchor {a.anchor_id} by {d:.2f} m (its GPS sigmas allow {tol:.2f} m) "
-                            f"or changes its pulse; the first announcement stands")
+                off = moved(known.enu_m, known.gps_sigma_m, a.enu_m, a.gps_sigma_m)
+                if off is not None:
+                    return (f"it moves live anchor {a.anchor_id} by {off[0]:.2f} m (its GPS sigmas allow "
+                            f"{off[1]:.2f} m); the first announcement stands")
+                if a.pulse_index != known.pulse_index:
+                    return f"it changes live anchor {a.anchor_id}'s pulse; the first announcement stands"
                 return None
             self.anchors[a.anchor_id] = a
             if alive:

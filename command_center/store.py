@@ -38,13 +38,6 @@ class Store:
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(SCHEMA)
 
-    def add_fix(self, robot_id: str, epoch: int, t: float, payload: bytes, t_tx_ns: int = 0,
-                stored_ns: int = 0) -> bool:
-        """Store a fix once; ``stored_ns`` (GPS ns) lets a benchmark measure end-to-end latency."""
-        cur = self.db.execute("INSERT OR IGNORE INTO fixes VALUES (?, ?, ?, ?, ?, ?)",
-                              (robot_id, epoch, t, payload, t_tx_ns, stored_ns))
-        return cur.rowcount > 0
-
     def add_detection(self, robot_id: str, epoch: int, anchor_id: str, t: float, payload: bytes) -> bool:
         cur = self.db.execute("INSERT OR IGNORE INTO detections VALUES (?, ?, ?, ?, ?)",
                               (robot_id, epoch, anchor_id, t, payload))

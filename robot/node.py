@@ -254,17 +254,7 @@ class RobotNode:
         track_cov = None if out.track_cov_m2 is None else tuple(tuple(float(x) for x in row)
                                                                 for row in out.track_cov_m2)
         t_now = gps_now_ns() / 1e9
-        held = self.table.held_out(t_now)
-        fix = Fix(robot_id=spec.id, t=t_now, epoch=int(epoch), t_tx_ns=int(t_tx_ns),
-                  enu_m=tuple(float(x) for x in enu), lat_deg=lat, lon_deg=lon, alt_m=alt, cov_m2=cov,
-                  bias_m=float(res.fix.bias_m), anchors=tuple(a for a, u in zip(ids, res.used) if u),
-                  residuals_m=tuple(float(x) for x in res.fix.residuals_m),
-                  excluded=tuple(a for a, u in zip(ids, res.used) if not u),
-                  excluded_why=tuple(w for w, u in zip(res.why, res.used) if not u) if res.why else (),
-                  estimator=self.emu.estimator_name, solver=res.fix.method,
-                  track_enu_m=track, track_cov_m2=track_cov, track_event=out.track_event,
-                  held_out=tuple(a for a, _ in held), held_out_why=tuple(k for _, k in held))
-        records = []
+        records = []                # (kind, payload) in publication order
         for v, ft in zip(views, res.features):
             if ft is None:
                 continue
@@ -275,15 +265,25 @@ class RobotNode:
                             excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
                             excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
                             peak_ratio_db=ft.peak_ratio_db, confidence=ft.confidence, human=ft.human)
-            records.append((int(epoch), "detection", encode(det)))
+            records.append(("detection", encode(det)))
         # the fix last, with the number of detections before it: the command center stores
         # an epoch's fix and detections in one transaction, once the fix is in
-        fix = fix.model_copy(update={"n_detections": len(records), "prev_fix_epoch": self.prev_fix_epoch})
+        held = self.table.held_out(t_now)
+        fix = Fix(robot_id=spec.id, t=t_now, epoch=int(epoch), t_tx_ns=int(t_tx_ns),
+                  enu_m=tuple(float(x) for x in enu), lat_deg=lat, lon_deg=lon, alt_m=alt, cov_m2=cov,
+                  bias_m=float(res.fix.bias_m), anchors=tuple(a for a, u in zip(ids, res.used) if u),
+                  residuals_m=tuple(float(x) for x in res.fix.residuals_m),
+                  excluded=tuple(a for a, u in zip(ids, res.used) if not u),
+                  excluded_why=tuple(w for w, u in zip(res.why, res.used) if not u) if res.why else (),
+                  estimator=self.emu.estimator_name, solver=res.fix.method,
+                  track_enu_m=track, track_cov_m2=track_cov, track_event=out.track_event,
+                  held_out=tuple(a for a, _ in held), held_out_why=tuple(k for _, k in held),
+                  n_detections=len(records), prev_fix_epoch=self.prev_fix_epoch)
         self.prev_fix_epoch = int(epoch)
-        records.append((int(epoch), "fix", encode(fix)))
+        records.append(("fix", encode(fix)))
         # on disk first: what is published survives the robot's own SIGKILL
-        self.journal.add_epoch(int(epoch), [(k, p) for _, k, p in records])
-        for _, k, p in records:
+        self.journal.add_epoch(int(epoch), records)
+        for k, p in records:
             (self.pub_fix if k == "fix" else self.pub_det).put(p)
         if self.pub_truth is not None:
             self.pub_truth.put(encode(Truth(robot_id=spec.id, epoch=int(epoch),

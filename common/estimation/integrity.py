@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["IntegrityParams", "SiteVolume", "AnchorIntegrity", "Warning_", "volume_fault"]
+__all__ = ["IntegrityParams", "SiteVolume", "AnchorIntegrity", "Warning_", "volume_fault", "moved"]
 
 
 @dataclass(frozen=True)
@@ -142,6 +142,15 @@ def volume_fault(enu_m, sigma_m: float, volume: SiteVolume, params: IntegrityPar
     return None
 
 
+def moved(enu_a, sigma_a: float, enu_b, sigma_b: float,
+          params: IntegrityParams = IntegrityParams()) -> tuple[float, float] | None:
+    """``(distance, tolerance)`` (m) when two announcements of one anchor disagree by more
+    than their GPS sigmas allow (``moved_sigmas`` combined sigmas + ``moved_floor_m``), else None."""
+    tol = params.moved_sigmas * float(np.hypot(sigma_a, sigma_b)) + params.moved_floor_m
+    d = float(np.linalg.norm(np.asarray(enu_b, float) - np.asarray(enu_a, float)))
+    return (d, tol) if d > tol else None
+
+
 @dataclass(frozen=True)
 class Warning_:
     """One integrity event, said once: ``anchor_id`` is "" when no anchor can be named."""
@@ -202,12 +211,11 @@ class AnchorIntegrity:
             a = self.anchors[aid] = _Anchor(enu.copy(), float(sigma_m), tuple(pulse))
             a.volume = None if self.volume is None else volume_fault(enu, sigma_m, self.volume, self.p)
         else:
-            tol = self.p.moved_sigmas * float(np.hypot(a.sigma_m, sigma_m)) + self.p.moved_floor_m
-            d = float(np.linalg.norm(enu - a.enu_m))
-            if d > tol or tuple(pulse) != a.pulse:
+            off = moved(a.enu_m, a.sigma_m, enu, sigma_m, self.p)
+            if off is not None or tuple(pulse) != a.pulse:
                 a.moved_until = t_s + self.p.moved_hold_s
-                a.moved_detail = (f"an announcement puts it {d:.2f} m from where it first said it stands "
-                                  f"(more than {tol:.2f} m its GPS sigmas allow)" if d > tol else
+                a.moved_detail = (f"an announcement puts it {off[0]:.2f} m from where it first said it stands "
+                                  f"(more than {off[1]:.2f} m its GPS sigmas allow)" if off is not None else
                                   "an announcement changes its pulse")
         return self._check_duplicates(t_s) + self._said(t_s, aid)
 

@@ -51,10 +51,11 @@ class Procs:
         self.logdir = logdir
         self.items: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+    def start(self, name: str, args: list[str], prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+        """``python *args`` (after ``prefix``: ``ip netns exec NS`` runs it on another host)."""
         log = open(self.logdir / f"{name}.log", "ab")
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        p = subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, cwd=str(self.logdir),
+        p = subprocess.Popen([*prefix, sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, cwd=str(self.logdir),
                              env=env, start_new_session=True)
         log.close()
         self.items[name] = p

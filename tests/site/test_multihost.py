@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import sqlite3
 import subprocess
-import sys
 import time
 import uuid
 from contextlib import contextmanager
@@ -21,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from robot.journal import Journal
-from tests.site.conftest import ROOT, SC, wait_for
+from tests.site.conftest import ROOT, SC, Procs, wait_for
 
 HOSTS = {"a": "10.77.0.1", "r": "10.77.0.2", "c": "10.77.0.3"}
 
@@ -74,6 +72,11 @@ def _can_make_namespaces() -> str | None:
 WHY = _can_make_namespaces()
 
 
+def on(ns: str) -> tuple[str, ...]:
+    """The prefix that runs a process on host ``ns``."""
+    return ("ip", "netns", "exec", ns)
+
+
 def _journal_len(path: Path) -> int:
     j = Journal(path)
     try:
@@ -82,54 +85,27 @@ def _journal_len(path: Path) -> int:
         j.close()
 
 
-class Hosted:
-    def __init__(self, logdir: Path):
-        self.logdir, self.procs = logdir, {}
-
-    def start(self, ns: str, name: str, args: list[str]):
-        log = open(self.logdir / f"{name}.log", "ab")
-        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *args], stdout=log,
-                             stderr=subprocess.STDOUT, cwd=str(self.logdir), start_new_session=True,
-                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
-        log.close()
-        self.procs[name] = p
-        return p
-
-    def log(self, name: str) -> str:
-        return (self.logdir / f"{name}.log").read_text(errors="replace")
-
-    def stop(self):
-        for p in self.procs.values():
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-        for p in self.procs.values():
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-
-
 @pytest.mark.skipif(WHY is not None, reason=f"no network namespaces here: {WHY}")
 def test_a_site_over_three_hosts_survives_a_cut_link(tmp_path):
     with namespaces() as (ns, veth):
-        hosts = Hosted(tmp_path)
+        hosts = Procs(tmp_path)
+
+        def run_on(host: str, name: str, args: list[str]):
+            return hosts.start(name, args, on(ns[host]))
         try:
             ep = {h: f"tcp/{ip}:7447" for h, ip in HOSTS.items()}
             for h in HOSTS:
                 others = sum((["--connect", ep[o]] for o in HOSTS if o != h), [])
-                hosts.start(ns[h], f"router-{h}", [str(ROOT / "deploy/router.py"), "--listen", ep[h], *others])
-            time.sleep(1.5)
+                run_on(h, f"router-{h}", [str(ROOT / "deploy/router.py"), "--listen", ep[h], *others])
+            assert wait_for(lambda: all("router up" in hosts.log(f"router-{h}") for h in HOSTS), 15)
             db = tmp_path / "cc.sqlite"
             jpath = tmp_path / "robot.journal.sqlite"
-            hosts.start(ns["c"], "cc", ["-m", "command_center", "--db", str(db), "--connect", ep["c"]])
+            run_on("c", "cc", ["-m", "command_center", "--db", str(db), "--connect", ep["c"]])
             for a in SC.anchors:
-                hosts.start(ns["a"], f"anchor-{a.id}", ["-m", "anchors", "--id", a.id, "--lat", repr(a.lat_deg),
+                run_on("a", f"anchor-{a.id}", ["-m", "anchors", "--id", a.id, "--lat", repr(a.lat_deg),
                                                         "--lon", repr(a.lon_deg), "--alt", repr(a.alt_m),
                                                         "--pulse", str(a.pulse), "--connect", ep["a"]])
-            hosts.start(ns["r"], "robot", ["-m", "robot", "--journal", str(jpath), "--connect", ep["r"]])
+            run_on("r", "robot", ["-m", "robot", "--journal", str(jpath), "--connect", ep["r"]])
 
             def stored() -> int:
                 try:
@@ -170,4 +146,4 @@ def test_a_site_over_three_hosts_survives_a_cut_link(tmp_path):
             print(f"link cut {t_heal - t_cut:.0f} s; the first fix stored {first:.1f} s after the heal, the "
                   f"20 s of the outage fetched by {recovery:.1f} s")
         finally:
-            hosts.stop()
+            hosts.stop_all()
