@@ -11,7 +11,8 @@ Protocol over a :func:`multiprocessing.Pipe`: the parent sends ``"run"``; the
 worker reads the detections stored since its last pass (by SQLite rowid, from
 its own read-only connection; WAL lets it read while the parent writes), adds
 them to its grid, localizes, and answers ``("victims", [dict, ...], seconds,
-n_links)``.  ``"stop"``, or the parent's end of the pipe closing (the parent
+n_links, evidence)`` (``evidence``: the floor image of :meth:`ShadowGrid.evidence`
+as a dict for the site map).  ``"stop"``, or the parent's end of the pipe closing (the parent
 died, even by SIGKILL), ends the worker.
 """
 
@@ -75,8 +76,11 @@ def _worker(conn, db_path: str, lo: tuple, hi: tuple, nice: int) -> None:
         t0 = time.monotonic()
         last = _read_new(db, grid, last)
         out = victim_dicts(grid)
+        img, cell = grid.evidence()
+        ev = {"lo_m": [float(x) for x in grid.lo_m], "cell_m": float(cell), "shape": list(img.shape),
+              "logodds": np.round(img, 2).ravel().tolist()}
         try:
-            conn.send(("victims", out, time.monotonic() - t0, len(grid._rows)))
+            conn.send(("victims", out, time.monotonic() - t0, len(grid._rows), ev))
         except (BrokenPipeError, OSError):
             return
 
@@ -105,6 +109,7 @@ class Localizer:
         self.busy = False
         self.last_duration_s = 0.0
         self.n_links = 0
+        self.evidence: dict | None = None
 
     def request(self) -> bool:
         """Start a pass unless one is running; False if the worker is gone."""
@@ -122,12 +127,12 @@ class Localizer:
         if not self.busy or not self._conn.poll(timeout):
             return None
         try:
-            _, victims, dt, n = self._conn.recv()
+            _, victims, dt, n, ev = self._conn.recv()
         except (EOFError, OSError):
             self.busy = False
             return None
         self.busy = False
-        self.last_duration_s, self.n_links = float(dt), int(n)
+        self.last_duration_s, self.n_links, self.evidence = float(dt), int(n), ev
         return victims
 
     def alive(self) -> bool:

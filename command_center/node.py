@@ -1,13 +1,16 @@
 """Command-center process (``python -m command_center``) and its query client.
 
-    python -m command_center [--db FILE] [zenoh options]
-    python -m command_center query victims|robots|anchors [--json]
+    python -m command_center [--run-id ID | --resume [ID] | --db FILE] [--web] [zenoh options]
+    python -m command_center query victims|robots|anchors|warnings [--json]
+    python -m command_center export --format geojson|kml|csv --out FILE [--run ID | --db FILE]
 
 Subscribes to every robot's fixes and detections and to the anchors'
 announcements, stores them in SQLite (WAL), fuses detections into victims
 (:mod:`common.detection.fusion`), and answers the queryables ``uwb/<site>/cc/victims``,
 ``.../robots`` and ``.../anchors`` with msgpack maps.  On start it rebuilds its
-state from the database, then asks each live robot for what it missed.
+state from the database, then asks each live robot for what it missed.  Its
+records belong to one run (:mod:`common.edge.runs`); with ``--web`` it serves the
+live site map (:mod:`command_center.web`).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import ssl
 import sys
 import threading
 import time
@@ -27,14 +31,19 @@ import zenoh
 from command_center.intake import Intake, Limits, refusal
 from command_center.localizer import Localizer
 from common.estimation.integrity import moved
-from command_center.store import Store
+from command_center.export import FORMATS, export
+from command_center.store import RunMismatch, Store
+from command_center.view import SiteView, export_data
+from command_center.web import LiveHub, WebMap, load_users, parse_listen
+from common.edge.runs import check_run_id, data_dir, find_run, new_run, resume_run
 from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, BusUnreachable, node_session, reports_unreachable
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import (AnchorOut, Announce, Detection, Fix, IntegrityWarning, RobotOut, VictimOut,
                                   WarningOut)
-from common.edge.node_util import GPS_MINUS_UTC_S, StopFlag, gps_now_ns, node_scenario, setup_logging
+from common.edge.node_util import (GPS_MINUS_UTC_S, DefaultsHelp, StopFlag, gps_now_ns, node_scenario, number_arg,
+                                   setup_logging)
 from common.edge.scenario import ScenarioError
 
 
@@ -53,8 +62,9 @@ class State:
     once, before its first pass over the restored detections finishes.
     """
 
-    def __init__(self, scenario, store: Store):
+    def __init__(self, scenario, store: Store, view: SiteView | None = None):
         self.sc = scenario
+        self.view = view or SiteView(scenario, store.run_id)
         self.origin = scenario.origin_()
         self.store = store
         self.robots: dict[str, tuple[Fix, int]] = {}
@@ -66,13 +76,14 @@ class State:
         self.pinned: set[str] = set()           # live anchors whose first announcement stands
         self.warnings: list[IntegrityWarning] = []
         self.anchor_warning: dict[str, str] = {}
+        self._alive_anchors: set[str] = set()
         for (p,) in store.warnings():
             self._warning(decode(p, IntegrityWarning))
-        for (p,) in store.fixes():
-            self._fix(decode(p, Fix))
         for (p,) in store.anchors():
             a = decode(p, Announce)
             self.anchors[a.anchor_id] = a
+        for (p,) in store.fixes():
+            self._fix(decode(p, Fix), live=False)
         snap = store.victims()
         if snap is not None:
             try:
@@ -80,13 +91,15 @@ class State:
             except DecodeError as exc:      # recomputed by the first localization pass
                 logging.getLogger("cc").warning("stored victims unreadable (%s); waiting for a pass", exc)
 
-    def _fix(self, f: Fix) -> None:
+    def _fix(self, f: Fix, detections: dict | None = None, live: bool = True) -> None:
         prev = self.robots.get(f.robot_id)
         n = (prev[1] if prev else 0) + 1
         if prev is None or f.epoch >= prev[0].epoch:
             self.robots[f.robot_id] = (f, n)
         else:
             self.robots[f.robot_id] = (prev[0], n)
+        self.view.fix(f, detections or {}, {a: a_.enu_m for a, a_ in self.anchors.items()}, n, True,
+                      time.time() if live else None, live=live)
 
     def add_epoch(self, robot_id: str, epoch: int, ep) -> tuple[bool, int]:
         """An epoch from the intake (:class:`command_center.intake.Epoch`): its fix and detections
@@ -96,7 +109,7 @@ class State:
         with self.lock:
             got_fix, n = self.store.add_epoch(robot_id, epoch, fix, dets)
             if got_fix:
-                self._fix(ep.fix[0])
+                self._fix(ep.fix[0], {aid: d for aid, (d, _) in ep.detections.items()})
         if n:
             self._dirty = True
         return got_fix, n
@@ -129,6 +142,7 @@ class State:
             if not self.store.add_warning(w.robot_id, w.t, w.anchor_id, w.kind, payload):
                 return False
             self._warning(w)
+        self.view.warnings(self.warnings_map()["warnings"])
         return True
 
     def _warning(self, w: IntegrityWarning) -> None:
@@ -182,7 +196,34 @@ class State:
         with self.lock:
             self._victims = data
             self.store.put_victims(encode_map(data), time.time(), self.localizer.n_links)
+        self.view.victims(out)
+        self.view.set_evidence(self.localizer.evidence)
         return True
+
+    # --- the site map's documents (command_center.web) ---
+    def web_site(self) -> dict:
+        return self.view.site()
+
+    def web_state(self) -> dict:
+        return self.view.state(self.victims()["victims"], self.warnings_map()["warnings"])
+
+    def web_evidence(self) -> dict:
+        return self.view.evidence_doc()
+
+    def web_export(self, fmt: str) -> tuple[bytes, str, str]:
+        anchors = self.anchors_map(self.alive_anchors())["anchors"]
+        with self.lock:
+            data = export_data(self.store, self.store.run_id, self._victims["victims"], anchors)
+        return export(data, fmt)
+
+    def alive_anchors(self) -> set[str]:
+        return set(self._alive_anchors)
+
+    def push_anchors(self, alive_anchors: set[str]) -> None:
+        """Tell the map about every anchor (it sends only what changed)."""
+        self._alive_anchors = set(alive_anchors)
+        for a in self.anchors_map(alive_anchors)["anchors"]:
+            self.view.anchor(a, a["alive"])
 
     def robots_map(self, alive_robots: set[str]) -> dict:
         with self.lock:
@@ -200,21 +241,106 @@ class State:
                                 for a in sorted(self.anchors.values(), key=lambda a: a.anchor_id)]}
 
 
+DEFAULT_WEB = "127.0.0.1:8470"
+
+
+def _run_args(p: argparse.ArgumentParser, verb: str) -> None:
+    g = p.add_argument_group("which run (default: a new run in the data dir)" if verb == "serve" else "which run")
+    g.add_argument("--data-dir", type=Path, help="where runs live (default: $UWB_DATA_DIR, else "
+                   "$XDG_STATE_HOME/uwb-rescue, else ~/.local/state/uwb-rescue)")
+    g.add_argument("--run-id", "--run", dest="run_id", help="the run: " + (
+        "a new run of this id, or this run resumed if it exists" if verb == "serve" else
+        "its id (default: the newest run)"))
+    if verb == "serve":
+        g.add_argument("--resume", nargs="?", const="", metavar="RUN_ID",
+                       help="resume a run (the newest if no id is given) instead of starting a new one")
+    g.add_argument("--db", type=Path, help="this database file instead of a run folder")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="uwb-cc", description="The site's command center.")
-    sub = p.add_subparsers(dest="cmd")
-    q = sub.add_parser("query", help="ask a running command center")
+    p = argparse.ArgumentParser(prog="python -m command_center", formatter_class=DefaultsHelp,
+                                description="The site's command center: stores what the robots publish, fuses "
+                                            "their detections into victims, answers queries, serves the site map.")
+    sub = p.add_subparsers(dest="cmd", metavar="{query,export}")
+    q = sub.add_parser("query", help="ask a running command center", formatter_class=DefaultsHelp,
+                       description="Ask a running command center (victims, robots, anchors or warnings).")
     q.add_argument("what", choices=list(keys.CC_QUERIES))
     q.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    q.add_argument("--site", default=None)
-    q.add_argument("--scenario", type=Path)
-    q.add_argument("--timeout", type=float, default=3.0)
+    q.add_argument("--site", default=None, help="site id (default: the scenario's)")
+    q.add_argument("--scenario", type=Path, help="site scenario (default: embedded)")
+    q.add_argument("--timeout", type=number_arg(0, None, "--timeout", open_lo=True), default=3.0,
+                   help="seconds to wait for an answer")
     add_zenoh_args(q)
-    p.add_argument("--scenario", type=Path, help="site scenario; default: embedded")
-    p.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="SQLite file (default ./uwb_cc.sqlite)")
-    p.add_argument("-v", "--verbose", action="store_true")
+    e = sub.add_parser("export", help="write a run's victims, tracks and anchors for GIS tools",
+                       formatter_class=DefaultsHelp,
+                       description="Write a run's victims, robot tracks and anchors (WGS84) as GeoJSON, KML or "
+                                   "CSV, from its database (no site needs to run).")
+    e.add_argument("--format", required=True, choices=list(FORMATS), help="file format")
+    e.add_argument("--out", required=True, type=Path, help="the file to write ('-': standard output)")
+    e.add_argument("--scenario", type=Path, help="site scenario (default: embedded)")
+    _run_args(e, "export")
+    p.add_argument("--scenario", type=Path, help="site scenario (default: embedded)")
+    _run_args(p, "serve")
+    w = p.add_argument_group("site map")
+    w.add_argument("--web", action="store_true", help=f"serve the live site map on {DEFAULT_WEB}")
+    w.add_argument("--web-listen", metavar="HOST:PORT", help="serve the site map here (implies --web; "
+                   "loopback unless you give another address)")
+    w.add_argument("--web-tls", nargs=2, type=Path, metavar=("CERT", "KEY"), help="serve it over TLS")
+    w.add_argument("--web-users", type=Path, metavar="FILE", help="ask for a login: 'user:pbkdf2_sha256$...' "
+                   "lines (the secured profile's web_users.txt)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     add_zenoh_args(p)
     return p
+
+
+def open_run(args, site: str, scenario: str | None = None) -> Store:
+    """The database the arguments name (a new run by default): a :class:`Store`, or ValueError
+    saying why not."""
+    if args.db is not None:
+        args.db.parent.mkdir(parents=True, exist_ok=True)
+        rid = check_run_id(args.run_id) if args.run_id else None
+        new_id = f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{site}"
+        return Store(args.db, rid, new_run_id=new_id)
+    root = data_dir(args.data_dir)
+    resume = getattr(args, "resume", None)
+    if resume is not None:
+        paths = resume_run(root, resume or None, site)
+    elif args.run_id and (root / "runs" / check_run_id(args.run_id)).is_dir():
+        paths = resume_run(root, args.run_id)
+    else:
+        paths = new_run(root, site, args.run_id, scenario)
+    return Store(paths.db, paths.run_id)
+
+
+def export_cmd(args) -> int:
+    try:
+        sc = node_scenario(args.scenario)
+        if args.db is None:
+            paths = find_run(data_dir(args.data_dir), args.run_id)
+            db = paths.db
+        else:
+            db = args.db
+        if not Path(db).exists():
+            raise ValueError(f"no database {db}")
+        store = Store(db, args.run_id if args.db is not None else None)
+    except (ScenarioError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        view = SiteView(sc, store.run_id)
+        state = State(sc, store, view)
+        anchors = state.anchors_map(set())["anchors"]
+        for a in anchors:
+            a.pop("alive")
+        body, _, _ = export(export_data(store, store.run_id, state.victims()["victims"], anchors), args.format)
+    finally:
+        store.close()
+    if str(args.out) == "-":
+        sys.stdout.write(body.decode())
+    else:
+        args.out.write_bytes(body)
+        print(f"run {store.run_id}: wrote {args.out} ({args.format})")
+    return 0
 
 
 def _utc(t_gps: float) -> str:
@@ -260,6 +386,7 @@ def query(args) -> int:
         return 0
     rows = data.get(args.what, [])
     now = gps_now_ns() / 1e9
+    print(f"site {site}, run {data.get('run_id', '?')}: {len(rows)} {args.what}")
     if args.what == "victims":
         print(f"{'id':>3} {'east m':>8} {'north m':>8} {'lat':>12} {'lon':>12} {'sigma m':>8} {'detections':>10} "
               f"{'first seen (UTC)':>20} {'last seen (UTC)':>28}")
@@ -290,19 +417,39 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.cmd == "query":
         return query(args)
+    if args.cmd == "export":
+        return export_cmd(args)
     log = setup_logging("cc", args.verbose)
     try:
         sc = node_scenario(args.scenario)
-    except ScenarioError as exc:
+        store = open_run(args, sc.site_id, None if args.scenario is None else str(args.scenario))
+        web_listen = args.web_listen or (DEFAULT_WEB if args.web or args.web_tls or args.web_users else None)
+        if web_listen:
+            parse_listen(web_listen)
+        users = load_users(args.web_users) if args.web_users else None
+        if users is not None and not args.web_tls:
+            raise ValueError("--web-users needs --web-tls: a login over plain HTTP would send the password "
+                             "in the clear")
+    except (ScenarioError, RunMismatch, ValueError, OSError) as exc:
         log.error("%s", exc)
         return 2
     site = sc.site_id
-    store = Store(args.db)
-    state = State(sc, store)
+    hub = LiveHub()
+    state = State(sc, store, SiteView(sc, store.run_id, hub, secured=users is not None))
     state.start_localizer((0, 0), sc.room.size_m[:2])
     f0, d0 = store.counts()
-    log.info("database %s: restored %d fixes, %d detections, %d victims", args.db, f0, d0,
-             len(state.victims()["victims"]))
+    log.info("run %s, database %s: restored %d fixes, %d detections, %d victims", store.run_id, store.path, f0,
+             d0, len(state.victims()["victims"]))
+    web = None
+    if web_listen:
+        try:
+            web = WebMap(state, hub, web_listen, tuple(args.web_tls) if args.web_tls else None, users).start()
+            host = parse_listen(web_listen)[0]
+            log.info("site map on %s%s", web.url, "" if host in ("127.0.0.1", "localhost", "::1")
+                     else " (reachable from other hosts: this address is not loopback)")
+        except (OSError, ssl.SSLError) as exc:
+            log.error("cannot serve the site map on %s: %s (the command center goes on without it)",
+                      web_listen, exc)
     stop = StopFlag()
     inbox = Inbox(50000)
     alive = {"robot": set(), "anchor": set()}
@@ -336,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
                         data = state.warnings_map()
                     else:
                         data = state.anchors_map(set(alive["anchor"]))
-                    query_.reply(keys.cc(site, what), encode_map(data))
+                    query_.reply(keys.cc(site, what), encode_map(dict(data, run_id=store.run_id)))
                 if idle:
                     time.sleep(0.005)
 
@@ -425,6 +572,7 @@ def main(argv: list[str] | None = None) -> int:
                         why = state.add_anchor(ann, data, ann.anchor_id in alive["anchor"])
                         if why is not None:
                             raise ValueError(f"refused: {why}")
+                        state.push_anchors(alive["anchor"])
                     elif tag == "warning":
                         w = decode_keyed(data, IntegrityWarning, key, "robot_id")
                         if w.robot_id not in alive["robot"]:
@@ -432,12 +580,17 @@ def main(argv: list[str] | None = None) -> int:
                         if state.add_warning(w, data):
                             (log.info if w.kind == "cleared" else log.warning)(
                                 "robot %s: anchor %s %s: %s", w.robot_id, w.anchor_id or "-", w.kind, w.detail)
+                            state.push_anchors(alive["anchor"])
                     elif tag == "alive":
                         _, role, nid = keys.parse_alive(key)
                         if role in alive:
                             (alive[role].discard if kind == zenoh.SampleKind.DELETE else alive[role].add)(nid)
                         if role == "anchor" and kind == zenoh.SampleKind.DELETE:
                             state.anchor_left(nid)
+                        if role == "anchor":
+                            state.push_anchors(alive["anchor"])
+                        if role == "robot":
+                            state.view.robot_alive(nid, kind != zenoh.SampleKind.DELETE)
                         if role == "robot" and kind == zenoh.SampleKind.DELETE:
                             # what it publishes while out of reach is fetched when it comes back
                             resume[nid] = store.last_epoch(nid, gps_now_ns())
@@ -488,6 +641,8 @@ def main(argv: list[str] | None = None) -> int:
                         break
                 if got:
                     log.info("fetched %d messages robot %s published since epoch %d", got, rid, since)
+    if web is not None:
+        web.close()
     state.localizer.close()
     f1, d1 = store.counts()
     store.close()

@@ -4,7 +4,9 @@ Fixes and detections are stored as their wire payloads (msgpack) with the
 fields needed to query them; ``(robot_id, epoch[, anchor_id])`` is unique, so a
 message received twice (live and again from a robot's history) is stored once.
 An epoch's fix and its detections are written in one transaction
-(:meth:`Store.add_epoch`).  Robots' integrity warnings are kept too.
+(:meth:`Store.add_epoch`).  Robots' integrity warnings are kept too.  A database belongs to one run
+(:mod:`common.edge.runs`): its id is kept in the ``meta`` table, and a database of
+another run is refused.
 """
 
 from __future__ import annotations
@@ -24,19 +26,36 @@ CREATE TABLE IF NOT EXISTS anchors (
 CREATE TABLE IF NOT EXISTS warnings (
     robot_id TEXT NOT NULL, t REAL NOT NULL, anchor_id TEXT NOT NULL, kind TEXT NOT NULL,
     payload BLOB NOT NULL, PRIMARY KEY (robot_id, t, anchor_id, kind));
+CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS victims_snapshot (
     k INTEGER PRIMARY KEY CHECK (k = 0), computed_at REAL NOT NULL, n_links INTEGER NOT NULL,
     payload BLOB NOT NULL);
 """
 
 
+class RunMismatch(ValueError):
+    """The database holds another run's records."""
+
+
 class Store:
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, run_id: str | None = None, new_run_id: str | None = None):
+        """Open (or make) the database of run ``run_id``; a database that holds another run is
+        refused (:class:`RunMismatch`).  With no ``run_id``, the database's own run is used, or
+        ``new_run_id`` for an empty one."""
         self.path = str(path)
         self.db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(SCHEMA)
+        row = self.db.execute("SELECT v FROM meta WHERE k = 'run_id'").fetchone()
+        have = None if row is None else str(row[0])
+        if have is not None and run_id is not None and have != run_id:
+            self.db.close()
+            raise RunMismatch(f"database {self.path} holds run {have!r}, not {run_id!r}: give its own run id, "
+                              f"or another database")
+        self.run_id = have or run_id or new_run_id or "unnamed"
+        if have is None:
+            self.db.execute("INSERT OR REPLACE INTO meta VALUES ('run_id', ?)", (self.run_id,))
 
     def add_detection(self, robot_id: str, epoch: int, anchor_id: str, t: float, payload: bytes) -> bool:
         cur = self.db.execute("INSERT OR IGNORE INTO detections VALUES (?, ?, ?, ?, ?)",

@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -40,9 +41,13 @@ from common.edge.messages import Control, Fix, IntegrityWarning, Truth  # noqa: 
 from common.edge.detector_file import load_detector  # noqa: E402
 from common.edge.node_util import DefaultsHelp, node_scenario, number_arg  # noqa: E402
 from common.edge.scenario import BUILTIN, ScenarioError  # noqa: E402
-from common.edge.secure import make_profile  # noqa: E402
+from common.edge.runs import data_dir, new_run, resume_run  # noqa: E402
+from common.edge.secure import make_profile, web_users  # noqa: E402
+from common.edge.status import plain_line, status_table  # noqa: E402
+from command_center.web import parse_listen  # noqa: E402
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_WEB = "127.0.0.1:8470"
 
 
 class Child:
@@ -102,7 +107,8 @@ class Child:
 
 
 def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
-                  detector_model: Path | None = None, secure: Path | None = None) -> list[tuple[str, list[str]]]:
+                  detector_model: Path | None = None, secure: Path | None = None, run_id: str | None = None,
+                  web: str | None = None) -> list[tuple[str, list[str]]]:
     py = [sys.executable, "-m"]
     scen = ["--scenario", str(scenario_path)] if scenario_path else []
     det = ["--detector-model", str(detector_model)] if detector_model else []
@@ -111,7 +117,11 @@ def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
         # the secured profile: each node its own credentials (and the TLS endpoint they name)
         return ["--config", str(secure / f"{identity}.json5")] if secure else ["--connect", endpoint]
     conn = via("cc")
-    out = [("cc", py + ["command_center", *scen, "--db", str(db), *conn])]
+    run = ["--run-id", run_id] if run_id else []
+    site_map = [] if web is None else ["--web-listen", web] + (
+        ["--web-tls", str(secure / "router.pem"), str(secure / "router.key"),
+         "--web-users", str(secure / "web_users.txt")] if secure else [])
+    out = [("cc", py + ["command_center", *scen, "--db", str(db), *run, *site_map, *conn])]
     for a in sc.anchors:
         out.append((f"anchor-{a.id}", py + ["anchors", *scen, "--id", a.id, "--lat", repr(a.lat_deg),
                                              "--lon", repr(a.lon_deg), "--alt", repr(a.alt_m),
@@ -127,6 +137,59 @@ def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
 def journal_path(db: Path, robot_id: str) -> Path:
     """Where a robot of this run keeps its journal: beside the command center's database."""
     return db.parent / f"{db.stem}.robot-{robot_id}.journal.sqlite"
+
+
+def open_records(args, sc, scenario_path) -> str:
+    """Settle where this launch's records go (``args.db``, ``args.logdir``, absolute: nodes run
+    from the project folder) and mark the database with the run's id; the run id, or ValueError."""
+    from command_center.store import Store
+    if args.db is not None:
+        args.db = args.db.resolve()
+        args.db.parent.mkdir(parents=True, exist_ok=True)
+        if args.resume is not None:
+            if not args.db.exists():
+                raise ValueError(f"--resume: no database {args.db}")
+            want = args.resume or None
+        else:
+            want = args.run_id or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + f"-{sc.site_id}"
+            if args.db.exists():
+                probe = Store(args.db)
+                have, n = probe.run_id, probe.counts()
+                probe.close()
+                if have != want and any(n):
+                    raise ValueError(f"database {args.db} holds run {have!r} ({n[0]} fixes): give --resume to "
+                                     f"go on with it, or another --db (or none: each run gets its own folder)")
+        st = Store(args.db, want)
+        run_id = st.run_id
+        st.close()
+        args.logdir = (args.logdir or args.db.parent / "logs").resolve()
+    else:
+        root = data_dir(args.data_dir)
+        paths = (resume_run(root, args.resume or None, sc.site_id) if args.resume is not None
+                 else new_run(root, sc.site_id, args.run_id, None if scenario_path is None else str(scenario_path)))
+        run_id = paths.run_id
+        args.db = paths.db
+        args.logdir = (args.logdir or paths.logdir).resolve()
+    args.logdir.mkdir(parents=True, exist_ok=True)
+    return run_id
+
+
+def web_address(listen: str, may_move: bool) -> str:
+    """``HOST:PORT`` the command center will serve the map on: port 0 becomes a free port, and
+    so does the default port when it is taken (another site running); a port the user chose
+    that is taken is an error."""
+    host, port = parse_listen(listen)
+    fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(fam, socket.SOCK_STREAM) as sk:
+        try:
+            sk.bind((host, port))
+        except OSError as exc:
+            if not may_move:
+                raise ValueError(f"--web-listen {listen}: {exc.strerror}; give another HOST:PORT "
+                                 f"(port 0: any free one) or --no-web") from None
+            sk.bind((host, 0))
+        port = sk.getsockname()[1]
+    return f"[{host}]:{port}" if fam == socket.AF_INET6 else f"{host}:{port}"
 
 
 def start_router(listen: str, zenohd: str | None, secure: Path | None = None):
@@ -158,8 +221,19 @@ def run(argv) -> int:
     ap.add_argument("--duration", type=number_arg(0, None, "--duration", open_lo=True), help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--listen", default=DEFAULT_LISTEN, help="router endpoint")
     ap.add_argument("--zenohd", help="use this zenohd binary as the router (default: a Python router)")
-    ap.add_argument("--db", type=Path, default=Path("uwb_cc.sqlite"), help="command-center database")
-    ap.add_argument("--logdir", type=Path, default=Path("uwb_logs"), help="where node logs go")
+    g = ap.add_argument_group("the run's records (each launch is a new run, in its own folder)")
+    g.add_argument("--data-dir", type=Path, help="where runs live (default: $UWB_DATA_DIR, else "
+                   "$XDG_STATE_HOME/uwb-rescue, else ~/.local/state/uwb-rescue)")
+    g.add_argument("--run-id", help="the new run's id (default: UTC start time and site id)")
+    g.add_argument("--resume", nargs="?", const="", metavar="RUN_ID",
+                   help="resume a run (the newest of this site if no id is given): its database and journals")
+    g.add_argument("--db", type=Path, help="this command-center database instead of the run folder's")
+    g.add_argument("--logdir", type=Path, help="node logs here instead of the run folder's logs/")
+    w = ap.add_argument_group("site map")
+    w.add_argument("--web-listen", default=DEFAULT_WEB, metavar="HOST:PORT",
+                   help="serve the live site map here (loopback by default; port 0: any free port)")
+    w.add_argument("--no-web", action="store_true", help="no site map")
+    ap.add_argument("--plain", action="store_true", help="status as plain lines even on a terminal")
     ap.add_argument("--status-every", type=number_arg(0, None, "--status-every", open_lo=True), default=2.0,
                     help="seconds between status lines")
     ap.add_argument("--detector-model", type=Path,
@@ -185,17 +259,21 @@ def run(argv) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         args.detector_model = args.detector_model.resolve()
-    # nodes run from the project folder: hand them absolute paths
-    args.db = args.db.resolve()
-    args.logdir = args.logdir.resolve()
     scenario_path = None if args.scenario is None else (
         args.scenario if str(args.scenario) in BUILTIN and not args.scenario.exists() else args.scenario.resolve())
-    args.logdir.mkdir(parents=True, exist_ok=True)
-    for r in sc.robots:
-        # each launch is a new run: the robots start with empty journals (a robot the launcher
-        # restarts within the run keeps its own)
-        for suffix in ("", "-wal", "-shm"):
-            Path(str(journal_path(args.db, r.id)) + suffix).unlink(missing_ok=True)
+    try:
+        run_id = open_records(args, sc, scenario_path)
+        web_url = None if args.no_web else web_address(args.web_listen, args.web_listen == DEFAULT_WEB)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.resume is None:
+        for r in sc.robots:
+            # a new run: the robots start with empty journals (a robot the launcher restarts
+            # within the run, or a resumed run, keeps its own)
+            for suffix in ("", "-wal", "-shm"):
+                Path(str(journal_path(args.db, r.id)) + suffix).unlink(missing_ok=True)
+    print(f"run {run_id}: database {args.db}, logs {args.logdir}/", flush=True)
     site = sc.site_id
     stopping = {"flag": False}
 
@@ -228,8 +306,23 @@ def run(argv) -> int:
         return 2
     say(f"site {site}: router on {args.listen}; {len(sc.anchors)} anchors, {len(sc.robots)} robot(s), "
         f"{sc.timing.mode} at {sc.timing.rate_hz:g} Hz; logs in {args.logdir}/")
+    if web_url is not None:
+        if args.secure:
+            web_users(args.secure)
+        host = parse_listen(web_url)[0]
+        scheme = "https" if args.secure else "http"
+        shown_url = f"{scheme}://{web_url}/"
+        say(f"site map: {shown_url}" + (f" (log in as rescuer or operator: {args.secure}/web_login.txt)"
+                                        if args.secure else "")
+            + ("" if host in ("127.0.0.1", "localhost", "::1", "[::1]") else
+               "  -- not loopback: reachable from other hosts") + (
+                "" if args.secure or host not in ("127.0.0.1", "localhost", "::1") else
+                "  (loopback only; --web-listen HOST:PORT to serve other hosts)"))
+    else:
+        shown_url = None
     children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db,
-                                                                    args.detector_model, args.secure)]
+                                                                    args.detector_model, args.secure, run_id,
+                                                                    web_url)]
     fixes: dict[str, list] = {r.id: [] for r in sc.robots}
     truths: dict[tuple[str, int], list] = {}
     errors: dict[str, list] = {r.id: [] for r in sc.robots}
@@ -264,6 +357,7 @@ def run(argv) -> int:
         (alive_anchors.discard if sample.kind == zenoh.SampleKind.DELETE else alive_anchors.add)(aid)
 
     held: dict[str, dict[str, str]] = {}         # robot -> anchor -> kind, from the integrity warnings
+    recent_warnings: list[str] = []
 
     def on_warning(sample):
         try:
@@ -271,6 +365,9 @@ def run(argv) -> int:
         except DecodeError:
             return
         say(f"integrity warning from {w.robot_id}: anchor {w.anchor_id or '-'} {w.kind}: {w.detail}")
+        recent_warnings.append(f"{time.strftime('%H:%M:%S')} {w.robot_id}: anchor {w.anchor_id or '-'} "
+                               f"{w.kind}: {w.detail}")
+        del recent_warnings[:-20]
         if w.anchor_id:
             (held.setdefault(w.robot_id, {}).__setitem__(w.anchor_id, w.kind) if w.excluded
              else held.setdefault(w.robot_id, {}).pop(w.anchor_id, None))
@@ -283,6 +380,17 @@ def run(argv) -> int:
     t0 = time.monotonic()
     last_status = t0
     summary = {}
+    known_anchors = {a.id for a in sc.anchors}
+    live = None
+    if sys.stdout.isatty() and not args.plain:
+        # a table that redraws in place; the launcher's messages scroll above it
+        from rich.console import Console
+        from rich.live import Live
+        live = Live(console=Console(), auto_refresh=False, transient=False)
+        live.start()
+
+        def say(msg: str) -> None:          # noqa: F811  (on a terminal: above the table)
+            live.console.print(f"[{time.strftime('%H:%M:%S')}] {msg}", markup=False, highlight=False)
     try:
         while not stopping["flag"]:
             now = time.monotonic()
@@ -292,15 +400,6 @@ def run(argv) -> int:
                 break
             if now - last_status >= args.status_every:
                 last_status = now
-                parts = [f"t={now - t0:5.0f}s", f"anchors alive {len(alive_anchors)} "
-                                                f"[{','.join(sorted(alive_anchors))}]"]
-                for rid, ts in fixes.items():
-                    recent = [x for x in ts if x > now - 5]
-                    err = errors.get(rid, [])[-20:]
-                    e = f", error {1000 * sorted(err)[len(err) // 2]:.1f} mm" if err else ""
-                    out = held.get(rid)
-                    h = f", holding out {','.join(f'{a}({k})' for a, k in sorted(out.items()))}" if out else ""
-                    parts.append(f"{rid}: {len(recent) / 5:.1f} fixes/s{e}{h}")
                 vic = []
                 for rep in monitor.get(keys.cc(site, "victims"), timeout=0.5):
                     if rep.ok is not None:
@@ -308,13 +407,28 @@ def run(argv) -> int:
                             vic = decode_map(rep.ok.payload.to_bytes()).get("victims", [])
                         except DecodeError:
                             pass
-                parts.append(f"victims {len(vic)}" + (" " + " ".join(
-                    f"#{v['id']}({v['enu_m'][0]:.2f},{v['enu_m'][1]:.2f})" for v in vic) if vic else ""))
-                summary = {"victims": vic, "alive_anchors": sorted(alive_anchors),
+                known_anchors |= alive_anchors
+                robots = []
+                for rid, ts in fixes.items():
+                    err = errors.get(rid, [])[-20:]
+                    robots.append({"id": rid, "fixes_per_s": len([x for x in ts if x > now - 5]) / 5,
+                                   "error_mm": 1000 * sorted(err)[len(err) // 2] if err else None,
+                                   "held_out": dict(held.get(rid, {}))})
+                    del ts[:-200]
+                snap = {"t_s": now - t0, "site": site, "run_id": run_id, "url": shown_url,
+                        "anchors": {a: a in alive_anchors for a in sorted(known_anchors)}, "robots": robots,
+                        "victims": vic, "warnings": list(recent_warnings)}
+                summary = {"victims": vic, "alive_anchors": sorted(alive_anchors), "run_id": run_id,
                            "held_out": {r: dict(sorted(h.items())) for r, h in held.items() if h}}
-                say(" | ".join(parts))
+                if live is not None:
+                    live.update(status_table(snap, sc.timing.rate_hz), refresh=True)
+                else:
+                    say(plain_line(snap))
             time.sleep(0.05)
     finally:
+        if live is not None:
+            live.stop()
+            live = None
         say("stopping the site")
         for ch in children:
             ch.stop()

@@ -36,6 +36,7 @@ from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_log
 from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
 from common.estimation.integrity import AnchorIntegrity
+from common.edge.runs import data_dir
 from robot.journal import Journal
 from robot.schedule import EpochScheduler
 
@@ -54,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="detector model JSON (bench/detection.py --write-model); default: the shipped one")
     p.add_argument("--journal", type=Path,
                    help="the robot's record of what it published (SQLite; it survives a restart and answers "
-                        "the history queryable); default: uwb_logs/robot-<id>.journal.sqlite")
+                        "the history queryable); default: <data dir>/journals/<site>-robot-<id>.journal.sqlite "
+                        "(the data dir: $UWB_DATA_DIR, else ~/.local/state/uwb-rescue)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_args(p)
     return p
@@ -335,8 +337,9 @@ def main(argv: list[str] | None = None) -> int:
                  detector.offset)
     site = sc.site_id
     emu = sc.emulator(spec, np.random.default_rng(args.seed), detector)
-    jpath = args.journal or Path("uwb_logs") / f"robot-{spec.id}.journal.sqlite"
+    jpath = args.journal or data_dir() / "journals" / f"{site}-robot-{spec.id}.journal.sqlite"
     try:
+        jpath.parent.mkdir(parents=True, exist_ok=True)
         journal = Journal(jpath, retention_epochs=int(JOURNAL_RETENTION_S * sc.timing.rate_hz))
     except (OSError, sqlite3.Error) as exc:
         print(f"error: cannot open the journal {jpath}: {exc}", file=sys.stderr)

@@ -179,6 +179,24 @@ class ShadowGrid:
         if nz.size:
             self._rows.append((nz, flat[nz], 2 * pc - 1, float(obs.t), lg))
 
+    def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
+        """The log-odds floor image of every link (the pursuit's first image: positive where
+        blocked links cross, negative where clear ones pass), shape (east, north), pooled by
+        its largest magnitude to at most ``max_cells`` a side; and its cell size (m)."""
+        img = np.zeros(self.shape)
+        if self._rows:
+            W, _, lg, _ = self._system()
+            img = np.asarray(W.T @ lg).reshape(self.shape)
+        k = max(1, int(np.ceil(max(self.shape) / max_cells)))
+        if k > 1:
+            nx, ny = -(-self.shape[0] // k), -(-self.shape[1] // k)
+            pad = np.zeros((nx * k, ny * k))
+            pad[:self.shape[0], :self.shape[1]] = img
+            blocks = pad.reshape(nx, k, ny, k).transpose(0, 2, 1, 3).reshape(nx, ny, k * k)
+            idx = np.abs(blocks).argmax(axis=2)
+            img = np.take_along_axis(blocks, idx[..., None], axis=2)[..., 0]
+        return img, self.params.cell_m * k
+
     def victims(self) -> list[Victim]:
         """Current victim estimates, strongest first."""
         if not self._rows:

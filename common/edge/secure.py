@@ -14,7 +14,11 @@
   ``operator`` (the launcher: it may stop anchors) and ``rescuer`` (it may only
   query the command center);
 - ``router.json5``, the router's configuration: TLS listener, the dictionary, and
-  the access-control rules (default deny) below.
+  the access-control rules (default deny) below;
+- ``web_users.txt``, the site map's logins (salted PBKDF2 hashes: ``rescuer`` and
+  ``operator``, with the same passwords as their bus identities), and
+  ``web_login.txt``, those users and passwords for the people who log in; the map is
+  served over TLS with the router's certificate.
 
 What each identity may send (ingress; what reaches a node is what it declared):
 
@@ -33,13 +37,19 @@ the client configurations are written 0600.
 from __future__ import annotations
 
 import datetime
+import hashlib
+import hmac
 import ipaddress
 import json
 import os
 import secrets
 from pathlib import Path
 
-__all__ = ["make_profile", "identities", "router_config", "client_config"]
+__all__ = ["make_profile", "identities", "router_config", "client_config", "web_users", "hash_password",
+           "check_password"]
+
+WEB_USERS = ("rescuer", "operator")
+PBKDF2_ITER = 200_000
 
 
 def identities(scenario, spare_anchors: int = 8, spare_robots: int = 2) -> dict[str, list[str]]:
@@ -189,4 +199,38 @@ def make_profile(folder: str | Path, scenario, endpoint: str = "tls/127.0.0.1:74
     listen = endpoint if host in ("127.0.0.1", "localhost") else f"tls/0.0.0.0:{endpoint.rsplit(':', 1)[1]}"
     out["router"] = folder / "router.json5"
     _write(out["router"], json.dumps(router_config(folder, listen, scenario.site_id, ids), indent=1), private=True)
+    web_users(folder)
     return out
+
+
+def hash_password(password: str, salt: bytes | None = None) -> str:
+    """``pbkdf2_sha256$<iterations>$<salt hex>$<hash hex>``."""
+    salt = secrets.token_bytes(16) if salt is None else salt
+    h = hashlib.pbkdf2_hmac("sha256", password.encode(), salt, PBKDF2_ITER)
+    return f"pbkdf2_sha256${PBKDF2_ITER}${salt.hex()}${h.hex()}"
+
+
+def check_password(password: str, stored: str) -> bool:
+    try:
+        algo, it, salt, want = stored.split("$")
+        if algo != "pbkdf2_sha256":
+            return False
+        got = hashlib.pbkdf2_hmac("sha256", password.encode(), bytes.fromhex(salt), int(it))
+    except ValueError:
+        return False
+    return hmac.compare_digest(got.hex(), want)
+
+
+def web_users(folder: str | Path) -> Path:
+    """The site map's login file of a profile (made from its dictionary if missing)."""
+    folder = Path(folder)
+    path = folder / "web_users.txt"
+    if path.exists():
+        return path
+    creds = dict(line.split(":", 1) for line in (folder / "users.txt").read_text().splitlines() if ":" in line)
+    missing = [u for u in WEB_USERS if u not in creds]
+    if missing:
+        raise ValueError(f"{folder}/users.txt has no {', '.join(missing)}: make the profile again")
+    _write(folder / "web_login.txt", "".join(f"{u} {creds[u]}\n" for u in WEB_USERS), private=True)
+    _write(path, "".join(f"{u}:{hash_password(creds[u])}\n" for u in WEB_USERS), private=True)
+    return path

@@ -54,7 +54,8 @@ class Procs:
     def start(self, name: str, args: list[str], prefix: tuple[str, ...] = ()) -> subprocess.Popen:
         """``python *args`` (after ``prefix``: ``ip netns exec NS`` runs it on another host)."""
         log = open(self.logdir / f"{name}.log", "ab")
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        # nodes' default records (a robot's journal) stay in the test's folder
+        env = dict(os.environ, PYTHONPATH=str(ROOT), UWB_DATA_DIR=str(Path(self.logdir) / "data"))
         p = subprocess.Popen([*prefix, sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, cwd=str(self.logdir),
                              env=env, start_new_session=True)
         log.close()

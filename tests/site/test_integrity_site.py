@@ -120,7 +120,7 @@ def test_records_survive_the_robots_own_kill_and_reach_the_database_once(site):
 def _assert_journal_stored(site, cc_log: str) -> None:
     """Every fix and detection epoch of the robot's journal (but the newest five) reaches
     the database, each fix once."""
-    jpath = Path(site.procs.logdir) / "uwb_logs" / f"robot-{SC.robots[0].id}.journal.sqlite"
+    jpath = Path(site.procs.logdir) / "data" / "journals" / f"{SC.site_id}-robot-{SC.robots[0].id}.journal.sqlite"
 
     def compare():
         j = Journal(jpath)
