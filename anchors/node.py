@@ -66,6 +66,20 @@ def build_parser(prog: str = "uwb-anchor") -> argparse.ArgumentParser:
 
 
 @reports_unreachable
+def announcement(sc, site: str, anchor_id: str, ps, pulse: int, enu_m, gps_sigma_m: float = 0.0,
+                 period_s: float | None = None) -> Announce:
+    """What an anchor announces: its id, its position as its GPS receiver measured it (ENU at
+    the site's origin, and WGS84), and its pulse (``ps``: the site's pulse set)."""
+    lat, lon, alt = enu_to_wgs84(enu_m, sc.origin_())
+    b = ps.basis
+    return Announce(site=site, anchor_id=anchor_id, lat_deg=lat, lon_deg=lon, alt_m=alt,
+                    enu_m=tuple(float(x) for x in enu_m), gps_sigma_m=gps_sigma_m, pulse_index=pulse,
+                    pulse_order=b.order, pulse_knot_s=b.knot_s,
+                    pulse_coefficients=tuple(float(x) for x in ps.coefficients[pulse]),
+                    code_seed=CODE_SEED_BASE + pulse, period_s=period_s or 1.0 / sc.timing.rate_hz, tx_gain=1.0,
+                    tx_energy_j=float(ps.energy_v2s()[pulse]))
+
+
 def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | None = None) -> int:
     args = build_parser(prog).parse_args(argv)
     if hint:
@@ -103,14 +117,7 @@ def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | No
         enu_meas = enu_meas + np.asarray(args.emulate_announce_offset, float)
     truth = encode(AnchorTruth(anchor_id=args.id, enu_m=tuple(float(x) for x in enu_true),
                                clock_offset_ns=args.emulate_clock_offset_ns)) if faulty else None
-    lat_m, lon_m, alt_m = enu_to_wgs84(enu_meas, origin)
-    b = ps.basis
-    e_s = float(ps.energy_v2s()[args.pulse])
-    ann = Announce(site=site, anchor_id=args.id, lat_deg=lat_m, lon_deg=lon_m, alt_m=alt_m,
-                   enu_m=tuple(float(x) for x in enu_meas), gps_sigma_m=args.gps_sigma, pulse_index=args.pulse,
-                   pulse_order=b.order, pulse_knot_s=b.knot_s,
-                   pulse_coefficients=tuple(float(x) for x in ps.coefficients[args.pulse]),
-                   code_seed=CODE_SEED_BASE + args.pulse, period_s=period, tx_gain=1.0, tx_energy_j=e_s)
+    ann = announcement(sc, site, args.id, ps, args.pulse, enu_meas, args.gps_sigma, period)
     payload = encode(ann)
     stop = StopFlag()
     with node_session(args) as (session, decl):

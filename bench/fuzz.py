@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 
 from bench._fuzz_cases import TARGETS  # noqa: E402
+from bench._progress import Bar  # noqa: E402
 
 
 def fuzz(name: str, n: int, seed: int) -> dict:
@@ -57,8 +58,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     per = max(1, args.inputs // len(TARGETS))
     rows = []
+    bar = Bar(len(TARGETS))
     for name in sorted(TARGETS):
         r = fuzz(name, per, args.seed)
+        bar.step(name)
         print(f"{name:28s} {r['inputs']:7d} inputs, {r['crashes']} crashes ({r['seconds']} s)", flush=True)
         rows.append(r)
     total = {"inputs": sum(r["inputs"] for r in rows), "crashes": sum(r["crashes"] for r in rows)}

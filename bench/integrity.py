@@ -45,6 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench._progress import Bar  # noqa: E402
 from bench._siterun import stored_fixes  # noqa: E402
 from common.edge import keys  # noqa: E402
 from common.edge.bus import make_config  # noqa: E402
@@ -245,6 +246,7 @@ def main(argv=None) -> int:
                          "meets the robot at another point of its path)")
     args = ap.parse_args(argv)
     results, summary = [], []
+    bar = Bar(len(args.scenario) * len(args.cases) * args.repeat)
     for scen in args.scenario:
         for case in args.cases:
             runs = []
@@ -260,6 +262,7 @@ def main(argv=None) -> int:
                       f"{d['fix_rate_hz']:.1f}/s, error median {_r(d['error_m_median'], 4)} m p95 "
                       f"{_r(d['error_m_p95'], 3)} m, {d['over_0_5_m']} over 0.5 m; wrongly excluded "
                       f"{r['wrongly_excluded']} [{time.monotonic() - t:.0f} s]", flush=True)
+                bar.step(f"{scen} {case} {k + 1}")
                 runs.append(r)
                 results.append(r)
             times = [r["time_to_exclude_s"] for r in runs if r["detected"]]

@@ -25,7 +25,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _siterun import run_one  # noqa: E402  (bench/ is the script's folder)
+from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
+from _siterun import run_one  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,6 +40,7 @@ def main(argv=None) -> int:
                     help="the bus profiles to run, side by side")
     args = ap.parse_args(argv)
     out = {"duration_s": args.duration, "rate_hz": 10, "repeat": args.repeat, "runs": [], "summary": {}}
+    bar = Bar(len(args.anchors) * args.repeat * len(args.profiles))
     for i, n in enumerate(args.anchors):
         mine: dict[str, list] = {p: [] for p in args.profiles}
         for k in range(args.repeat):
@@ -52,6 +54,7 @@ def main(argv=None) -> int:
                 print(f"{n:>2} anchors {prof}: {r['fix_rate_hz']:.2f} fixes/s ({100 * r['fix_fraction']:.0f} % of "
                       f"epochs), latency median {r['latency_ms_median']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms, "
                       f"robot CPU {100 * r['robot_cpu_fraction']:.0f} % of a core")
+                bar.step(f"{n} anchors {prof} {k + 1}")
         for prof, runs in mine.items():
             med = {key: float(np.median([r[key] for r in runs if r[key] is not None]))
                    for key in ("latency_ms_median", "latency_ms_p99", "latency_ms_p90", "fix_fraction",

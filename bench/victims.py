@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench._progress import Bar  # noqa: E402
 from common.detection.detector import DetectorParams  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
 from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
@@ -145,7 +146,9 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams) -> dict:
     observations, add_s = [], 0.0
     fix_err, curve, t0 = [], [], time.perf_counter()
     calls = {k: [0, 0] for k in ("body", "slab", "clear")}      # links of each truth: [declared human, all]
+    bar = Bar(n_epochs)
     for e in range(n_epochs):
+        bar.step(f"seed {seed} epoch {e + 1}")
         t = e / sc.timing.rate_hz
         out = emu.epoch(t, views, sc.timing.mode == "simultaneous")
         res = out.result

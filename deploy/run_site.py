@@ -386,11 +386,12 @@ def run(argv) -> int:
         # a table that redraws in place; the launcher's messages scroll above it
         from rich.console import Console
         from rich.live import Live
-        live = Live(console=Console(), auto_refresh=False, transient=False)
+        console = Console()
+        live = Live(console=console, auto_refresh=False, transient=False)
         live.start()
 
         def say(msg: str) -> None:          # noqa: F811  (on a terminal: above the table)
-            live.console.print(f"[{time.strftime('%H:%M:%S')}] {msg}", markup=False, highlight=False)
+            console.print(f"[{time.strftime('%H:%M:%S')}] {msg}", markup=False, highlight=False)
     try:
         while not stopping["flag"]:
             now = time.monotonic()
@@ -428,7 +429,6 @@ def run(argv) -> int:
     finally:
         if live is not None:
             live.stop()
-            live = None
         say("stopping the site")
         for ch in children:
             ch.stop()
