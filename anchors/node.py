@@ -65,7 +65,6 @@ def build_parser(prog: str = "uwb-anchor") -> argparse.ArgumentParser:
     return p
 
 
-@reports_unreachable
 def announcement(sc, site: str, anchor_id: str, ps, pulse: int, enu_m, gps_sigma_m: float = 0.0,
                  period_s: float | None = None) -> Announce:
     """What an anchor announces: its id, its position as its GPS receiver measured it (ENU at
@@ -80,6 +79,7 @@ def announcement(sc, site: str, anchor_id: str, ps, pulse: int, enu_m, gps_sigma
                     tx_energy_j=float(ps.energy_v2s()[pulse]))
 
 
+@reports_unreachable
 def main(argv: list[str] | None = None, prog: str = "uwb-anchor", hint: str | None = None) -> int:
     args = build_parser(prog).parse_args(argv)
     if hint:

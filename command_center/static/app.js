@@ -337,9 +337,10 @@ svg.addEventListener("dblclick", () => { fit(); redrawAll(); });
 window.addEventListener("resize", () => { fit(); redrawAll(); });
 for (const id of ["show-tracks", "show-links"]) document.getElementById(id).addEventListener("change", redraw);
 document.getElementById("show-evidence").addEventListener("change", () => {
-  if (model.evidence && model.evidence.version === model.evidenceVersion) drawEvidence();
+  // off, or the image in hand is the newest: draw (or clear) it; else fetch the newest
+  if (!document.getElementById("show-evidence").checked ||
+      (model.evidence && model.evidence.version === model.evidenceVersion)) drawEvidence();
   else fetchEvidence(model.evidenceVersion);
-  drawEvidence();
 });
 for (const th of document.querySelectorAll("#victims th[data-key]"))
   th.addEventListener("click", () => {
