@@ -1,6 +1,6 @@
 """The site map's benchmarks, in headless Chromium.
 
-    python bench/webmap.py latency --json out/webmap.json [--anchors 16] [--robots 3] [--duration 60]
+    python bench/webmap.py latency --json out/webmap.json [--anchors 16] [--robots 3] [--duration 60] [--repeat 3]
     python bench/webmap.py screenshot --out docs/results/webmap.png [--duration 45]
 
 ``latency``: a command center (a real process, with its map server) on a fresh
@@ -184,7 +184,7 @@ def screenshot(args) -> dict:
     try:
         url = f"http://{web}/"
         assert wait_for(lambda: _http_ok(url + "api/site"), 40, 0.5), (td / "site.log").read_text()
-        with chromium(1500, 860) as drv:
+        with chromium(1600, 860) as drv:
             drv.get(url)
             bar = Bar(int(args.duration))
             for i in range(int(args.duration)):
@@ -210,11 +210,21 @@ def main() -> int:
     lat.add_argument("--anchors", type=int, default=16)
     lat.add_argument("--robots", type=int, default=3, choices=[1, 2, 3])
     lat.add_argument("--duration", type=float, default=60.0)
+    lat.add_argument("--repeat", type=int, default=3, help="runs (the summary takes medians over them)")
     shot = sub.add_parser("screenshot", help="the default site's map after one loop")
     shot.add_argument("--out", type=Path, required=True)
     shot.add_argument("--duration", type=float, default=45.0)
     args = ap.parse_args()
-    res = latency(args) if args.cmd == "latency" else screenshot(args)
+    if args.cmd == "latency":
+        runs = []
+        for k in range(args.repeat):
+            print(f"run {k + 1} of {args.repeat}", file=sys.stderr)
+            runs.append(latency(args))
+        res = {"runs": runs, "median_of_runs": {
+            key: float(np.median([r["latency_ms"][key] for r in runs])) for key in ("median", "p95", "p99", "max")},
+            "events_drawn_fraction": float(np.median([r["robot_events_drawn"] / r["fixes_published"] for r in runs]))}
+    else:
+        res = screenshot(args)
     print(json.dumps(res, indent=1))
     if getattr(args, "json", None):
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -169,11 +169,12 @@ function drawEvidence() {
   const c = document.createElement("canvas");
   c.width = nx; c.height = ny;
   const ctx = c.getContext("2d"), img = ctx.createImageData(nx, ny);
-  let top = 1e-9;
-  for (const v of ev.logodds) top = Math.max(top, Math.abs(v));
+  // blocked evidence (red) and clear evidence (blue) each scaled by its own strongest cell
+  let pos = 1e-9, neg = 1e-9;
+  for (const v of ev.logodds) { if (v > pos) pos = v; if (-v > neg) neg = -v; }
   for (let i = 0; i < nx; i++)
     for (let j = 0; j < ny; j++) {
-      const v = ev.logodds[i * ny + j] / top, k = 4 * ((ny - 1 - j) * nx + i);
+      const w = ev.logodds[i * ny + j], v = w > 0 ? w / pos : w / neg, k = 4 * ((ny - 1 - j) * nx + i);
       img.data[k] = v > 0 ? 211 : 30; img.data[k + 1] = v > 0 ? 47 : 100; img.data[k + 2] = v > 0 ? 47 : 200;
       img.data[k + 3] = Math.round(255 * Math.min(Math.abs(v), 1));
     }
@@ -203,9 +204,11 @@ function drawTables() {
     btn.className = "copy"; btn.textContent = "copy"; btn.title = "copy lat, lon";
     btn.addEventListener("click", () => copyText(ll, span));
     cell.appendChild(document.createTextNode(" ")); cell.appendChild(btn);
-    for (const [t, cls] of [[v.sigma_m.toFixed(2), "num"], [v.detections, "num"],
-                            [utc(v.first_seen), ""], [`${utc(v.last_seen)} (${ago(v.last_seen)})`, ""]]) {
-      const c = tr.insertCell(); c.textContent = t; if (cls) c.className = cls;
+    // times of day in UTC (the date is in the header's clock; the whole time in the tooltip)
+    for (const [t, cls, full] of [[v.sigma_m.toFixed(2), "num", ""], [v.detections, "num", ""],
+                                  [utc(v.first_seen).slice(11), "", utc(v.first_seen)],
+                                  [`${utc(v.last_seen).slice(11)} (${ago(v.last_seen)})`, "", utc(v.last_seen)]]) {
+      const c = tr.insertCell(); c.textContent = t; if (cls) c.className = cls; if (full) c.title = full;
     }
   }
   document.getElementById("n-victims").textContent = model.victims.length;
