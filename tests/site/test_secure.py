@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -87,16 +88,58 @@ def test_forbidden_puts_are_dropped_before_they_reach_a_robot(profile):
         s.close()
 
 
+def _site_map_asks_for_a_login(url: str, profile: Path) -> bool:
+    """The secured site map: TLS under the site CA, 401 without a session, the state with one."""
+    import ssl
+    import urllib.error
+    import urllib.request
+    ctx = ssl.create_default_context(cafile=str(profile / "ca.pem"))
+    try:
+        urllib.request.urlopen(url + "api/state", context=ctx, timeout=5)
+        return False
+    except urllib.error.HTTPError as e:
+        if e.code != 401:
+            return False
+    except OSError:
+        return False
+    pw = dict(line.split() for line in (profile / "web_login.txt").read_text().splitlines())["rescuer"]
+
+    class Keep(urllib.request.HTTPRedirectHandler):
+        def redirect_request(self, *a, **kw):
+            return None
+    opener = urllib.request.build_opener(urllib.request.HTTPSHandler(context=ctx), Keep())
+    try:
+        opener.open(url + "login", data=f"user=rescuer&password={pw}".encode(), timeout=5)
+        return False
+    except urllib.error.HTTPError as e:
+        cookie = e.headers.get("Set-Cookie", "").split(";")[0]
+    req = urllib.request.Request(url + "api/state", headers={"Cookie": cookie})
+    with opener.open(req, timeout=5) as r:
+        return r.status == 200 and "robots" in json.loads(r.read())
+
+
 def test_the_default_site_runs_secured_and_finds_its_victims(tmp_path):
-    port = free_port()
-    out = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80", "--listen",
-                          f"tcp/127.0.0.1:{port}", "--secure", str(tmp_path / "secure"), "--db",
-                          str(tmp_path / "cc.sqlite"), "--logdir", str(tmp_path / "logs"), "--status-every", "10"],
-                         capture_output=True, text=True, timeout=200, cwd=tmp_path,
-                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert f"router on tls/127.0.0.1:{port}" in out.stdout
-    final = json.loads([ln for ln in out.stdout.splitlines() if ln.startswith('{"final"')][-1])["final"]
+    port, web = free_port(), free_port()
+    proc = subprocess.Popen([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80", "--listen",
+                             f"tcp/127.0.0.1:{port}", "--secure", str(tmp_path / "secure"), "--db",
+                             str(tmp_path / "cc.sqlite"), "--logdir", str(tmp_path / "logs"), "--status-every", "10",
+                             "--web-listen", f"127.0.0.1:{web}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        # the site map, over TLS with a login (the launcher hands the command center the profile's files)
+        assert wait_for(lambda: (tmp_path / "secure" / "web_login.txt").exists(), 30, 0.2)
+        assert wait_for(lambda: _site_map_asks_for_a_login(f"https://127.0.0.1:{web}/", tmp_path / "secure"),
+                        40, 1.0)
+        stdout, _ = proc.communicate(timeout=200)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stdout
+    assert f"site map: https://127.0.0.1:{web}/" in stdout
+    assert f"router on tls/127.0.0.1:{port}" in stdout
+    final = json.loads([ln for ln in stdout.splitlines() if ln.startswith('{"final"')][-1])["final"]
     truth = [b.position for b in SC.scene.bodies]
     found = [v["enu_m"][:2] for v in final["victims"]]
     assert len(found) == len(truth), final
