@@ -98,7 +98,9 @@ class State:
             self.robots[f.robot_id] = (f, n)
         else:
             self.robots[f.robot_id] = (prev[0], n)
-        self.view.fix(f, detections or {}, {a: a_.enu_m for a, a_ in self.anchors.items()}, n, True,
+        # a fix restored from the store says nothing of whether its robot is alive: the
+        # liveliness tokens do (a live fix does)
+        self.view.fix(f, detections or {}, {a: a_.enu_m for a, a_ in self.anchors.items()}, n, live,
                       time.time() if live else None, live=live)
 
     def add_epoch(self, robot_id: str, epoch: int, ep) -> tuple[bool, int]:
@@ -212,9 +214,9 @@ class State:
 
     def web_export(self, fmt: str) -> tuple[bytes, str, str]:
         anchors = self.anchors_map(self.alive_anchors())["anchors"]
-        with self.lock:
-            data = export_data(self.store, self.store.run_id, self._victims["victims"], anchors)
-        return export(data, fmt)
+        victims = self.victims()["victims"]
+        # the fixes on a read-only connection of the web thread's own: ingest goes on meanwhile
+        return export(export_data(self.store.fix_payloads_readonly(), self.store.run_id, victims, anchors), fmt)
 
     def alive_anchors(self) -> set[str]:
         return set(self._alive_anchors)
@@ -332,7 +334,8 @@ def export_cmd(args) -> int:
         anchors = state.anchors_map(set())["anchors"]
         for a in anchors:
             a.pop("alive")
-        body, _, _ = export(export_data(store, store.run_id, state.victims()["victims"], anchors), args.format)
+        body, _, _ = export(export_data([bytes(p) for (p,) in store.fixes()], store.run_id,
+                                        state.victims()["victims"], anchors), args.format)
     finally:
         store.close()
     if str(args.out) == "-":

@@ -102,6 +102,15 @@ class Store:
     def fixes(self):
         return self.db.execute("SELECT payload FROM fixes ORDER BY epoch").fetchall()
 
+    def fix_payloads_readonly(self) -> list[bytes]:
+        """Every stored fix's payload, read on a connection of its own (read-only: the
+        writer and its lock are not held while a long run is read, e.g. for an export)."""
+        con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+        try:
+            return [bytes(p) for (p,) in con.execute("SELECT payload FROM fixes ORDER BY epoch")]
+        finally:
+            con.close()
+
     def anchors(self):
         return self.db.execute("SELECT payload FROM anchors ORDER BY anchor_id").fetchall()
 

@@ -166,17 +166,15 @@ class SiteView:
                 return {"version": 0, "lo_m": [0.0, 0.0], "cell_m": 1.0, "shape": [0, 0], "logodds": []}
             return self.evidence
 
-    def export_data(self, store, victims: list[dict], anchors: list[dict]) -> dict:
-        """The run's victims, anchors and every robot's track from the store (see
-        :func:`command_center.export.export`)."""
-        return export_data(store, self.run_id, victims, anchors)
 
 
-def export_data(store, run_id: str, victims: list[dict], anchors: list[dict]) -> dict:
+def export_data(fix_payloads, run_id: str, victims: list[dict], anchors: list[dict]) -> dict:
+    """What :func:`command_center.export.export` writes: the victims and anchors (as the
+    queries answer them), and every robot's track from the stored fixes' payloads."""
     from common.edge.codec import decode
     from common.edge.messages import Fix
     tracks: dict[str, list] = {}
-    for (p,) in store.fixes():
+    for p in fix_payloads:
         f = decode(p, Fix)
         tracks.setdefault(f.robot_id, []).append((f.epoch, {"lat_deg": f.lat_deg, "lon_deg": f.lon_deg,
                                                             "alt_m": f.alt_m, "t_unix": _unix(f.t)}))

@@ -309,15 +309,13 @@ def run(argv) -> int:
     if web_url is not None:
         if args.secure:
             web_users(args.secure)
-        host = parse_listen(web_url)[0]
-        scheme = "https" if args.secure else "http"
-        shown_url = f"{scheme}://{web_url}/"
-        say(f"site map: {shown_url}" + (f" (log in as rescuer or operator: {args.secure}/web_login.txt)"
-                                        if args.secure else "")
-            + ("" if host in ("127.0.0.1", "localhost", "::1", "[::1]") else
-               "  -- not loopback: reachable from other hosts") + (
-                "" if args.secure or host not in ("127.0.0.1", "localhost", "::1") else
-                "  (loopback only; --web-listen HOST:PORT to serve other hosts)"))
+        shown_url = f"{'https' if args.secure else 'http'}://{web_url}/"
+        login = f" (log in as rescuer or operator: {args.secure}/web_login.txt)" if args.secure else ""
+        if parse_listen(web_url)[0] not in ("127.0.0.1", "localhost", "::1"):
+            reach = "  -- not loopback: reachable from other hosts"
+        else:
+            reach = "" if args.secure else "  (loopback only; --web-listen HOST:PORT to serve other hosts)"
+        say(f"site map: {shown_url}{login}{reach}")
     else:
         shown_url = None
     children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db,
@@ -415,7 +413,8 @@ def run(argv) -> int:
                     robots.append({"id": rid, "fixes_per_s": len([x for x in ts if x > now - 5]) / 5,
                                    "error_mm": 1000 * sorted(err)[len(err) // 2] if err else None,
                                    "held_out": dict(held.get(rid, {}))})
-                    del ts[:-200]
+                    del ts[:-200]                  # 20 s at 10 Hz: the window needs 5 s
+                    del errors.get(rid, [])[:-200]
                 snap = {"t_s": now - t0, "site": site, "run_id": run_id, "url": shown_url,
                         "anchors": {a: a in alive_anchors for a in sorted(known_anchors)}, "robots": robots,
                         "victims": vic, "warnings": list(recent_warnings)}

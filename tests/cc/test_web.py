@@ -222,7 +222,7 @@ def test_exports_validate(tmp_path):
     db = _stored_run(tmp_path)
     store = Store(db)
     st = State(SC, store)
-    data = export_data(store, store.run_id, st.victims()["victims"], [])
+    data = export_data(store.fix_payloads_readonly(), store.run_id, st.victims()["victims"], [])
     store.close()
     body, ctype, name = export(data, "geojson")
     fc = geojson.loads(body.decode())

@@ -265,3 +265,28 @@ def test_the_victims_bench_runs_an_old_scenario_file(tmp_path):
     assert r.returncode == 0, r.stderr
     res = json.loads(out.read_text())
     assert res["epochs"] >= 20 and res["fix_error_median_m"] < 0.05
+
+
+def test_each_launch_is_a_new_run_unless_resumed(tmp_path):
+    """A second launch starts a run of its own (its own folder and database: nothing of the
+    first shows); ``--resume`` goes on with the newest run, its records kept."""
+    env = dict(os.environ, UWB_DATA_DIR=str(tmp_path / "data"))
+
+    def launch(*extra):
+        r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "12", "--no-web",
+                            "--listen", f"tcp/127.0.0.1:{free_port()}", *extra], capture_output=True, text=True,
+                           timeout=120, cwd=str(tmp_path), env=env)
+        assert r.returncode == 0, r.stdout + r.stderr
+        run = re.search(r"^run (\S+): database (\S+),", r.stdout, re.M)
+        assert run, r.stdout
+        with sqlite3.connect(run.group(2)) as con:
+            n = con.execute("SELECT COUNT(*) FROM fixes").fetchone()[0]
+        return run.group(1), Path(run.group(2)), n
+
+    first, db1, n1 = launch()
+    second, db2, n2 = launch()
+    assert second != first and db2 != db1 and db1.parent.parent == db2.parent.parent == tmp_path / "data" / "runs"
+    assert n1 > 0 and n2 > 0
+    again, db3, n3 = launch("--resume")
+    assert again == second and db3 == db2 and n3 > n2          # the resumed run keeps its fixes and adds more
+    assert not list(tmp_path.glob("*.sqlite")) and not (tmp_path / "uwb_logs").exists()   # nothing in the cwd
