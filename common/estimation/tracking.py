@@ -10,6 +10,13 @@ fix cannot see, :attr:`TrackParams.fix_floor_m`) plus the prediction's must be
 within the chi-square bound of two degrees of freedom.  A wild fix is thus
 rejected by the motion, and an epoch without a fix is bridged by it.
 
+The filter starts from a trusted fix (one the receiver could check: a link to
+spare, or links that agreed).  A robot whose links are blocked where it starts
+may have only fixes of exactly the links a fix needs, which fit any ranges, right
+or wrong; such fixes start it too once ``init_consistent`` of them in a row agree,
+moved by the odometry between them, within ``init_agree_m`` (wrong ones of that
+kind jump by metres from epoch to epoch; right ones move as the wheels say).
+
 The filter can be the one that is wrong (it followed a run of fixes that were
 all off, or it started from one): after ``reinit_after`` trusted fixes in a row
 that it rejected, it starts again from the latest.
@@ -40,6 +47,11 @@ class TrackParams:
     gate_chi2: float = 13.8
     #: trusted fixes rejected in a row before the filter restarts from the latest
     reinit_after: int = 8
+    #: untrusted fixes in a row that must agree with the odometry to start the filter
+    #: (0: only a trusted fix starts it)
+    init_consistent: int = 5
+    #: how far they may disagree (m), plus the odometry's own error over the run
+    init_agree_m: float = 0.05
 
 
 class Track:
@@ -50,7 +62,10 @@ class Track:
         self.x: np.ndarray | None = None
         self.P = np.eye(2)
         self.rejected_run = 0
-        self.counts = {"init": 0, "accepted": 0, "rejected": 0, "reinit": 0, "bridged": 0}
+        self.counts = {"init": 0, "init_moving": 0, "accepted": 0, "rejected": 0, "reinit": 0, "bridged": 0}
+        #: before the start: recent untrusted fixes, each moved along by the odometry since
+        #: (position, covariance, distance driven since)
+        self._pending: list[tuple[np.ndarray, np.ndarray, float]] = []
 
     @property
     def ready(self) -> bool:
@@ -58,10 +73,12 @@ class Track:
 
     def predict(self, displacement_m: np.ndarray) -> None:
         """Move by the odometry's displacement (m, floor) and grow the covariance."""
-        if self.x is None:
-            return
         d = np.asarray(displacement_m, float)[:2]
         p = self.params
+        if self.x is None:
+            step = float(np.hypot(*d))
+            self._pending = [(z + d, R, driven + step) for z, R, driven in self._pending]
+            return
         q = (p.odo_fraction * float(np.hypot(*d))) ** 2 + p.odo_step_m ** 2
         self.x = self.x + d
         self.P = self.P + q * np.eye(2)
@@ -77,11 +94,11 @@ class Track:
         z = np.asarray(z_m, float)[:2]
         R = np.asarray(cov_m2, float)[:2, :2] + p.fix_floor_m ** 2 * np.eye(2)
         if self.x is None:
-            if not trusted:
-                return "rejected"
-            self.x, self.P = z.copy(), R.copy()
-            self.counts["init"] += 1
-            return "init"
+            if trusted:
+                self.x, self.P, self._pending = z.copy(), R.copy(), []
+                self.counts["init"] += 1
+                return "init"
+            return self._start_moving(z, R)
         S = self.P + R
         nu = z - self.x
         d2 = float(nu @ np.linalg.solve(S, nu))
@@ -100,3 +117,22 @@ class Track:
         self.rejected_run = 0
         self.counts["accepted"] += 1
         return "accepted"
+
+    def _start_moving(self, z: np.ndarray, R: np.ndarray) -> str:
+        """An untrusted fix before the start: the filter starts when the last
+        ``init_consistent`` of them agree along the odometry (see the module's text)."""
+        p = self.params
+        if p.init_consistent <= 0:
+            return "rejected"
+        # the run so far, kept only while every member agrees with the newest fix
+        tol = [p.init_agree_m + p.odo_fraction * driven for _, _, driven in self._pending]
+        if any(float(np.hypot(*(q - z))) > t for (q, _, _), t in zip(self._pending, tol)):
+            self._pending = []
+        self._pending = (self._pending + [(z, R, 0.0)])[-p.init_consistent:]
+        if len(self._pending) < p.init_consistent:
+            return "rejected"
+        pts = np.array([q for q, _, _ in self._pending])
+        spread = float(np.max(np.hypot(*(pts - z).T)))
+        self.x, self.P, self._pending = z.copy(), R + spread ** 2 * np.eye(2), []
+        self.counts["init_moving"] += 1
+        return "init"

@@ -73,3 +73,34 @@ def test_the_prediction_covariance_grows_with_the_distance(frac):
     p0 = np.trace(t.P)
     t.predict(np.array([1.0, 0.0]))
     assert np.trace(t.P) - p0 == pytest.approx(2 * frac ** 2)
+
+
+def test_untrusted_fixes_that_move_as_the_wheels_say_start_it():
+    """Fixes of exactly the links a fix needs (they fit any ranges) start the filter only when
+    several in a row agree along the odometry; ones that jump by metres never do."""
+    rng = np.random.default_rng(11)
+    truth = walk(40)
+    odo = Odometry(rng)
+    n = TrackParams().init_consistent
+    t = Track()
+    events = []
+    for k, p in enumerate(truth):
+        t.predict(odo.read(p))
+        events.append(t.update(p + rng.normal(0, 0.005, 2), COV, trusted=False))
+        if t.ready:
+            break
+    assert events == ["rejected"] * (n - 1) + ["init"] and t.counts["init_moving"] == 1
+    assert np.hypot(*(t.x - truth[n - 1])) < 0.03
+    # wrong ones: right now and then, metres off in between
+    t = Track()
+    odo = Odometry(np.random.default_rng(12))
+    for k, p in enumerate(walk(200)):
+        t.predict(odo.read(p))
+        off = 0.0 if k % 3 else rng.uniform(1.0, 5.0)
+        t.update(p + off, COV, trusted=False)
+    assert not t.ready
+    # the rule can be turned off: then only a trusted fix starts it
+    t = Track(TrackParams(init_consistent=0))
+    for p in walk(20):
+        assert t.update(p, COV, trusted=False) == "rejected"
+    assert not t.ready
