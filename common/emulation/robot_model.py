@@ -297,11 +297,19 @@ class RobotEmulator:
         ranges, right or wrong), or the robot hears no more anchors than a fix needs."""
         if res.fix is None or rms_residual(res.fix) >= self.params.good_fix_rms_m:
             return False
-        need = self.links_needed
-        if int(np.sum(res.used)) > need or len(res.used) <= need or res.all_links_rms_m <= self.params.trust_rms_m:
+        if self._checked(res):
             return True
         prior = self.prior(t_s) if t_s is not None else None
         return prior is not None and float(np.linalg.norm(res.fix.position_m - prior[0])) <= prior[1]
+
+    def _checked(self, res: EpochResult) -> bool:
+        """A fix the receiver could test against its links (not only plausible): :meth:`_good`
+        without the prior's clause (a fix of exactly the links it needs fits any ranges)."""
+        if res.fix is None or rms_residual(res.fix) >= self.params.good_fix_rms_m:
+            return False
+        need = self.links_needed
+        return (int(np.sum(res.used)) > need or len(res.used) <= need
+                or res.all_links_rms_m <= self.params.trust_rms_m)
 
     def feeds_clock(self, res: EpochResult, t_s: float) -> bool:
         """A fix the clock tracking may learn from: over-determined (a link to spare in it),
@@ -393,7 +401,7 @@ class RobotEmulator:
         self.track.predict(self.odometry.read(truth))
         usable = res.fix is not None and rms_residual(res.fix) < p.good_fix_rms_m
         event = self.track.update(res.fix.position_m if usable else None, res.fix.cov_m2 if usable else None,
-                                  self._good(res, t_s))
+                                  self._good(res, t_s), self._checked(res))
         track = cov = None
         if self.track.ready:
             track = np.r_[self.track.x, self.height]

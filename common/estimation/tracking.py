@@ -18,8 +18,13 @@ moved by the odometry between them, within ``init_agree_m`` (wrong ones of that
 kind jump by metres from epoch to epoch; right ones move as the wheels say).
 
 The filter can be the one that is wrong (it followed a run of fixes that were
-all off, or it started from one): after ``reinit_after`` trusted fixes in a row
-that it rejected, it starts again from the latest.
+all off, or it started from one): after ``reinit_after`` checked fixes in a row
+that it rejected, it starts again from the latest.  Checked: the receiver could
+test the fix against its links (a link to spare, or links that agreed).  A fix
+that is only plausible (it lies inside the receiver's prior) may start the filter
+but does not restart it: among bodies that block two links at once, fixes of the
+three left fit any ranges, and a run of eight of them metres off would otherwise
+take the filter with them.
 
 Pure: numpy in, numpy out.
 """
@@ -83,10 +88,14 @@ class Track:
         self.x = self.x + d
         self.P = self.P + q * np.eye(2)
 
-    def update(self, z_m: np.ndarray | None, cov_m2: np.ndarray | None, trusted: bool) -> str:
+    def update(self, z_m: np.ndarray | None, cov_m2: np.ndarray | None, trusted: bool,
+               checked: bool | None = None) -> str:
         """Correct with a fix ``z`` (floor position, its 2x2 or 3x3 covariance), or bridge an
-        epoch without one (``z`` None).  ``trusted``: the receiver would track with this fix.
-        Returns what happened: init, accepted, rejected, reinit or bridged."""
+        epoch without one (``z`` None).  ``trusted``: the receiver would track with this fix;
+        ``checked`` (default: ``trusted``): it could test it against its links, so that it may
+        restart a filter that rejects it.  Returns what happened: init, accepted, rejected,
+        reinit or bridged."""
+        checked = trusted if checked is None else checked
         p = self.params
         if z_m is None:
             self.counts["bridged"] += int(self.x is not None)
@@ -103,7 +112,7 @@ class Track:
         nu = z - self.x
         d2 = float(nu @ np.linalg.solve(S, nu))
         if d2 > p.gate_chi2:
-            self.rejected_run += int(trusted)
+            self.rejected_run += int(checked)
             if self.rejected_run >= p.reinit_after:
                 self.x, self.P, self.rejected_run = z.copy(), R.copy(), 0
                 self.counts["reinit"] += 1

@@ -104,3 +104,16 @@ def test_untrusted_fixes_that_move_as_the_wheels_say_start_it():
     for p in walk(20):
         assert t.update(p, COV, trusted=False) == "rejected"
     assert not t.ready
+
+
+def test_only_checked_fixes_restart_it():
+    """Fixes that are only plausible (inside the receiver's prior, not testable against spare
+    links) may be trusted to start the filter but never restart one that rejects them."""
+    n = TrackParams().reinit_after
+    t = Track()
+    t.update(np.array([1.0, 1.0]), COV, trusted=True)
+    wrong = np.array([3.0, 1.0])
+    assert all(t.update(wrong, COV, trusted=True, checked=False) == "rejected" for _ in range(3 * n))
+    assert np.allclose(t.x, [1.0, 1.0], atol=1e-6)
+    events = [t.update(wrong, COV, trusted=True, checked=True) for _ in range(n)]
+    assert events == ["rejected"] * (n - 1) + ["reinit"] and np.allclose(t.x, wrong)
