@@ -317,20 +317,26 @@ def test_the_launcher_draws_a_table_on_a_terminal(tmp_path):
     try:
         out = _read_all(fd, time.monotonic() + 90)
     finally:
-        end = time.monotonic() + 15
-        while (done := os.waitpid(pid, os.WNOHANG)) == (0, 0) and time.monotonic() < end:
-            time.sleep(0.2)
-        if done == (0, 0):                   # still running: stop it (and its nodes)
+        done = _reap(pid, 15)
+        if done == (0, 0):                   # still running: stop it (and its nodes), then kill it
             os.killpg(pid, 2)
-            time.sleep(5)
-            os.kill(pid, 9)
-            os.waitpid(pid, 0)
+            if _reap(pid, 5) == (0, 0):
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
     assert done[0] == pid and os.waitstatus_to_exitcode(done[1]) == 0
     text = out.decode(errors="replace")
     assert "robots" in text and "fixes/s" in text and "victims:" in text, text[-2000:]
     assert "\x1b[" in text                               # cursor movement: the table redraws in place
     assert "| anchors alive" not in text                 # not the plain line
     assert "Traceback" not in text, text[-3000:]
+
+
+def _reap(pid: int, timeout: float) -> tuple[int, int]:
+    """``os.waitpid(pid, WNOHANG)`` polled until the child exits or ``timeout`` s pass."""
+    end = time.monotonic() + timeout
+    while (done := os.waitpid(pid, os.WNOHANG)) == (0, 0) and time.monotonic() < end:
+        time.sleep(0.1)                      # a poll, bounded by the deadline
+    return done
 
 
 def _read_all(fd: int, deadline: float) -> bytes:

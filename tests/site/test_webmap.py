@@ -90,19 +90,19 @@ def test_site_map_in_a_browser(tmp_path):
             for b in truth:
                 assert min(((v["enu_m"][0] - b[0]) ** 2 + (v["enu_m"][1] - b[1]) ** 2) ** 0.5
                            for v in vic["victims"]) < 0.3
-            for _ in range(10):
-                vic = query(client, "victims")["victims"]
-                ok = True
-                for v in vic:
+            def drawn_as_queried():
+                """The victims query's answer, if every victim of it is drawn where it says
+                (within 1.5 px) with a row each; else None."""
+                now = query(client, "victims")["victims"]
+                for v in now:
                     got = center_px(drv, f"#victim-{v['id']} .victim-mark")
                     want = to_screen(drv, v["enu_m"][0], v["enu_m"][1])
-                    ok &= got is not None and abs(got[0] - want[0]) < 1.5 and abs(got[1] - want[1]) < 1.5
+                    if got is None or abs(got[0] - want[0]) >= 1.5 or abs(got[1] - want[1]) >= 1.5:
+                        return None
                 rows = drv.execute_script("return document.querySelectorAll('#victims tbody tr').length")
-                if ok and rows == len(vic):
-                    break
-                time.sleep(0.7)
-            else:
-                pytest.fail(f"victims drawn elsewhere than the victims query says: {vic}")
+                return now if rows == len(now) else None
+            vic = wait_for(drawn_as_queried, 7, 0.5)
+            assert vic, f"victims drawn elsewhere than the victims query says: {query(client, 'victims')}"
             # WGS84 under the cursor: the page's ENU -> WGS84 agrees with the command center's
             v = vic[0]
             lat, lon, _ = drv.execute_script("return window.uwbMap.enuToWgs84(arguments[0], arguments[1], "
