@@ -16,7 +16,7 @@ import numpy as np
 
 from common.propagation.channel import Clock, Room
 from common.propagation.radio import RadioConfig, build_link, frame, n0_for_snr
-from common.propagation.scene import Scene, crossings_response, paths_crossings, slab_reflections
+from common.propagation.scene import Scene, crossings_response, paths_crossings, slab_reflections, wall_keys
 
 __all__ = ["simulate_epoch", "smooth_response"]
 
@@ -40,11 +40,14 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     # the walls, doors and rubble reflect as well as transmit (first order)
     reflectors = partial(slab_reflections, scene=scene, path_loss_exponent=cfg.path_loss_exponent) \
         if scene is not None and scene.slabs else None
+    walls = partial(wall_keys, scene=_walls_only(scene)) if scene is not None and scene.slabs else None
+    scatter_room = _scatter_room(room, scene)
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
                                 tx_offset_s=0.0 if tx_offsets_s is None else float(tx_offsets_s[i]),
-                                obstruction=obstruction, diffuse_rng=drng, reflectors=reflectors))
+                                obstruction=obstruction, diffuse_rng=drng, reflectors=reflectors, walls=walls,
+                                scatter_room=scatter_room))
     if n0 is None:
         if snr_db is None:
             raise ValueError("give snr_db or n0")
@@ -63,6 +66,24 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     else:
         frames = [frame([lk], cfg, clock, n0, rng, noise_bank) for lk in links]
     return frames, np.array([lk.paths[0].delay_s for lk in links])
+
+
+@lru_cache(maxsize=8)
+def _walls_only(scene: Scene) -> Scene:
+    """The scene's slabs without its bodies (what the diffuse tail is scaled by)."""
+    return Scene(slabs=scene.slabs)
+
+
+def _scatter_room(room: Room | None, scene: Scene | None) -> Room | None:
+    """Where the diffuse rays' scatterers can be: the room, but under an open sky (a ceiling
+    that does not reflect) not above the site's tallest wall or door: nothing scatters in
+    the air over a roofless building."""
+    if room is None or scene is None or not scene.slabs or room.reflection.get("z1", 0.0) != 0.0:
+        return room
+    top = max(sl.z0 + sl.height for sl in scene.slabs) - room.lo[2]
+    if top >= room.size_m[2]:
+        return room
+    return Room((room.size_m[0], room.size_m[1], top), room.origin_m, room.reflection)
 
 
 def _scene_responses(polylines, scene: Scene) -> list:

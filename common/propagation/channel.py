@@ -387,6 +387,9 @@ class Link:
     tx_offset_s: float = 0.0
     diffuse_delays_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     diffuse_gains: np.ndarray = field(default_factory=lambda: np.empty(0))
+    #: diffuse rays through walls and doors, grouped by what they cross: ``(key, delays_s,
+    #: gains)`` with ``key`` the binned crossings of :func:`common.propagation.scene.wall_keys`
+    diffuse_through: tuple = ()
 
 
 def training_symbols(n_symbols: int, kind: str = "da", rng: np.random.Generator | None = None) -> np.ndarray:
@@ -465,17 +468,35 @@ def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: flo
     else:
         spec = _delay_sum(link, f, base_delay_s)
     if link.diffuse_delays_s.size:
-        idx = np.round((link.diffuse_delays_s - base_delay_s) * fe.fs_hz).astype(int)
-        keep = (idx >= 0) & (idx < n_fft)
-        if fe.baseband:
-            h = np.zeros(n_fft, complex)
-            np.add.at(h, idx[keep], link.diffuse_gains[keep] * np.exp(-2j * np.pi * fe.carrier_hz * idx[keep]
-                                                                        / fe.fs_hz))
-        else:
-            h = np.zeros(n_fft)
-            np.add.at(h, idx[keep], link.diffuse_gains[keep])
-        spec += fe.to_freq(h)
+        spec += fe.to_freq(_ray_train(link.diffuse_delays_s, link.diffuse_gains, fe, n_fft, base_delay_s))
+    for key, delays, gains in link.diffuse_through:
+        spec += fe.to_freq(_ray_train(delays, gains, fe, n_fft, base_delay_s)) * _through_response(key, fe, n_fft)
     return spec * _rx_pulse_spectrum(link.pulse_spectrum, fe, n_fft)   # samples: x[n] = p(n / fs)
+
+
+def _ray_train(delays_s: np.ndarray, gains: np.ndarray, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:
+    """Diffuse rays as impulses on the sample grid (rounded to a sample); in baseband each
+    carries its carrier phase ``exp(-j 2 pi f_c m / fs)``."""
+    idx = np.round((delays_s - base_delay_s) * fe.fs_hz).astype(int)
+    keep = (idx >= 0) & (idx < n_fft)
+    if fe.baseband:
+        h = np.zeros(n_fft, complex)
+        np.add.at(h, idx[keep], gains[keep] * np.exp(-2j * np.pi * fe.carrier_hz * idx[keep] / fe.fs_hz))
+    else:
+        h = np.zeros(n_fft)
+        np.add.at(h, idx[keep], gains[keep])
+    return h
+
+
+@lru_cache(maxsize=512)
+def _through_response(key: tuple, fe: "FrontEnd", n_fft: int) -> np.ndarray:
+    """What the binned crossings ``key`` pass, on the front end's DFT grid (read-only; the
+    bins repeat from epoch to epoch, so this is computed once per bin and grid).  Outside
+    1-16 GHz, where the front end has cut the signal, the edge values are held."""
+    from common.propagation.scene import wall_response      # the scene builds on this module
+    out = wall_response(np.clip(fe.grid(n_fft), 1.0e9, 16.0e9), key)
+    out.setflags(write=False)
+    return out
 
 
 def _span_samples(fe: FrontEnd, channel_span_s: float) -> int:

@@ -182,7 +182,8 @@ def anchor_symbols(n_symbols: int, code_seed: int | None) -> np.ndarray:
 def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pulse: Callable,
                symbols: np.ndarray, cfg: RadioConfig, room: Room | None, tx_offset_s: float = 0.0,
                extra_paths: Sequence[Path] = (), obstruction=None, gain_scale: float = 1.0,
-               diffuse_rng: np.random.Generator | None = None, reflectors=None) -> Link:
+               diffuse_rng: np.random.Generator | None = None, reflectors=None, walls=None,
+               scatter_room: Room | None = None) -> Link:
     """One anchor-to-robot link: direct path, reflections, diffuse multipath.
 
     ``obstruction(polylines)`` gives, for each polyline (tx, bounce points..., rx),
@@ -198,6 +199,15 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     when ``obstruction`` is given (a run without a scene draws what it always did).
     ``reflectors(tx, rx)`` adds specular paths off the scene's slabs (their own
     response, the reflection coefficient, is multiplied by what their legs cross).
+    ``walls(a, b)``: what of the walls and doors segments ``a[i] -> b[i]`` cross, binned
+    (:func:`common.propagation.scene.wall_keys`); the later diffuse rays (those not tested
+    above) are given a scatterer too, drawn after the early ones, and those whose legs
+    cross a slab go through its transmission (at the centre of their bin of incidence;
+    grouped by what they cross, :attr:`Link.diffuse_through`): a link into a closed
+    concrete building loses its diffuse tail through the walls as it loses its direct
+    path, not only the tail's first 10 ns.  A late ray without a scatterer is taken to
+    cross what the direct path crosses.  ``scatter_room``: where scatterers can be
+    (default ``room``; under an open sky, not above the site's walls).
     """
     tx = np.asarray(tx_m, float)
     rx = np.asarray(rx_m, float)
@@ -222,9 +232,22 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     early = []                                   # (index in dd, scatterer) of the diffuse rays tested
     if obstruction is not None and room is not None and cfg.diffuse_geometry_s > 0 and dd.size:
         near = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
-        early = [(j, q) for j, q in zip(near, diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, room))
+        early = [(j, q) for j, q in zip(near, diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, scatter_room or room))
                  if q is not None]
         polylines += [(tx, q, rx) for _, q in early]
+    groups: dict[tuple, list[int]] = {}       # late diffuse rays by what their legs cross
+    if walls is not None and room is not None and dd.size:
+        far = np.flatnonzero(dd - d.delay_s > cfg.diffuse_geometry_s) if cfg.diffuse_geometry_s > 0 \
+            else np.arange(dd.size)
+        if far.size:
+            q = diffuse_points(drng, tx, rx, dd[far] * C_M_S, scatter_room or room)
+            ok = np.isfinite(q[:, 0])
+            q = np.where(ok[:, None], q, tx)          # no scatterer: the direct path's crossings
+            n = far.size
+            keys = walls(np.vstack([np.repeat(tx[None], n, 0), q]), np.vstack([q, np.repeat(rx[None], n, 0)]))
+            for j, k1, k2 in zip(far.tolist(), keys[:n], keys[n:]):
+                if k1 or k2:
+                    groups.setdefault(tuple(sorted(k1 + k2)), []).append(j)
     if obstruction is not None:
         responses = obstruction(polylines)       # one call: the scene tests all legs at once
         for k, resp in enumerate(responses[:n_specular]):
@@ -236,8 +259,13 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
             if resp is not None:
                 paths.append(Path(float(dd[j]), float(dg[j]), resp, "diffuse", (q,)))
                 shadowed.append(j)
-        dd, dg = np.delete(dd, shadowed), np.delete(dg, shadowed)
-    return Link(pulse, paths, symbols, tx_offset_s, dd, dg)
+    else:
+        shadowed = []
+    through = tuple((key, dd[ids], dg[ids]) for key, ids in groups.items())
+    drop = shadowed + [j for ids in groups.values() for j in ids]
+    if drop:
+        dd, dg = np.delete(dd, drop), np.delete(dg, drop)
+    return Link(pulse, paths, symbols, tx_offset_s, dd, dg, through)
 
 
 class _Product:
@@ -271,6 +299,13 @@ def diffuse_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray,
            + b[:, None, None] * (u[..., 1:2] * e1 + u[..., 2:3] * e2))
     inside = room.contains(pts)
     return [pts[i, int(np.argmax(inside[i]))] if inside[i].any() else None for i in range(len(lengths_m))]
+
+
+def diffuse_points(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, lengths_m: np.ndarray,
+                   room: Room, tries: int = 8) -> np.ndarray:
+    """:func:`diffuse_scatterers` as an array (k, 3), NaN rows where a ray has none (same draws)."""
+    pts = diffuse_scatterers(rng, tx, rx, lengths_m, room, tries)
+    return np.array([np.full(3, np.nan) if q is None else q for q in pts], float).reshape(-1, 3)
 
 
 class RxSpectrum:

@@ -26,7 +26,8 @@ from common.propagation.channel import C_M_S, Path
 from common.propagation.materials import ITU_P2040, slab_reflection, slab_transmission
 
 __all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "path_response", "path_crossings", "paths_crossings",
-           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing"]
+           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing",
+           "wall_keys", "wall_response"]
 
 
 class _Model(BaseModel):
@@ -345,6 +346,44 @@ def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:
 
 
 
+
+
+#: the late diffuse rays' crossings are binned: cosine of incidence in 6 bins over
+#: [_MIN_COS, 1] (a slab's loss varies little with it: the wave bends towards the normal
+#: inside), TE share in 3 (0, 1/2, 1)
+_COS_BINS = 6
+
+
+def wall_keys(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple]:
+    """What each segment ``a[i] -> b[i]`` (shape (s, 3) each) crosses of the scene's slabs, binned:
+    per segment a tuple of ``(material, thickness_m, cos_incidence, te_weight)`` at the centre
+    of their bins (empty if it crosses none).  Vectorized over the segments; bodies are not
+    counted.  What a diffuse ray's legs cross (:func:`wall_response` of the keys)."""
+    a = np.asarray(a, float).reshape(-1, 3)
+    b = np.asarray(b, float).reshape(-1, 3)
+    out: list[tuple] = [() for _ in range(len(a))]
+    if not scene.slabs or not len(a):
+        return out
+    chords = _slab_chords(a, b, scene)
+    hit_r, hit_i = np.nonzero(chords)
+    if not hit_r.size:
+        return out
+    cos_i, te = _incidence(b[hit_r] - a[hit_r], _slab_arrays(scene)[2][hit_i])
+    width = (1.0 - _MIN_COS) / _COS_BINS
+    cos_c = _MIN_COS + (np.minimum(((cos_i - _MIN_COS) // width), _COS_BINS - 1) + 0.5) * width
+    te_c = np.round(te * 2) / 2
+    for r, i, c, w in zip(hit_r.tolist(), hit_i.tolist(), cos_c.tolist(), te_c.tolist()):
+        sl = scene.slabs[i]
+        out[r] += ((sl.material, float(sl.thickness), round(c, 6), w),)
+    return out
+
+
+def wall_response(f_hz: np.ndarray, key: tuple) -> np.ndarray:
+    """Transmission of the binned crossings ``key`` (:func:`wall_keys`) on ``f_hz``."""
+    h = np.ones(np.shape(f_hz), complex)
+    for material, thickness, c, w in key:
+        h = h * slab_transmission(f_hz, material, thickness, cos_incidence=c, te_weight=w)
+    return h
 
 
 def plan_responses(f_hz: np.ndarray, anchors_m: np.ndarray, position_m: np.ndarray,

@@ -218,7 +218,9 @@ def test_a_body_that_sends_the_toa_metres_late_does_not_move_the_fix(rig):
         frames, _ = simulate_epoch(np.random.default_rng(seed), robot, ANCHORS[:4], pulses[:4], codes[:4], CFG,
                                    ROOM, scene, Clock(4e-9, 0.0), snr_db=30.0, diffuse_seed=12002)
         res = process_epoch(frames, ctx[:4], GEO4, get_estimator("dt_leading_edge"), CFG, DETECTOR)
-        assert res.toa_s[3] * C_M_S - res.toa_s[0] * C_M_S > 5.0      # the situation this test is about
+        # the situation this test is about: link 3's ToA metres late (4.1 m for seed 0 since the
+        # door also passes the diffuse tail's later rays; 7.3 m before)
+        assert res.toa_s[3] * C_M_S - res.toa_s[0] * C_M_S > 3.0
         assert np.linalg.norm(res.fix.position_m - robot) < 0.005
         assert not res.used[3] and res.features[3].human
         assert not any(f.human for f in res.features[:3])
