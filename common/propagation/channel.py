@@ -469,8 +469,10 @@ def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: flo
         spec = _delay_sum(link, f, base_delay_s)
     if link.diffuse_delays_s.size:
         spec += fe.to_freq(_ray_train(link.diffuse_delays_s, link.diffuse_gains, fe, n_fft, base_delay_s))
-    for key, delays, gains in link.diffuse_through:
-        spec += fe.to_freq(_ray_train(delays, gains, fe, n_fft, base_delay_s)) * _through_response(key, fe, n_fft)
+    if link.diffuse_through:                 # one batched DFT of every group's rays
+        trains = np.stack([_ray_train(d, g, fe, n_fft, base_delay_s) for _, d, g in link.diffuse_through])
+        through = np.stack([_through_response(key, fe, n_fft) for key, _, _ in link.diffuse_through])
+        spec += np.einsum("gk,gk->k", fe.to_freq(trains), through)
     return spec * _rx_pulse_spectrum(link.pulse_spectrum, fe, n_fft)   # samples: x[n] = p(n / fs)
 
 

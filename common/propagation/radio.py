@@ -285,27 +285,31 @@ def diffuse_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray,
     in a uniformly drawn direction from its centre, redrawn up to ``tries`` times
     until it falls inside the room (None if it never does).  Always draws
     ``len(lengths_m) * tries`` directions."""
+    return [None if np.isnan(q[0]) else q for q in diffuse_points(rng, tx, rx, lengths_m, room, tries)]
+
+
+def diffuse_points(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, lengths_m: np.ndarray,
+                   room: Room, tries: int = 8) -> np.ndarray:
+    """:func:`diffuse_scatterers` as an array (k, 3), NaN rows where a ray has none."""
     tx, rx = np.asarray(tx, float), np.asarray(rx, float)
     u = rng.normal(size=(len(lengths_m), tries, 3))
     u /= np.linalg.norm(u, axis=-1, keepdims=True)
     d = float(np.linalg.norm(rx - tx))
     e0 = (rx - tx) / d
-    e1 = np.cross(e0, [0.0, 0.0, 1.0] if abs(e0[2]) < 0.9 else [1.0, 0.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(e0, e1)
+    x, y, z = e0.tolist()
+    # e1 = e0 x z (or e0 x x for a steep link), e2 = e0 x e1, written out (np.cross is slow on 3-vectors)
+    e1 = np.array([y, -x, 0.0]) if abs(z) < 0.9 else np.array([0.0, z, -y])
+    e1 /= np.sqrt(e1 @ e1)
+    p, q, r = e1.tolist()
+    e2 = np.array([y * r - z * q, z * p - x * r, x * q - y * p])
     a = np.maximum(np.asarray(lengths_m, float), d) / 2
     b = np.sqrt(np.maximum(a ** 2 - (d / 2) ** 2, 0.0))
     pts = ((tx + rx) / 2 + a[:, None, None] * u[..., :1] * e0
            + b[:, None, None] * (u[..., 1:2] * e1 + u[..., 2:3] * e2))
     inside = room.contains(pts)
-    return [pts[i, int(np.argmax(inside[i]))] if inside[i].any() else None for i in range(len(lengths_m))]
-
-
-def diffuse_points(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, lengths_m: np.ndarray,
-                   room: Room, tries: int = 8) -> np.ndarray:
-    """:func:`diffuse_scatterers` as an array (k, 3), NaN rows where a ray has none (same draws)."""
-    pts = diffuse_scatterers(rng, tx, rx, lengths_m, room, tries)
-    return np.array([np.full(3, np.nan) if q is None else q for q in pts], float).reshape(-1, 3)
+    out = pts[np.arange(len(pts)), np.argmax(inside, axis=1)] if len(pts) else np.zeros((0, 3))
+    out[~inside.any(axis=1)] = np.nan
+    return out
 
 
 class RxSpectrum:
