@@ -4,6 +4,8 @@
     python bench/sites.py --sites 30 --json FILE               # the benchmark (held-out seeds 1000..)
     python bench/sites.py --quick --json FILE                  # 5 sites
     python bench/sites.py --sites 5 --gps standalone --json F  # standalone-GPS anchors (2-5 m)
+    python bench/sites.py --quick --links-out DIR --json FILE  # also save each site's fusion input
+    python bench/sites.py --refuse DIR --json FILE             # only the fusion again, on those links
 
 Each site (``common.edge.site_generator``) runs without the network, as
 ``bench/victims.py`` does: every robot drives one loop of its path (or
@@ -96,7 +98,7 @@ def wrong_plan(scene: Scene, rng) -> Scene:
 
 
 def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
-             detector_model: Path | None = None, keep_rows: bool = False) -> dict:
+             detector_model: Path | None = None, keep_rows: bool = False, links_dir: Path | None = None) -> dict:
     g = generate_site(seed, gps=gps)
     sc = g.scenario
     robot_plan = {"known": sc.scene.plan(), "none": None,
@@ -109,6 +111,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
     fix_err, track_err, epochs, no_fix, resets = [], [], 0, 0, 0
     calls: dict[str, list[int]] = {}
     track_counts: dict[str, int] = {}
+    kept: list[tuple] = []                   # the fusion's input, for --links-out
     for k, r in enumerate(sc.robots):
         rng = np.random.default_rng([seed, k])
         emu = sc.emulator(r, rng, detector, plan=robot_plan)
@@ -136,6 +139,8 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
                 if ft is None:
                     continue
                 grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence))
+                if links_dir is not None:
+                    kept.append((views[i].enu_m, where, cov, t, ft.confidence))
                 cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
                 if cls == "slab":
                     cls = slab_class(views[i].true_enu_m, out.truth_m, sc.scene)
@@ -152,6 +157,8 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             track_counts[k_] = track_counts.get(k_, 0) + v_
     victims = grid.victims()
     errs, false = match(victims, truth)
+    if links_dir is not None:
+        save_links(links_dir / f"links_{seed}.npz", kept)
     fe = np.asarray(fix_err) if fix_err else np.array([np.inf])
     te = np.asarray(track_err) if track_err else np.array([np.inf])
     return {"seed": seed, "labels": g.labels, "symbol_period_s": sc.radio.symbol_period_s,
@@ -170,6 +177,29 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             "timing": sc.site_timing.describe()}
 
 
+def save_links(path: Path, kept: list[tuple]) -> None:
+    """The fusion's input of a site (anchor, robot estimate, its covariance, time, p_human per
+    link), so that a fusion can be run again on it (``--refuse``) without the radio chain."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = list(zip(*kept)) if kept else [[], [], [], [], []]
+    np.savez_compressed(path, anchor_m=np.reshape(cols[0], (-1, 3)), robot_m=np.reshape(cols[1], (-1, 3)),
+                        robot_cov_m2=np.reshape(cols[2], (-1, 3, 3)), t=np.asarray(cols[3], float),
+                        p_human=np.asarray(cols[4], float))
+
+
+def refuse(path: Path, gps: str = "rtk") -> dict:
+    """The victims of the current fusion on a site's saved links (``links_<seed>.npz``)."""
+    seed = int(path.stem.split("_")[-1])
+    sc = generate_site(seed, gps=gps).scenario
+    d = np.load(path)
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
+        grid.add(LinkObservation(a, r, c, float(t), float(p)))
+    errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
+    return {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
+            "false_victims": false, "links": int(d["t"].size)}
+
+
 def fit_detector(rows: list[dict], pfa: float) -> DetectorParams:
     """The likelihood test fitted on generated sites' links: a Gaussian per link class
     (clear, each plan material, each rubble material, body; classes with too few rows
@@ -184,6 +214,20 @@ def fit_detector(rows: list[dict], pfa: float) -> DetectorParams:
     s = log_likelihood_ratio(np.clip(x, -1e9, 1e9), classes)
     human = np.array([r["human"] for r in usable])
     return DetectorParams(classes=classes, offset=-float(np.quantile(s[~human], 1 - pfa)))
+
+
+def victims_summary(runs: list[dict]) -> dict:
+    """Victims found and false victims, pooled and by posture."""
+    def pool(errs, rs):
+        return {"victims": len(errs),
+                "found_within_0_3_m": float(np.mean(np.asarray(errs) <= 0.3)) if errs else None,
+                "found_within_0_5_m": float(np.mean(np.asarray(errs) <= 0.5)) if errs else None,
+                **({"false_victims_per_site": float(np.mean([r["false_victims"] for r in rs]))} if rs else {})}
+    out = {"pooled": pool([e for r in runs for e in r["victim_errors_m"]], runs)}
+    for posture in ("standing", "sitting", "lying"):
+        out[f"victims_{posture}"] = pool([e for r in runs for e, p in zip(r["victim_errors_m"], r["victim_postures"])
+                                          if p == posture], [])
+    return out
 
 
 def summarize(runs: list[dict]) -> dict:
@@ -209,11 +253,7 @@ def summarize(runs: list[dict]) -> dict:
            "anchors_inside": pool([r for r in runs if not r["labels"]["anchors_outside"]]),
            "with_concrete": pool([r for r in runs if r["labels"]["concrete"]]),
            "without_concrete": pool([r for r in runs if not r["labels"]["concrete"]])}
-    for posture in ("standing", "sitting", "lying"):
-        errs = [e for r in runs for e, p in zip(r["victim_errors_m"], r["victim_postures"]) if p == posture]
-        out[f"victims_{posture}"] = {"victims": len(errs),
-                                     "found_within_0_3_m": float(np.mean(np.asarray(errs) <= 0.3)) if errs else None,
-                                     "found_within_0_5_m": float(np.mean(np.asarray(errs) <= 0.5)) if errs else None}
+    out.update({k: v for k, v in victims_summary(runs).items() if k != "pooled"})
     calls: dict[str, list[int]] = {}
     for r in runs:
         for k, v in r["detector_calls"].items():
@@ -242,6 +282,10 @@ def main(argv=None) -> int:
                     help="fit the detector on these sites' links and write it (train on some seeds, then run "
                          "other seeds with --detector-model MODEL)")
     ap.add_argument("--fit-pfa", type=float, default=0.002, help="false-alarm rate of the fitted detector's offset")
+    ap.add_argument("--links-out", type=Path, metavar="DIR",
+                    help="save each site's fusion input (links_<seed>.npz) for --refuse")
+    ap.add_argument("--refuse", type=Path, metavar="DIR",
+                    help="run only the fusion again on the links saved by --links-out in DIR")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
@@ -256,6 +300,19 @@ def main(argv=None) -> int:
         return 0
     if args.json is None:
         ap.error("give --json FILE (or --generate N --out DIR)")
+    if args.refuse is not None:
+        files = sorted(args.refuse.glob("links_*.npz"), key=lambda q: int(q.stem.split("_")[-1]))
+        if not files:
+            ap.error(f"no links_<seed>.npz in {args.refuse}")
+        runs = [refuse(q, args.gps) for q in files]
+        out = {"refused": str(args.refuse), "seeds": [r["seed"] for r in runs], "sites": runs,
+               "summary": victims_summary(runs)}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+        v = out["summary"]["pooled"]
+        print(f"fusion again on {len(runs)} sites: victims within 0.3 m {v['found_within_0_3_m']:.0%}, within 0.5 m "
+              f"{v['found_within_0_5_m']:.0%}, {v['false_victims_per_site']:.1f} false victims per site; wrote {args.json}")
+        return 0
     n = 5 if args.quick else args.sites
     max_epochs = args.max_epochs or (300 if args.quick else None)
     seeds = list(range(args.seed, args.seed + n))
@@ -263,7 +320,7 @@ def main(argv=None) -> int:
     runs, t0 = [], time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         futures = [pool.submit(run_site, s, args.gps, max_epochs, args.plan, args.detector_model,
-                               args.fit_detector is not None) for s in seeds]
+                               args.fit_detector is not None, args.links_out) for s in seeds]
         for f in futures:
             r = f.result()
             runs.append(r)

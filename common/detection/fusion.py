@@ -4,15 +4,19 @@ Each detection is a link (anchor position, robot position estimate with its
 covariance, time, and the detector's probability ``p`` that a body is on it).
 As in radio tomographic imaging (Wilson & Patwari 2010), every link casts
 evidence on the floor cells whose body column (a vertical segment from the
-floor to ``body_height_m``) comes within ``radius_m`` (plus the robot's
-position sigma) of the link, weighted down linearly with the distance:
+floor to a body's height) comes within ``radius_m`` (plus the robot's
+position sigma) of the link, weighted down linearly with the distance.  There
+is one image per posture (``body_heights_m``: standing, sitting, lying): a
+clear link that passes a metre above a cell says nobody stands there, not
+that nobody lies there, so a lying victim is sought in the image of the links
+that pass below 0.28 m, where the links over it do not count against it.
 
 * a blocked link (``p > 0.5``) adds ``logit(p)`` to those cells: a victim is
   somewhere on it;
 * a clear link adds ``logit(p)`` too, which is negative: nobody is there.
 
-The sum is a log-odds image (back-projection).  Victims come out of it by an
-explaining-away pursuit (method ``"pursuit"``, the default): the image's peak,
+The sum is a log-odds image (back-projection).  Victims come out of the images by an
+explaining-away pursuit (method ``"pursuit"``, the default): the strongest peak of any image,
 where the most blocked links cross and the fewest clear links pass, is a
 victim if at least ``min_detections`` blocked links pass over it; the blocked
 links that pass near it are then explained and taken out, the image is
@@ -74,7 +78,9 @@ class Victim:
 class FusionParams:
     cell_m: float = 0.05
     radius_m: float = 0.25
-    body_height_m: float = 1.75
+    #: the body columns the links are judged against, one evidence image each: standing,
+    #: sitting and lying (:data:`common.propagation.body.POSTURES`)
+    body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
     threshold: float = 10.0
     relative: float = 0.2
     min_detections: int = 8
@@ -90,6 +96,8 @@ class FusionParams:
     def __post_init__(self) -> None:
         if self.method not in ("pursuit", "tomography"):
             raise ValueError(f"unknown fusion method {self.method!r}; choose 'pursuit' or 'tomography'")
+        if not self.body_heights_m or min(self.body_heights_m) <= 0:
+            raise ValueError("body_heights_m needs one or more heights > 0")
 
 
 @dataclass
@@ -116,13 +124,14 @@ class ShadowGrid:
         self.ys = np.arange(self.lo_m[1] + c / 2, self.hi_m[1], c)
         self.shape = (self.xs.size, self.ys.size)
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
-        # per link: footprint cells and weights, tomography target 2p - 1, time, log-odds
-        self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
+        # per link: per body height its footprint cells and weights; tomography target 2p - 1,
+        # time, log-odds
+        self._rows: list[tuple[tuple, float, float, float]] = []
 
-    def _footprint(self, obs: LinkObservation) -> np.ndarray:
-        """Weights in [0, 1] of the cells whose body column the link passes near.
+    def _footprint(self, obs: LinkObservation, h: float) -> np.ndarray:
+        """Weights in [0, 1] of the cells whose body column of height ``h`` the link passes near.
 
-        The distance from a cell's column (floor to ``body_height_m``) to the link
+        The distance from a cell's column (floor to ``h``) to the link
         is the horizontal distance where the link runs below the body's height
         and the 3-D distance to the column's top where it runs above it (up to
         ``radius_m`` above: higher, no body reaches it); the weight falls
@@ -131,7 +140,6 @@ class ShadowGrid:
         """
         p = self.params
         a, r = np.asarray(obs.anchor_m, float), np.asarray(obs.robot_m, float)
-        h = p.body_height_m
         reach = _below(r[2], a[2], h + p.radius_m)
         out = np.zeros(self.shape)
         if reach is None:
@@ -172,21 +180,27 @@ class ShadowGrid:
     def add(self, obs: LinkObservation) -> None:
         """Fold one link's evidence into the image."""
         pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
-        w = self._footprint(obs)
         lg = float(np.log(pc / (1 - pc)))
-        flat = w.ravel()
-        nz = np.flatnonzero(flat)
-        if nz.size:
-            self._rows.append((nz, flat[nz], 2 * pc - 1, float(obs.t), lg))
+        prints = []
+        for h in self.params.body_heights_m:
+            flat = self._footprint(obs, h).ravel()
+            nz = np.flatnonzero(flat)
+            prints.append((nz, flat[nz]))
+        if prints[0][0].size:         # the tallest column: a link that misses it misses them all
+            self._rows.append((tuple(prints), 2 * pc - 1, float(obs.t), lg))
 
     def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
-        """The log-odds floor image of every link (the pursuit's first image: positive where
-        blocked links cross, negative where clear ones pass), shape (east, north), pooled by
-        its largest magnitude to at most ``max_cells`` a side; and its cell size (m)."""
+        """The log-odds floor image of every link (the pursuit's first images: positive where
+        blocked links cross, negative where clear ones pass; per cell the posture's image of
+        largest magnitude), shape (east, north), pooled by its largest magnitude to at most
+        ``max_cells`` a side; and its cell size (m)."""
         img = np.zeros(self.shape)
         if self._rows:
-            W, _, lg, _ = self._system()
-            img = np.asarray(W.T @ lg).reshape(self.shape)
+            imgs = []
+            for k in range(len(self.params.body_heights_m)):
+                W, _, lg, _ = self._system(k)
+                imgs.append(np.asarray(W.T @ lg).reshape(self.shape))
+            img = _largest(np.stack(imgs))
         k = max(1, int(np.ceil(max(self.shape) / max_cells)))
         if k > 1:
             nx, ny = -(-self.shape[0] // k), -(-self.shape[1] // k)
@@ -209,14 +223,15 @@ class ShadowGrid:
         return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
                 for i, v in enumerate(found)]
 
-    def _system(self):
-        """Footprint matrix ``W`` (links x cells), per-link tomography targets, log-odds and times."""
+    def _system(self, k: int = 0):
+        """Footprint matrix ``W`` (links x cells) of body height ``k``, per-link tomography
+        targets, log-odds and times."""
         rows = self._rows
-        idx = np.concatenate([r[0] for r in rows])
-        val = np.concatenate([r[1] for r in rows])
-        ptr = np.r_[0, np.cumsum([r[0].size for r in rows])]
+        idx = np.concatenate([r[0][k][0] for r in rows])
+        val = np.concatenate([r[0][k][1] for r in rows])
+        ptr = np.r_[0, np.cumsum([r[0][k][0].size for r in rows])]
         W = csr_matrix((val, idx, ptr), shape=(len(rows), int(np.prod(self.shape))))
-        return W, np.array([r[2] for r in rows]), np.array([r[4] for r in rows]), np.array([r[3] for r in rows])
+        return W, np.array([r[1] for r in rows]), np.array([r[3] for r in rows]), np.array([r[2] for r in rows])
 
     def _claims(self, passes, cells: np.ndarray, eligible: np.ndarray) -> np.ndarray:
         """The eligible links that pass over any of ``cells`` (flat indices)."""
@@ -225,11 +240,11 @@ class ShadowGrid:
         return over & eligible
 
     def _victims_by_evidence_pursuit(self) -> list[Victim]:
-        """Peaks of the evidence image, strongest first, each explaining its blocked links.
+        """Peaks of the evidence images, strongest first, each explaining its blocked links.
 
-        The log-odds image of the links not yet explained is recomputed after each
-        victim; its peak is where the most blocked links cross and the fewest clear
-        links pass.  The victim's position is the evidence-weighted centroid of the
+        The log-odds images (one per body height) of the links not yet explained are
+        recomputed after each victim; the strongest peak of any of them is where the
+        most blocked links cross and the fewest clear links pass below that height.  The victim's position is the evidence-weighted centroid of the
         cells within ``local_radius_m`` of the peak that hold at least
         ``local_fraction`` of it (a refinement of the peak below the grid step);
         its sigma is the spread of the whole connected region above that level, so
@@ -239,25 +254,27 @@ class ShadowGrid:
         links pass over is set aside with its neighbourhood and the search goes on.
         """
         p = self.params
-        W, _, lg, t = self._system()
-        passes = (W > p.claim_weight).tocsc()
+        systems = [self._system(k) for k in range(len(p.body_heights_m))]
+        Ws = [sy[0] for sy in systems]
+        lg, t = systems[0][2], systems[0][3]
+        passes = [(W > p.claim_weight).tocsc() for W in Ws]
         blocked = lg > 0
         active = np.ones(lg.size, bool)
         cells = self._cells.reshape(-1, 2)
-        allowed = np.ones(len(cells), bool)
+        allowed = np.ones((len(Ws), len(cells)), bool)        # per posture
         found: list[Victim] = []
         for _ in range(20):
             if (blocked & active).sum() < p.min_detections:
                 break
-            img = W.T @ np.where(active, lg, 0.0)
-            k = int(np.argmax(np.where(allowed, img, -np.inf)))
-            peak = float(img[k])
-            if not allowed[k] or peak <= p.threshold:
+            imgs = np.stack([W.T @ np.where(active, lg, 0.0) for W in Ws])
+            h, k = np.unravel_index(int(np.argmax(np.where(allowed, imgs, -np.inf))), imgs.shape)
+            img, peak = imgs[h], float(imgs[h, k])
+            if not allowed[h, k] or peak <= p.threshold:
                 break
-            claim = self._claims(passes, np.array([k]), blocked & active)
+            claim = self._claims(passes[h], np.array([k]), blocked & active)
             dist = np.hypot(*(cells - cells[k]).T)
             if claim.sum() < p.min_detections:
-                allowed &= dist > 2 * p.radius_m
+                allowed[h] &= dist > 2 * p.radius_m
                 continue
             level = p.local_fraction * peak
             w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
@@ -265,7 +282,7 @@ class ShadowGrid:
             # it explains every blocked link that passes near it, not only over its peak:
             # the links of a fan that pass just beside the peak would otherwise be left
             # to pile up into a remnant further along the fan
-            claim |= self._claims(passes, np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m),
+            claim |= self._claims(passes[h], np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m),
                                   blocked & active)
             labels, _ = ndimage.label((img > level).reshape(self.shape))
             region = (labels == labels.flat[k]).ravel()
@@ -328,6 +345,11 @@ class ShadowGrid:
             return
         found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
                             int(claim.sum()), float(t[claim].min()), float(t[claim].max()), peak))
+
+
+def _largest(imgs: np.ndarray) -> np.ndarray:
+    """Per cell, the value of largest magnitude over the first axis."""
+    return np.take_along_axis(imgs, np.abs(imgs).argmax(axis=0)[None], axis=0)[0]
 
 
 def _below(z0: float, z1: float, z_max: float) -> tuple[float, float] | None:

@@ -285,21 +285,21 @@ class SymbolResponse:
         self._raw = (y, noise)
         self._ctx = ctx
         self._baseband = bool(np.iscomplexobj(y) and ctx is not None)
-        self._pair = None if self._baseband else (y, noise)
+        self._pair = [None, None] if self._baseband else [y, noise]
         self._memo = {}
 
-    # the (y, noise) pair -------------------------------------------------------------
-    def _passband(self):
-        if self._pair is None:
+    # the (y, noise) pair (each interpolated only when asked for) --------------------
+    def _passband(self, i: int) -> np.ndarray:
+        if self._pair[i] is None:
             c = self._ctx
-            self._pair = tuple(passband_equivalent(x, c.frame_fs_hz, c.carrier_hz, c.upsample) for x in self._raw)
-        return self._pair
+            self._pair[i] = passband_equivalent(self._raw[i], c.frame_fs_hz, c.carrier_hz, c.upsample)
+        return self._pair[i]
 
     def __iter__(self):
-        return iter(self._passband())
+        return iter((self._passband(0), self._passband(1)))
 
     def __getitem__(self, i):
-        return self._passband()[i]
+        return self._passband(range(2)[i])
 
     def __len__(self) -> int:
         return 2

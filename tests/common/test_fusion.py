@@ -3,6 +3,7 @@
 import itertools
 
 import numpy as np
+import pytest
 
 from common.detection.fusion import FusionParams, LinkObservation, ShadowGrid
 
@@ -100,24 +101,24 @@ def test_footprint_known_answers():
     cells = grid._cells
     # a level link at 1 m (below a standing body's height) along y = 3.0 from x = 1 to 5
     w = grid._footprint(LinkObservation(np.array([5.0, 3.0, 1.0]), np.array([1.0, 3.0, 1.0]),
-                                        np.zeros((3, 3)), 0.0, 0.9))
+                                        np.zeros((3, 3)), 0.0, 0.9), 1.75)
     inside = (cells[..., 0] >= 1.0) & (cells[..., 0] <= 5.0)
     expect = np.clip(1 - np.abs(cells[..., 1] - 3.0) / 0.25, 0, 1)
     np.testing.assert_allclose(w[inside], expect[inside], atol=1e-12)
     assert w[cells[..., 0] < 0.7].max() == 0.0                  # nothing 0.3 m beyond the robot
     # the robot's position sigma widens the reach: 0.25 + 0.05 m
     w2 = grid._footprint(LinkObservation(np.array([5.0, 3.0, 1.0]), np.array([1.0, 3.0, 1.0]),
-                                         np.diag([0.05 ** 2, 0.0, 0.0]), 0.0, 0.9))
+                                         np.diag([0.05 ** 2, 0.0, 0.0]), 0.0, 0.9), 1.75)
     np.testing.assert_allclose(w2[inside], np.clip(1 - np.abs(cells[..., 1] - 3.0) / 0.30, 0, 1)[inside],
                                atol=1e-12)
     # a link above every body casts nothing
     high = LinkObservation(np.array([5.0, 3.0, 2.5]), np.array([1.0, 3.0, 2.1]), np.zeros((3, 3)), 0.0, 0.9)
-    assert grid._footprint(high).max() == 0.0
+    assert grid._footprint(high, 1.75).max() == 0.0
     # rising from 0.1 m at x = 1 to 2.9 m at x = 5: it passes 1.75 m at x = 3.357; beyond, the
     # weight goes with the 3-D distance to a column's top, and the link counts up to 0.25 m
     # above the bodies (x = 3.714): a cell at x > 3.9 is over 0.25 m from that end
     rise = grid._footprint(LinkObservation(np.array([5.0, 3.0, 2.9]), np.array([1.0, 3.0, 0.1]),
-                                           np.zeros((3, 3)), 0.0, 0.9))
+                                           np.zeros((3, 3)), 0.0, 0.9), 1.75)
     on_line = np.isclose(cells[..., 1], 2.975) | np.isclose(cells[..., 1], 3.025)
     xs = cells[..., 0]
     assert rise[on_line & (xs > 3.9)].max() == 0.0
@@ -147,3 +148,39 @@ def test_victim_seen_by_few_links_beside_a_well_seen_one_is_kept():
         for v in truth:
             assert min(np.hypot(*(f.enu_m[:2] - v)) for f in found) < 0.3, seed
         assert min(f.detections for f in found) < 0.4 * max(f.detections for f in found)
+
+
+def _lying_victim_links(seed: int):
+    """A victim lying at (3, 3): the links from a robot 0.2 m above the floor to anchors on the
+    ground (0.2 m) that pass within 0.3 m of it are blocked; the links to anchors on masts
+    (2.5 m) pass a metre or more above it and are clear, as are all the others."""
+    rng = np.random.default_rng(seed)
+    victim = np.array([3.0, 3.0])
+    low = [np.array([0.1, 2.7, 0.2]), np.array([5.9, 3.4, 0.2]), np.array([3.3, 0.1, 0.2]), np.array([2.6, 5.9, 0.2])]
+    high = [np.array([x, y, 2.5]) for x, y in ((0.1, 0.1), (5.9, 0.1), (5.9, 5.9), (0.1, 5.9),
+                                               (3.0, 0.1), (5.9, 3.0), (3.0, 5.9), (0.1, 3.0))]
+    out = []
+    for _ in range(150):
+        r = np.array([*rng.uniform(0.5, 5.5, 2), 0.2])
+        for a in low + high:
+            u, v = a[:2] - r[:2], victim - r[:2]
+            d = abs(u[0] * v[1] - u[1] * v[0]) / np.linalg.norm(u)
+            between = 0 < (victim - r[:2]) @ (a[:2] - r[:2]) < (a[:2] - r[:2]) @ (a[:2] - r[:2])
+            blocked = a[2] < 1.0 and between and d < 0.3
+            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if blocked else 0.05))
+    return victim, out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_lying_victim_is_found_under_the_clear_links_that_pass_over_it(seed):
+    victim, links = _lying_victim_links(seed)
+    grid = ShadowGrid((0, 0), (6, 6))
+    for o in links:
+        grid.add(o)
+    found = grid.victims()
+    assert len(found) == 1 and np.hypot(*(found[0].enu_m[:2] - victim)) < 0.15, [v.enu_m for v in found]
+    # judged against standing bodies only, the clear links over it hide it
+    tall = ShadowGrid((0, 0), (6, 6), FusionParams(body_heights_m=(1.75,)))
+    for o in links:
+        tall.add(o)
+    assert not any(np.hypot(*(v.enu_m[:2] - victim)) < 0.5 for v in tall.victims())
