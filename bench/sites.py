@@ -107,7 +107,8 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
     rows = []
     t0 = time.perf_counter()
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
-    grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    # the command center knows the plan the robots know
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=None if robot_plan is None else robot_plan.wall_rows())
     fix_err, track_err, epochs, no_fix, resets = [], [], 0, 0, 0
     calls: dict[str, list[int]] = {}
     track_counts: dict[str, int] = {}
@@ -187,12 +188,14 @@ def save_links(path: Path, kept: list[tuple]) -> None:
                         p_human=np.asarray(cols[4], float))
 
 
-def refuse(path: Path, gps: str = "rtk") -> dict:
-    """The victims of the current fusion on a site's saved links (``links_<seed>.npz``)."""
+def refuse(path: Path, gps: str = "rtk", plan: str = "known") -> dict:
+    """The victims of the current fusion on a site's saved links (``links_<seed>.npz``), with
+    the site's plan known to it (``plan``: "known" or "none"; the links were saved with
+    whichever plan the robots had)."""
     seed = int(path.stem.split("_")[-1])
     sc = generate_site(seed, gps=gps).scenario
     d = np.load(path)
-    grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=sc.scene.plan().wall_rows() if plan == "known" else None)
     for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
         grid.add(LinkObservation(a, r, c, float(t), float(p)))
     errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
@@ -304,7 +307,9 @@ def main(argv=None) -> int:
         files = sorted(args.refuse.glob("links_*.npz"), key=lambda q: int(q.stem.split("_")[-1]))
         if not files:
             ap.error(f"no links_<seed>.npz in {args.refuse}")
-        runs = [refuse(q, args.gps) for q in files]
+        if args.plan == "wrong":
+            ap.error("--refuse takes --plan known or none")
+        runs = [refuse(q, args.gps, args.plan) for q in files]
         out = {"refused": str(args.refuse), "seeds": [r["seed"] for r in runs], "sites": runs,
                "summary": victims_summary(runs)}
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -142,7 +142,7 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams) -> dict:
     n_epochs = int(loops * length / r.speed_m_s * sc.timing.rate_hz)
     one_loop = int(length / r.speed_m_s * sc.timing.rate_hz)
     after_one = None
-    grid = ShadowGrid((0, 0), sc.room.size_m[:2])
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=sc.scene.plan().wall_rows())     # the plan, as the robot
     observations, add_s = [], 0.0
     fix_err, curve, t0 = [], [], time.perf_counter()
     calls = {k: [0, 0] for k in ("body", "slab", "clear")}      # links of each truth: [declared human, all]
@@ -181,7 +181,7 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams) -> dict:
                                     "victims_s": time.perf_counter() - t1}}
     # the same links through the other fusion method (the shipped one against the least-squares image)
     other = "tomography" if grid.params.method == "pursuit" else "pursuit"
-    g = ShadowGrid((0, 0), sc.room.size_m[:2], replace(grid.params, method=other))
+    g = ShadowGrid((0, 0), sc.room.size_m[:2], replace(grid.params, method=other), walls=grid.walls)
     t1 = time.perf_counter()
     for o in observations:
         g.add(o)

@@ -58,13 +58,13 @@ def _read_new(db: sqlite3.Connection, grid: ShadowGrid, last_rowid: int) -> int:
     return last_rowid
 
 
-def _worker(conn, db_path: str, lo: tuple, hi: tuple, nice: int) -> None:
+def _worker(conn, db_path: str, lo: tuple, hi: tuple, nice: int, walls=None) -> None:
     try:
         os.nice(nice)
     except OSError:
         pass
     db = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True)
-    grid = ShadowGrid(lo, hi)
+    grid = ShadowGrid(lo, hi, walls=None if walls is None else np.asarray(walls, float).reshape(-1, 5))
     last = 0
     while True:
         try:
@@ -88,10 +88,11 @@ def _worker(conn, db_path: str, lo: tuple, hi: tuple, nice: int) -> None:
 class Localizer:
     """Handle on the worker: :meth:`request` starts a pass, :meth:`poll` collects it."""
 
-    def __init__(self, db_path: str, lo, hi, nice: int = 10):
+    def __init__(self, db_path: str, lo, hi, nice: int = 10, walls=None):
         ctx = multiprocessing.get_context("spawn")      # no fork of a process running Zenoh threads
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker, args=(child, str(db_path), tuple(lo), tuple(hi), nice),
+        self.proc = ctx.Process(target=_worker, args=(child, str(db_path), tuple(lo), tuple(hi), nice,
+                                                         None if walls is None else np.asarray(walls, float).tolist()),
                                 daemon=True, name="cc-localizer")
         # one BLAS/OpenMP thread in the worker (a spawned child takes the environment
         # at start), so that its duty cycle is what bounds its share of the machine

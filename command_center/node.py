@@ -169,8 +169,9 @@ class State:
         return 0.0 if self.localizer is None else self.localizer.last_duration_s
 
     def start_localizer(self, lo, hi) -> None:
-        """A fresh worker (at start, or after one died): it reads every stored detection."""
-        self.localizer = Localizer(self.store.path, lo, hi)
+        """A fresh worker (at start, or after one died): it reads every stored detection.  It
+        knows the site's plan (its walls and doors), as the robots and the map do."""
+        self.localizer = Localizer(self.store.path, lo, hi, walls=self.sc.scene.plan().wall_rows())
         self._dirty = True
 
     def refresh(self) -> bool:

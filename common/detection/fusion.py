@@ -84,6 +84,10 @@ class FusionParams:
     threshold: float = 10.0
     relative: float = 0.2
     min_detections: int = 8
+    #: pursuit: a peak within a wall or door of the plan (its half thickness and this much: a
+    #: body's centre is at least half its depth, 0.14 m standing, from the wall's face) is the
+    #: wall's: its blocked links are explained by the wall and no victim is reported
+    wall_margin_m: float = 0.14
     claim_weight: float = 0.2        # a link passes over a cell: its footprint weight there exceeds this
     claim_reach_m: float = 0.25      # pursuit: a victim explains the blocked links over cells this close to it
     p_clip: float = 0.995
@@ -113,6 +117,9 @@ class ShadowGrid:
     lo_m: np.ndarray
     hi_m: np.ndarray
     params: FusionParams = field(default_factory=FusionParams)
+    #: the site's plan as the fusion knows it: walls and doors as rows ``(x0, y0, x1, y1,
+    #: thickness)`` (m); a peak inside one is the wall's, not a body's (see the pursuit)
+    walls: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.lo_m = np.asarray(self.lo_m, float)[:2]
@@ -124,6 +131,7 @@ class ShadowGrid:
         self.ys = np.arange(self.lo_m[1] + c / 2, self.hi_m[1], c)
         self.shape = (self.xs.size, self.ys.size)
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
+        self._in_wall = _inside_walls(self._cells.reshape(-1, 2), self.walls, self.params.wall_margin_m)
         # per link: per body height its footprint cells and weights; tomography target 2p - 1,
         # time, log-odds
         self._rows: list[tuple[tuple, float, float, float]] = []
@@ -276,6 +284,13 @@ class ShadowGrid:
             if claim.sum() < p.min_detections:
                 allowed[h] &= dist > 2 * p.radius_m
                 continue
+            if self._in_wall[k]:
+                # no body stands inside a wall: the links that a wall of the plan still made
+                # read blocked cross at it, and it explains them (the next peak is sought
+                # without them); nothing is reported there
+                active &= ~claim
+                allowed[:, dist <= p.radius_m] = False
+                continue
             level = p.local_fraction * peak
             w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
             c = (w[:, None] * cells).sum(axis=0) / w.sum()
@@ -345,6 +360,25 @@ class ShadowGrid:
             return
         found.append(Victim(0, np.array([c[0], c[1], 0.0]), float(np.sqrt(var / 2 + p.cell_m ** 2 / 12)),
                             int(claim.sum()), float(t[claim].min()), float(t[claim].max()), peak))
+
+
+def _inside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float) -> np.ndarray:
+    """Which floor points (n, 2) lie inside a wall of ``walls`` (rows x0, y0, x1, y1, thickness)
+    grown by ``margin_m`` across it."""
+    out = np.zeros(len(cells), bool)
+    if walls is None:
+        return out
+    for x0, y0, x1, y1, th in np.asarray(walls, float).reshape(-1, 5):
+        d = np.array([x1 - x0, y1 - y0])
+        length = float(np.hypot(*d))
+        if length <= 0:
+            continue
+        u = d / length
+        rel = cells - [x0, y0]
+        along = rel @ u
+        across = np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
+        out |= (along >= 0) & (along <= length) & (across <= th / 2 + margin_m)
+    return out
 
 
 def _largest(imgs: np.ndarray) -> np.ndarray:

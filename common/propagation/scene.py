@@ -89,6 +89,11 @@ class Scene(_Model):
         """The building's plan: its walls and doors (not the rubble, not the bodies)."""
         return Scene(slabs=tuple(s for s in self.slabs if s.kind != "rubble"))
 
+    def wall_rows(self) -> np.ndarray:
+        """The walls and doors of the plan as rows ``(x0, y0, x1, y1, thickness)`` (m), shape (n, 5)."""
+        return np.array([[*s.p0, *s.p1, s.thickness] for s in self.slabs if s.kind != "rubble"],
+                        float).reshape(-1, 5)
+
 
 def crossed_slabs(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[tuple[Slab, SlabCrossing]]:
     """Slabs the segment from ``a`` to ``b`` crosses, with how it crosses each."""

@@ -184,3 +184,42 @@ def test_a_lying_victim_is_found_under_the_clear_links_that_pass_over_it(seed):
     for o in links:
         tall.add(o)
     assert not any(np.hypot(*(v.enu_m[:2] - victim)) < 0.5 for v in tall.victims())
+
+
+def _wall_links(seed: int):
+    """A wall of the plan from (3, 0.5) to (3, 5.5), 0.2 m thick, between anchors on the west
+    side and a robot driving on the east side.  Links that cross the wall within 0.3 m of
+    (3, 3) read blocked (the wall still looks like a body there), and so do those that pass
+    within 0.25 m of a victim standing at (4, 2); all the others read clear."""
+    rng = np.random.default_rng(seed)
+    anchors = [np.array([0.2, y, 2.0]) for y in (0.5, 2.0, 3.5, 5.0)] + [np.array([5.8, 0.2, 2.0]),
+                                                                         np.array([5.8, 5.8, 2.0])]
+    victim = np.array([4.0, 2.0])
+    out = []
+    for _ in range(200):
+        r = np.array([rng.uniform(3.6, 5.6), rng.uniform(0.4, 5.6), 0.2])
+        for a in anchors:
+            u = a[:2] - r[:2]
+            s_wall = (3.0 - r[0]) / u[0] if abs(u[0]) > 1e-9 else -1.0
+            y_wall = r[1] + s_wall * u[1]
+            on_wall = 0 < s_wall < 1 and abs(y_wall - 3.0) < 0.3
+            v = victim - r[:2]
+            t = float(v @ u) / float(u @ u)
+            by_victim = 0 < t < 1 and np.linalg.norm(r[:2] + t * u - victim) < 0.25
+            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if (on_wall or by_victim) else 0.05))
+    return victim, out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_peak_inside_a_wall_of_the_plan_is_the_walls(seed):
+    victim, links = _wall_links(seed)
+    walls = np.array([[3.0, 0.5, 3.0, 5.5, 0.2]])
+    plain, planned = ShadowGrid((0, 0), (6, 6)), ShadowGrid((0, 0), (6, 6), walls=walls)
+    for o in links:
+        plain.add(o)
+        planned.add(o)
+    in_wall = [v for v in plain.victims() if abs(v.enu_m[0] - 3.0) < 0.25]
+    assert in_wall                                   # without the plan: a false victim in the wall
+    found = planned.victims()
+    assert not [v for v in found if abs(v.enu_m[0] - 3.0) < 0.25]
+    assert any(np.hypot(*(v.enu_m[:2] - victim)) < 0.15 for v in found)
