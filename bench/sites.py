@@ -315,8 +315,9 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))
         v = out["summary"]["pooled"]
-        print(f"fusion again on {len(runs)} sites: victims within 0.3 m {v['found_within_0_3_m']:.0%}, within 0.5 m "
-              f"{v['found_within_0_5_m']:.0%}, {v['false_victims_per_site']:.1f} false victims per site; wrote {args.json}")
+        print(f"fusion again on {len(runs)} sites: victims within 0.3 m {v['found_within_0_3_m']:.0%}, within "
+              f"0.5 m {v['found_within_0_5_m']:.0%}, {v['false_victims_per_site']:.1f} false victims per site; "
+              f"wrote {args.json}")
         return 0
     n = 5 if args.quick else args.sites
     max_epochs = args.max_epochs or (300 if args.quick else None)

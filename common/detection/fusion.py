@@ -252,8 +252,9 @@ class ShadowGrid:
 
         The log-odds images (one per body height) of the links not yet explained are
         recomputed after each victim; the strongest peak of any of them is where the
-        most blocked links cross and the fewest clear links pass below that height.  The victim's position is the evidence-weighted centroid of the
-        cells within ``local_radius_m`` of the peak that hold at least
+        most blocked links cross and the fewest clear links pass below that height.  The
+        victim's position is the evidence-weighted centroid of the cells within
+        ``local_radius_m`` of the peak that hold at least
         ``local_fraction`` of it (a refinement of the peak below the grid step);
         its sigma is the spread of the whole connected region above that level, so
         an elongated shadow (a victim seen from one side) reports its elongation.

@@ -232,8 +232,8 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     early = []                                   # (index in dd, scatterer) of the diffuse rays tested
     if obstruction is not None and room is not None and cfg.diffuse_geometry_s > 0 and dd.size:
         near = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
-        early = [(j, q) for j, q in zip(near, diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, scatter_room or room))
-                 if q is not None]
+        qs = diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, scatter_room or room)
+        early = [(j, q) for j, q in zip(near, qs) if q is not None]
         polylines += [(tx, q, rx) for _, q in early]
     groups: dict[tuple, list[int]] = {}       # late diffuse rays by what their legs cross
     if walls is not None and room is not None and dd.size:
