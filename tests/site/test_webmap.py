@@ -82,14 +82,17 @@ def test_site_map_in_a_browser(tmp_path):
                     break
             else:
                 pytest.fail(f"robot drawn at {got}, the query says {want} ({r['enu_m']})")
-            # the victims, once the robot has passed both
-            vic = wait_for(lambda: (lambda v: v if v and len(v["victims"]) >= 2 else None)(query(client, "victims")),
-                           120, 1.0)
-            assert vic is not None, "the command center found fewer than two victims in 120 s"
+            # the victims, once the robot has passed both: each within 0.3 m of one found (the
+            # first answers of a pass can hold an early estimate a metre off, or a transient)
             truth = [b.position for b in SC.scene.bodies]
-            for b in truth:
-                assert min(((v["enu_m"][0] - b[0]) ** 2 + (v["enu_m"][1] - b[1]) ** 2) ** 0.5
-                           for v in vic["victims"]) < 0.3
+
+            def both_found():
+                v = query(client, "victims")
+                ok = v and all(min([((x["enu_m"][0] - b[0]) ** 2 + (x["enu_m"][1] - b[1]) ** 2) ** 0.5
+                                    for x in v["victims"]] or [9.9]) < 0.3 for b in truth)
+                return v if ok else None
+            vic = wait_for(both_found, 120, 1.0)
+            assert vic is not None, f"no victim within 0.3 m of each of {truth} in 120 s: {query(client, 'victims')}"
             def drawn_as_queried():
                 """The victims query's answer, if every victim of it is drawn where it says
                 (within 1.5 px) with a row each; else None."""
