@@ -74,6 +74,7 @@ class State:
         self._dirty = True
         self.localizer: Localizer | None = None
         self.pinned: set[str] = set()           # live anchors whose first announcement stands
+        self._heard: set[str] = set()           # anchors announced on the bus in this run (not restored)
         self.warnings: list[IntegrityWarning] = []
         self.anchor_warning: dict[str, str] = {}
         self._alive_anchors: set[str] = set()
@@ -130,14 +131,24 @@ class State:
                     return f"it changes live anchor {a.anchor_id}'s pulse; the first announcement stands"
                 return None
             self.anchors[a.anchor_id] = a
+            self._heard.add(a.anchor_id)
             if alive:
                 self.pinned.add(a.anchor_id)
             self.store.put_anchor(a.anchor_id, payload)
         return None
 
+    def anchor_alive(self, aid: str) -> None:
+        """The anchor's liveliness token came: an announcement heard on the bus before it (its
+        first one often is) stands from now on, as one heard after it does; one restored
+        from the store does not (it may be a previous run's)."""
+        with self.lock:
+            if aid in self._heard and aid in self.anchors:
+                self.pinned.add(aid)
+
     def anchor_left(self, aid: str) -> None:
         with self.lock:
             self.pinned.discard(aid)
+            self._heard.discard(aid)
 
     def add_warning(self, w: IntegrityWarning, payload: bytes) -> bool:
         with self.lock:
@@ -591,6 +602,8 @@ def main(argv: list[str] | None = None) -> int:
                             (alive[role].discard if kind == zenoh.SampleKind.DELETE else alive[role].add)(nid)
                         if role == "anchor" and kind == zenoh.SampleKind.DELETE:
                             state.anchor_left(nid)
+                        elif role == "anchor":
+                            state.anchor_alive(nid)
                         if role == "anchor":
                             state.push_anchors(alive["anchor"])
                         if role == "robot":
