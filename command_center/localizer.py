@@ -64,7 +64,7 @@ def _worker(conn, db_path: str, lo: tuple, hi: tuple, nice: int, walls=None) -> 
     except OSError:
         pass
     db = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True)
-    grid = ShadowGrid(lo, hi, walls=None if walls is None else np.asarray(walls, float).reshape(-1, 5))
+    grid = ShadowGrid(lo, hi, walls=walls)
     last = 0
     while True:
         try:
@@ -91,8 +91,7 @@ class Localizer:
     def __init__(self, db_path: str, lo, hi, nice: int = 10, walls=None):
         ctx = multiprocessing.get_context("spawn")      # no fork of a process running Zenoh threads
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker, args=(child, str(db_path), tuple(lo), tuple(hi), nice,
-                                                         None if walls is None else np.asarray(walls, float).tolist()),
+        self.proc = ctx.Process(target=_worker, args=(child, str(db_path), tuple(lo), tuple(hi), nice, walls),
                                 daemon=True, name="cc-localizer")
         # one BLAS/OpenMP thread in the worker (a spawned child takes the environment
         # at start), so that its duty cycle is what bounds its share of the machine

@@ -40,7 +40,7 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     # the walls, doors and rubble reflect as well as transmit (first order)
     reflectors = partial(slab_reflections, scene=scene, path_loss_exponent=cfg.path_loss_exponent) \
         if scene is not None and scene.slabs else None
-    walls = partial(wall_keys, scene=_walls_only(scene)) if scene is not None and scene.slabs else None
+    walls = partial(wall_keys, scene=scene) if scene is not None and scene.slabs else None
     scatter_room = _scatter_room(room, scene)
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
@@ -66,12 +66,6 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     else:
         frames = [frame([lk], cfg, clock, n0, rng, noise_bank) for lk in links]
     return frames, np.array([lk.paths[0].delay_s for lk in links])
-
-
-@lru_cache(maxsize=8)
-def _walls_only(scene: Scene) -> Scene:
-    """The scene's slabs without its bodies (what the diffuse tail is scaled by)."""
-    return Scene(slabs=scene.slabs)
 
 
 def _scatter_room(room: Room | None, scene: Scene | None) -> Room | None:

@@ -295,10 +295,10 @@ class RobotEmulator:
         to spare, or the fix of all the epoch's links agreed (``params.trust_rms_m``),
         or it lies inside the prior (a fix of exactly the links it needs fits any
         ranges, right or wrong), or the robot hears no more anchors than a fix needs."""
-        if res.fix is None or rms_residual(res.fix) >= self.params.good_fix_rms_m:
-            return False
         if self._checked(res):
             return True
+        if res.fix is None or rms_residual(res.fix) >= self.params.good_fix_rms_m:
+            return False
         prior = self.prior(t_s) if t_s is not None else None
         return prior is not None and float(np.linalg.norm(res.fix.position_m - prior[0])) <= prior[1]
 

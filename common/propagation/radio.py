@@ -235,19 +235,8 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
         qs = diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, scatter_room or room)
         early = [(j, q) for j, q in zip(near, qs) if q is not None]
         polylines += [(tx, q, rx) for _, q in early]
-    groups: dict[tuple, list[int]] = {}       # late diffuse rays by what their legs cross
-    if walls is not None and room is not None and dd.size:
-        far = np.flatnonzero(dd - d.delay_s > cfg.diffuse_geometry_s) if cfg.diffuse_geometry_s > 0 \
-            else np.arange(dd.size)
-        if far.size:
-            q = diffuse_points(drng, tx, rx, dd[far] * C_M_S, scatter_room or room)
-            ok = np.isfinite(q[:, 0])
-            q = np.where(ok[:, None], q, tx)          # no scatterer: the direct path's crossings
-            n = far.size
-            keys = walls(np.vstack([np.repeat(tx[None], n, 0), q]), np.vstack([q, np.repeat(rx[None], n, 0)]))
-            for j, k1, k2 in zip(far.tolist(), keys[:n], keys[n:]):
-                if k1 or k2:
-                    groups.setdefault(tuple(sorted(k1 + k2)), []).append(j)
+    groups = {} if walls is None or room is None else _late_ray_groups(
+        drng, tx, rx, dd, d.delay_s, cfg.diffuse_geometry_s, walls, scatter_room or room)
     if obstruction is not None:
         responses = obstruction(polylines)       # one call: the scene tests all legs at once
         for k, resp in enumerate(responses[:n_specular]):
@@ -266,6 +255,26 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     if drop:
         dd, dg = np.delete(dd, drop), np.delete(dg, drop)
     return Link(pulse, paths, symbols, tx_offset_s, dd, dg, through)
+
+
+def _late_ray_groups(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, dd: np.ndarray, direct_s: float,
+                     early_s: float, walls, room: Room) -> dict[tuple, list[int]]:
+    """The diffuse rays later than ``early_s`` after the direct path, by what their legs cross
+    (``walls``, binned): a scatterer each (:func:`diffuse_points`; one without crosses what the
+    direct path crosses), and the indices in ``dd`` of the rays of each crossing key (rays
+    that cross nothing are not listed)."""
+    far = np.flatnonzero(dd - direct_s > early_s) if early_s > 0 else np.arange(dd.size)
+    groups: dict[tuple, list[int]] = {}
+    if not far.size:
+        return groups
+    q = diffuse_points(rng, tx, rx, dd[far] * C_M_S, room)
+    q = np.where(np.isfinite(q[:, :1]), q, tx)             # no scatterer: the direct path's crossings
+    n = far.size
+    keys = walls(np.vstack([np.repeat(tx[None], n, 0), q]), np.vstack([q, np.repeat(rx[None], n, 0)]))
+    for j, k1, k2 in zip(far.tolist(), keys[:n], keys[n:]):
+        if k1 or k2:
+            groups.setdefault(tuple(sorted(k1 + k2)), []).append(j)
+    return groups
 
 
 class _Product:

@@ -29,6 +29,7 @@ from command_center.node import State
 from command_center.store import RunMismatch, Store
 from command_center.view import SiteView, export_data, link_classes
 from command_center.web import LiveHub, WebMap, load_users, parse_listen
+from tests.site.conftest import wait_for
 from common.edge.codec import encode
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import Detection, Fix
@@ -333,10 +334,8 @@ def test_the_launcher_draws_a_table_on_a_terminal(tmp_path):
 
 def _reap(pid: int, timeout: float) -> tuple[int, int]:
     """``os.waitpid(pid, WNOHANG)`` polled until the child exits or ``timeout`` s pass."""
-    end = time.monotonic() + timeout
-    while (done := os.waitpid(pid, os.WNOHANG)) == (0, 0) and time.monotonic() < end:
-        time.sleep(0.1)                      # a poll, bounded by the deadline
-    return done
+    return wait_for(lambda: (lambda d: d if d != (0, 0) else None)(os.waitpid(pid, os.WNOHANG)), timeout,
+                    0.1) or (0, 0)
 
 
 def _read_all(fd: int, deadline: float) -> bytes:
