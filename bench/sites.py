@@ -41,8 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import common.edge.one_thread  # noqa: E402,F401  (one BLAS thread per process: sites run in parallel)
 from bench._progress import Bar  # noqa: E402
-from bench.victims import link_truth, match  # noqa: E402
-from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
+from bench.victims import link_truth, match, shadowing_bodies  # noqa: E402
+from common.detection.fusion import FusionParams, LinkObservation, ShadowGrid  # noqa: E402
 from common.detection.detector import DetectorParams, fit_classes, log_likelihood_ratio  # noqa: E402
 from common.edge.detector_file import load_detector, save_detector  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
@@ -113,6 +113,8 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
     calls: dict[str, list[int]] = {}
     track_counts: dict[str, int] = {}
     kept: list[tuple] = []                   # the fusion's input, for --links-out
+    # per victim, the links the fusion received that its body alone shadows by 3 dB or more
+    revealing = {b.id: 0 for b in sc.scene.bodies}
     for k, r in enumerate(sc.robots):
         rng = np.random.default_rng([seed, k])
         emu = sc.emulator(r, rng, detector, plan=robot_plan)
@@ -143,6 +145,9 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
                 if links_dir is not None:
                     kept.append((views[i].enu_m, where, cov, t, ft.confidence))
                 cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
+                if cls == "body":
+                    for bid in shadowing_bodies(views[i].true_enu_m, out.truth_m, sc.scene):
+                        revealing[bid] += 1
                 if cls == "slab":
                     cls = slab_class(views[i].true_enu_m, out.truth_m, sc.scene)
                 c = calls.setdefault(cls, [0, 0])
@@ -159,7 +164,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
     victims = grid.victims()
     errs, false = match(victims, truth)
     if links_dir is not None:
-        save_links(links_dir / f"links_{seed}.npz", kept)
+        save_links(links_dir / f"links_{seed}.npz", kept, [revealing[b.id] for b in sc.scene.bodies])
     fe = np.asarray(fix_err) if fix_err else np.array([np.inf])
     te = np.asarray(track_err) if track_err else np.array([np.inf])
     return {"seed": seed, "labels": g.labels, "symbol_period_s": sc.radio.symbol_period_s,
@@ -172,20 +177,22 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             "raw_fix_error_median_m": float(np.median(fe)), "raw_fix_error_p95_m": float(np.percentile(fe, 95)),
             "raw_fraction_over_0_5_m": float((np.sum(fe > 0.5) + no_fix) / max(epochs, 1)),
             "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
+            "victim_links": [revealing[b.id] for b in sc.scene.bodies],
             "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1]}
                                                        for k, v in sorted(calls.items())},
             "rows": rows, "resets": resets, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
             "timing": sc.site_timing.describe()}
 
 
-def save_links(path: Path, kept: list[tuple]) -> None:
+def save_links(path: Path, kept: list[tuple], victim_links: list[int]) -> None:
     """The fusion's input of a site (anchor, robot estimate, its covariance, time, p_human per
-    link), so that a fusion can be run again on it (``--refuse``) without the radio chain."""
+    link; and per victim the links that its body shadows), so that a fusion can be run again on
+    it (``--refuse``) without the radio chain."""
     path.parent.mkdir(parents=True, exist_ok=True)
     cols = list(zip(*kept)) if kept else [[], [], [], [], []]
     np.savez_compressed(path, anchor_m=np.reshape(cols[0], (-1, 3)), robot_m=np.reshape(cols[1], (-1, 3)),
                         robot_cov_m2=np.reshape(cols[2], (-1, 3, 3)), t=np.asarray(cols[3], float),
-                        p_human=np.asarray(cols[4], float))
+                        p_human=np.asarray(cols[4], float), victim_links=np.asarray(victim_links, int))
 
 
 def refuse(path: Path, gps: str = "rtk", plan: str = "known") -> dict:
@@ -199,8 +206,11 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known") -> dict:
     for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
         grid.add(LinkObservation(a, r, c, float(t), float(p)))
     errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
-    return {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
-            "false_victims": false, "links": int(d["t"].size)}
+    out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
+           "false_victims": false, "links": int(d["t"].size)}
+    if "victim_links" in d.files:
+        out["victim_links"] = d["victim_links"].tolist()
+    return out
 
 
 def fit_detector(rows: list[dict], pfa: float) -> DetectorParams:
@@ -220,16 +230,33 @@ def fit_detector(rows: list[dict], pfa: float) -> DetectorParams:
 
 
 def victims_summary(runs: list[dict]) -> dict:
-    """Victims found and false victims, pooled and by posture."""
+    """Victims found and false victims, pooled and by posture; and over the victims that the
+    run let the links see ("observable": at least the fusion's ``min_detections`` links that
+    the body alone shadows by 3 dB or more reached the fusion; a victim no link passes
+    through cannot be found by any detector, and how many are is the robots' paths' doing)."""
     def pool(errs, rs):
         return {"victims": len(errs),
                 "found_within_0_3_m": float(np.mean(np.asarray(errs) <= 0.3)) if errs else None,
                 "found_within_0_5_m": float(np.mean(np.asarray(errs) <= 0.5)) if errs else None,
                 **({"false_victims_per_site": float(np.mean([r["false_victims"] for r in rs]))} if rs else {})}
-    out = {"pooled": pool([e for r in runs for e in r["victim_errors_m"]], runs)}
+
+    def victims(rs, keep=lambda posture, links: True):
+        return [e for r in rs for e, p, n in zip(r["victim_errors_m"], r["victim_postures"],
+                                                 r.get("victim_links", [None] * len(r["victim_errors_m"])))
+                if keep(p, n)]
+    out = {"pooled": pool(victims(runs), runs)}
     for posture in ("standing", "sitting", "lying"):
-        out[f"victims_{posture}"] = pool([e for r in runs for e, p in zip(r["victim_errors_m"], r["victim_postures"])
-                                          if p == posture], [])
+        out[f"victims_{posture}"] = pool(victims(runs, lambda p, n, q=posture: p == q), [])
+    if all("victim_links" in r for r in runs):
+        need = FusionParams().min_detections
+        seen = victims(runs, lambda p, n: n >= need)
+        out["observable"] = {"min_links": need, "fraction_of_victims": len(seen) / max(1, len(victims(runs))),
+                             **pool(seen, [])}
+        for posture in ("standing", "sitting", "lying"):
+            out[f"observable_{posture}"] = {
+                "fraction_of_victims": (len(victims(runs, lambda p, n, q=posture: p == q and n >= need))
+                                        / max(1, len(victims(runs, lambda p, n, q=posture: p == q)))),
+                **pool(victims(runs, lambda p, n, q=posture: p == q and n >= need), [])}
     return out
 
 
@@ -350,11 +377,16 @@ def main(argv=None) -> int:
           f"worst site p95 {p['fix_error_p95_worst_site_m']:.2f} m, {p['fraction_over_0_5_m']:.1%} of epochs over 0.5 m; "
           f"victims within 0.3 m {p['found_within_0_3_m']:.0%}, within 0.5 m {p['found_within_0_5_m']:.0%}, "
           f"{p['false_victims_per_site']:.1f} false victims per site; wrote {args.json}")
+    ob = out["summary"]["observable"]
+    print(f"  observable victims (>= {ob['min_links']} links their body shadows): {ob['fraction_of_victims']:.0%} of "
+          f"{p['victims']}; of them found within 0.3 m {ob['found_within_0_3_m'] or 0:.0%}, within 0.5 m "
+          f"{ob['found_within_0_5_m'] or 0:.0%}")
     for r in runs:
         print(f"  site {r['seed']}: {r['labels']['rooms']} rooms, anchors {'out' if r['labels']['anchors_outside'] else 'in'}"
               f", Ts {r['symbol_period_s'] * 1e9:.0f} ns, fix median {r['fix_error_median_m'] * 100:.1f} cm p95 "
               f"{r['fix_error_p95_m'] * 100:.1f} cm, over 0.5 m {r['fraction_over_0_5_m']:.1%}, victims "
-              f"{np.round(r['victim_errors_m'], 2).tolist()} false {r['false_victims']} ({r['wall_time_s']:.0f} s)")
+              f"{np.round(r['victim_errors_m'], 2).tolist()} (links {r['victim_links']}) false {r['false_victims']} "
+              f"({r['wall_time_s']:.0f} s)")
     return 0
 
 

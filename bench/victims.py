@@ -48,19 +48,29 @@ def anchor_views(sc):
     return out
 
 
+def _loss_db(anchor, robot, part) -> float:
+    """Mean shadowing loss (dB, 3.5-10 GHz) of the scene ``part`` on the direct path."""
+    h = link_response(_TRUTH_F, anchor, robot, part)
+    return 0.0 if h is None else float(np.mean(-20 * np.log10(np.abs(h) + 1e-30)))
+
+
+_TRUTH_F = np.linspace(3.5e9, 10e9, 8)
+
+
 def link_truth(anchor, robot, scene) -> str:
     """What really stands on a link: "body" (a body shadows it by 3 dB or more),
     "slab" (a wall or door, 1 dB or more, and no body) or "clear"."""
-    f = np.linspace(3.5e9, 10e9, 8)
-
-    def loss(part):
-        h = link_response(f, anchor, robot, part)
-        return 0.0 if h is None else float(np.mean(-20 * np.log10(np.abs(h) + 1e-30)))
-    if scene.bodies and loss(Scene(bodies=scene.bodies)) >= 3.0:
+    if scene.bodies and _loss_db(anchor, robot, Scene(bodies=scene.bodies)) >= 3.0:
         return "body"
-    if scene.slabs and loss(Scene(slabs=scene.slabs)) >= 1.0:
+    if scene.slabs and _loss_db(anchor, robot, Scene(slabs=scene.slabs)) >= 1.0:
         return "slab"
     return "clear"
+
+
+def shadowing_bodies(anchor, robot, scene) -> list[str]:
+    """The ids of the bodies that alone shadow a link by 3 dB or more (on a "body" link:
+    which victims it can reveal)."""
+    return [b.id for b in scene.bodies if _loss_db(anchor, robot, Scene(bodies=(b,))) >= 3.0]
 
 
 def match(victims, truth):
