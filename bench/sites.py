@@ -6,6 +6,7 @@
     python bench/sites.py --sites 5 --gps standalone --json F  # standalone-GPS anchors (2-5 m)
     python bench/sites.py --quick --links-out DIR --json FILE  # also save each site's fusion input
     python bench/sites.py --refuse DIR --json FILE             # only the fusion again, on those links
+    python bench/sites.py --sites 30 --search sweep --json F   # the robots sweep every room in lanes
 
 Each site (``common.edge.site_generator``) runs without the network, as
 ``bench/victims.py`` does: every robot drives one loop of its path (or
@@ -46,7 +47,7 @@ from common.detection.fusion import FusionParams, LinkObservation, ShadowGrid  #
 from common.detection.detector import DetectorParams, fit_classes, log_likelihood_ratio  # noqa: E402
 from common.edge.detector_file import load_detector, save_detector  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
-from common.edge.site_generator import generate_site  # noqa: E402
+from common.edge.site_generator import SEARCH_PATTERNS, SWEEP_LANE_M, generate_site  # noqa: E402
 from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
 from common.propagation.scene import Scene, link_response  # noqa: E402
 
@@ -98,8 +99,9 @@ def wrong_plan(scene: Scene, rng) -> Scene:
 
 
 def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
-             detector_model: Path | None = None, keep_rows: bool = False, links_dir: Path | None = None) -> dict:
-    g = generate_site(seed, gps=gps)
+             detector_model: Path | None = None, keep_rows: bool = False, links_dir: Path | None = None,
+             search: str = "tour") -> dict:
+    g = generate_site(seed, gps=gps, search=search)
     sc = g.scenario
     robot_plan = {"known": sc.scene.plan(), "none": None,
                   "wrong": wrong_plan(sc.scene, np.random.default_rng([seed, 7]))}[plan]
@@ -195,12 +197,12 @@ def save_links(path: Path, kept: list[tuple], victim_links: list[int]) -> None:
                         p_human=np.asarray(cols[4], float), victim_links=np.asarray(victim_links, int))
 
 
-def refuse(path: Path, gps: str = "rtk", plan: str = "known") -> dict:
+def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tour") -> dict:
     """The victims of the current fusion on a site's saved links (``links_<seed>.npz``), with
     the site's plan known to it (``plan``: "known" or "none"; the links were saved with
     whichever plan the robots had)."""
     seed = int(path.stem.split("_")[-1])
-    sc = generate_site(seed, gps=gps).scenario
+    sc = generate_site(seed, gps=gps, search=search).scenario
     d = np.load(path)
     grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=sc.scene.plan().wall_rows() if plan == "known" else None)
     for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
@@ -307,6 +309,9 @@ def main(argv=None) -> int:
     ap.add_argument("--plan", choices=("known", "none", "wrong"), default="known",
                     help="the site's walls and doors as the robots know them: exactly, not at all, or out of "
                          "date (one missing, the others moved by up to 30 cm)")
+    ap.add_argument("--search", choices=SEARCH_PATTERNS, default="tour",
+                    help="the robots' search pattern: a few random points per room, or lanes "
+                         f"{SWEEP_LANE_M} m apart across every room")
     ap.add_argument("--detector-model", type=Path, help="detector model JSON (default: the shipped one)")
     ap.add_argument("--fit-detector", type=Path, metavar="MODEL",
                     help="fit the detector on these sites' links and write it (train on some seeds, then run "
@@ -324,7 +329,7 @@ def main(argv=None) -> int:
             ap.error("--generate N needs N >= 1 and --out DIR")
         args.out.mkdir(parents=True, exist_ok=True)
         for s in range(args.seed, args.seed + args.generate):
-            g = generate_site(s, gps=args.gps)
+            g = generate_site(s, gps=args.gps, search=args.search)
             (args.out / f"site_{s}.toml").write_text(g.toml)
             print(f"{args.out / f'site_{s}.toml'}: {g.toml.splitlines()[1][2:]} {g.toml.splitlines()[2][2:]}")
         return 0
@@ -336,7 +341,7 @@ def main(argv=None) -> int:
             ap.error(f"no links_<seed>.npz in {args.refuse}")
         if args.plan == "wrong":
             ap.error("--refuse takes --plan known or none")
-        runs = [refuse(q, args.gps, args.plan) for q in files]
+        runs = [refuse(q, args.gps, args.plan, args.search) for q in files]
         out = {"refused": str(args.refuse), "seeds": [r["seed"] for r in runs], "sites": runs,
                "summary": victims_summary(runs)}
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -353,7 +358,7 @@ def main(argv=None) -> int:
     runs, t0 = [], time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         futures = [pool.submit(run_site, s, args.gps, max_epochs, args.plan, args.detector_model,
-                               args.fit_detector is not None, args.links_out) for s in seeds]
+                               args.fit_detector is not None, args.links_out, args.search) for s in seeds]
         for f in futures:
             r = f.result()
             runs.append(r)
@@ -368,7 +373,7 @@ def main(argv=None) -> int:
         r.pop("rows", None)
     out = {"seeds": seeds, "held_out": all(s >= HELD_OUT_BASE for s in seeds), "gps": args.gps, "plan": args.plan,
            "detector_model": str(args.detector_model) if args.detector_model else "shipped",
-           "max_epochs": max_epochs, "wall_time_s": time.perf_counter() - t0,
+           "search": args.search, "max_epochs": max_epochs, "wall_time_s": time.perf_counter() - t0,
            "summary": summarize(runs), "sites": runs}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))

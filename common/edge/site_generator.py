@@ -37,13 +37,17 @@ from common.edge.scenario import Scenario, parse_scenario
 from common.propagation.materials import slab_reflection
 from common.propagation.scene import Scene, paths_crossings
 
-__all__ = ["generate_site", "GeneratedSite", "PARTITION_MATERIALS", "DOOR_MATERIALS"]
+__all__ = ["generate_site", "GeneratedSite", "PARTITION_MATERIALS", "DOOR_MATERIALS", "SEARCH_PATTERNS", "SWEEP_LANE_M"]
 
 PARTITION_MATERIALS = ("concrete", "brick", "plasterboard", "wood", "glass", "chipboard", "marble", "floorboard",
                        "ceiling_board")
 DOOR_MATERIALS = ("wood", "glass", "plywood", "chipboard", "metal", "plasterboard")
 DOORWAY_M = 1.0
 WALL_HEIGHT_M = 3.0
+#: the robots' search patterns: "tour" (a few random free points per room) or "sweep" (lanes
+#: this far apart across every room, a boustrophedon)
+SEARCH_PATTERNS = ("tour", "sweep")
+SWEEP_LANE_M = 1.5
 
 
 @dataclass
@@ -305,13 +309,16 @@ def _draw_anchors(rng, centre, w: float, h: float, site_wh, ring: float, outside
     return anchors
 
 
-def _draw_robots(rng, plan: _Plan, keep: list, rubble: list[dict]) -> list[dict]:
+def _draw_robots(rng, plan: _Plan, keep: list, rubble: list[dict], search: str = "tour") -> list[dict]:
     """Robots on closed tours of the rooms through the doorways, none of whose legs meets a slab."""
     robots = []
     walls = Scene.model_validate({"slabs": plan.slabs + rubble})
+
+    def leg_ok(p, q) -> bool:
+        return not paths_crossings([np.array([[*p, 0.2], [*q, 0.2]])], walls)[0]
     for r in range(int(rng.integers(1, 4))):
         for _ in range(20):                     # a tour whose legs meet no wall, door or rubble
-            route = _tour(rng, plan, keep, int(rng.integers(len(plan.rooms))))
+            route = _tour(rng, plan, keep, int(rng.integers(len(plan.rooms))), search, leg_ok)
             legs = np.c_[np.vstack([route, route[:1]]), np.full(len(route) + 1, 0.2)] if len(route) >= 3 else None
             if legs is not None and not paths_crossings([legs], walls)[0]:
                 break
@@ -328,7 +335,7 @@ def _draw_robots(rng, plan: _Plan, keep: list, rubble: list[dict]) -> list[dict]
     return robots
 
 
-def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple[dict, dict]:
+def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str, search: str = "tour") -> tuple[dict, dict]:
     rng = np.random.default_rng([site, draw])
     n_rooms = int(rng.integers(1, 5))
     w = float(rng.uniform(6, 9) * (1 + 0.5 * (n_rooms - 1)) if n_rooms < 4 else rng.uniform(9, 14))
@@ -346,7 +353,7 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
     cx, cy = bx0 + w / 2, by0 + h / 2
     anchors = _draw_anchors(rng, (cx, cy), w, h, (site_w, site_h), ring, outside, gps)
     n_anchors = len(anchors)
-    robots = _draw_robots(rng, plan, keep, rubble)
+    robots = _draw_robots(rng, plan, keep, rubble, search)
 
     lat0, lon0 = 48.39 + rng.uniform(0, 0.02), -4.51 + rng.uniform(0, 0.02)
     origin = Origin(lat0, lon0, 50.0)
@@ -378,13 +385,15 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str) -> tuple
               "concrete": any(s["material"] == "concrete" for s in plan.slabs + rubble),
               "rubble": len(rubble), "victims": [{"id": b["id"], "posture": b["posture"], "where": k}
                                                   for b, k in zip(bodies, kinds)],
-              "gps": gps, "robots": len(robots)}
+              "gps": gps, "robots": len(robots), "search": search}
     return data, labels
 
 
-def _tour(rng, plan: _Plan, keep, start: int) -> list:
+def _tour(rng, plan: _Plan, keep, start: int, search: str = "tour", leg_ok=None) -> list:
     """A closed walk from room ``start`` that visits every room it can reach through the free
-    doorways (depth first, back out through the same doorway), a few free points in each."""
+    doorways (depth first, back out through the same doorway): a few free points in each
+    (``search="tour"``), or lanes across each (``"sweep"``: :func:`_sweep_points`, the points
+    kept clear of the victims and the rubble and joined by legs that ``leg_ok``)."""
     seen = set()
     route: list = []
     clear = keep[len(plan.doorways):]
@@ -392,10 +401,35 @@ def _tour(rng, plan: _Plan, keep, start: int) -> list:
     def visit(k):
         seen.add(k)
         room = plan.rooms[k]
-        for _ in range(int(rng.integers(3, 6)) + (3 if len(plan.rooms) == 1 else 0)):
-            q = _free_point(rng, room, keep, margin=0.6, clear=0.5)
-            if q is not None and (not route or _segment_clear(route[-1], q, clear)):
-                route.append(q)
+        if search == "sweep":
+            def joins(p, q):
+                return _segment_clear(p, q, clear) and leg_ok(p, q)
+            for q in _sweep_points(rng, room):
+                if not all(np.hypot(*(q - c)) >= 0.5 + r for c, r in clear):
+                    continue
+                if not route or joins(route[-1], q):
+                    route.append(q)
+                    continue
+                # round an obstacle: through a point beside the leg's middle, or two beside its
+                # ends, inside the room
+                p0 = route[-1]
+                u = (q - p0) / max(np.hypot(*(q - p0)), 1e-9)
+                for off in (0.75, -0.75, 1.5, -1.5, 2.5, -2.5):
+                    n = off * np.array([-u[1], u[0]])
+                    for via in ([(p0 + q) / 2 + n], [p0 + n, q + n]):
+                        legs = [p0, *via, q]
+                        if (all(room[0] + 0.5 <= w[0] <= room[2] - 0.5 and room[1] + 0.5 <= w[1] <= room[3] - 0.5
+                                for w in via) and all(joins(a, b) for a, b in zip(legs[:-1], legs[1:]))):
+                            route.extend(legs[1:])
+                            break
+                    else:
+                        continue
+                    break
+        else:
+            for _ in range(int(rng.integers(3, 6)) + (3 if len(plan.rooms) == 1 else 0)):
+                q = _free_point(rng, room, keep, margin=0.6, clear=0.5)
+                if q is not None and (not route or _segment_clear(route[-1], q, clear)):
+                    route.append(q)
         for j in range(len(plan.rooms)):
             if j in seen:
                 continue
@@ -408,6 +442,28 @@ def _tour(rng, plan: _Plan, keep, start: int) -> list:
 
     visit(start)
     return route
+
+
+def _sweep_points(rng, room, lane_m: float = SWEEP_LANE_M, margin: float = 0.6, step_m: float = 1.0) -> list:
+    """A boustrophedon over a room: lanes along its longer side, ``lane_m`` apart (at a random
+    offset), ``margin`` from its walls, with a point every ``step_m`` or less along each; from a
+    random corner."""
+    ax, ay, bx, by = room
+    along_x = (bx - ax) >= (by - ay)
+    (a0, a1), (c0, c1) = ((ax, bx), (ay, by)) if along_x else ((ay, by), (ax, bx))
+    a0, a1, c0, c1 = a0 + margin, a1 - margin, c0 + margin, c1 - margin
+    if a1 <= a0 or c1 < c0:
+        return []
+    lanes = c0 + (c1 - c0) % lane_m * rng.random() + lane_m * np.arange(int((c1 - c0) // lane_m) + 1)
+    if rng.random() < 0.5:
+        lanes = lanes[::-1]
+    ts = np.linspace(a0, a1, max(2, int(np.ceil((a1 - a0) / step_m)) + 1))
+    flip = rng.random() < 0.5
+    out = []
+    for i, c in enumerate(lanes):
+        for t in (ts[::-1] if (i % 2 == 1) != flip else ts):
+            out.append(np.array([t, c]) if along_x else np.array([c, t]))
+    return out
 
 
 def _segment_clear(p, q, keep, clear=0.4) -> bool:
@@ -434,13 +490,18 @@ def _doorway_between(plan: _Plan, a, b):
 
 
 def generate_site(seed: int, anchors_outside: bool | None = None, gps: str = "rtk",
-                  max_tries: int = 30) -> GeneratedSite:
-    """One generated site from ``seed`` (redrawn from derived seeds until its link budget works)."""
+                  max_tries: int = 30, search: str = "tour") -> GeneratedSite:
+    """One generated site from ``seed`` (redrawn from derived seeds until its link budget works).
+    ``search``: the robots' search pattern (:data:`SEARCH_PATTERNS`); a seed's building, anchors
+    and victims (in site coordinates) are the same with either, unless the link budget of one
+    makes the site be redrawn."""
     if gps not in ("rtk", "standalone", "mixed"):
         raise ValueError("gps must be rtk, standalone or mixed")
+    if search not in SEARCH_PATTERNS:
+        raise ValueError(f"search must be one of {', '.join(SEARCH_PATTERNS)}, not {search!r}")
     last = None
     for attempt in range(max_tries):
-        data, labels = _draw(seed, attempt, anchors_outside, gps)
+        data, labels = _draw(seed, attempt, anchors_outside, gps, search)
         if not data["robots"] or not data["scene"]["bodies"]:
             continue
         header = _header(seed, attempt, labels, None)
@@ -466,7 +527,8 @@ def _header(seed, attempt, labels, budget) -> str:
              f"A building of {labels['rooms']} room(s), exterior walls of {labels['exterior']['material']} "
              f"{labels['exterior']['thickness_m'] * 100:.0f} cm, {labels['rubble']} rubble slab(s);",
              f"{labels['anchors']} anchors {'outside the building' if labels['anchors_outside'] else 'inside'} "
-             f"(GPS: {labels['gps']}); {labels['robots']} robot(s); victims: {v}."]
+             f"(GPS: {labels['gps']}); {labels['robots']} robot(s)"
+             f"{' sweeping every room' if labels.get('search') == 'sweep' else ''}; victims: {v}."]
     if budget is not None:
         for rid, b in budget.items():
             lines.append(f"Link budget of {rid}: {b.describe()}")

@@ -87,3 +87,43 @@ def test_the_built_in_building_loads_by_name():
     sc = load_scenario("building")
     assert sc.site_id == "building" and len(sc.anchors) >= 5
     assert sc.radio.symbol_period_s > 60e-9            # a larger site: a longer period, derived
+
+
+def _floor_near_path(sc, outside, robot, reach_m):
+    """Share of the building's floor (a 0.25 m grid, 0.6 m in from its outline) within
+    ``reach_m`` of the robot's path."""
+    lo, hi = _building(sc) if outside else (np.zeros(2), np.asarray(sc.room.size_m[:2]))
+    xs, ys = np.arange(lo[0] + 0.6, hi[0] - 0.6, 0.25), np.arange(lo[1] + 0.6, hi[1] - 0.6, 0.25)
+    grid = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    pts = np.asarray(robot.path + (robot.path[0],), float)
+    d = np.full(len(grid), np.inf)
+    for a, b in zip(pts[:-1], pts[1:]):
+        ab = b - a
+        t = np.clip((grid - a) @ ab / max(ab @ ab, 1e-12), 0, 1)
+        d = np.minimum(d, np.linalg.norm(grid - (a + t[:, None] * ab), axis=1))
+    return float(np.mean(d <= reach_m))
+
+
+def test_sweeping_robots_cover_every_room_and_keep_the_site_and_its_rules():
+    from common.edge.site_generator import SWEEP_LANE_M
+    covered = {"tour": [], "sweep": []}
+    for s in (1, 2, 3, 4, 6):
+        tour, sweep = generate_site(s), generate_site(s, search="sweep")
+        assert "sweeping every room" in sweep.toml.splitlines()[2]
+        sc = sweep.scenario
+        if "(draw 0)" in tour.toml.splitlines()[0] and "(draw 0)" in sweep.toml.splitlines()[0]:
+            assert sc.scene == tour.scenario.scene               # same building, rubble and victims
+        walls = Scene(slabs=sc.scene.slabs)
+        for r in sc.robots:
+            pts = np.asarray(r.path + (r.path[0],), float)
+            assert paths_crossings([np.c_[pts, np.full(len(pts), r.height_m)]], walls)[0] == []
+            for b in sc.scene.bodies:
+                assert np.min(np.linalg.norm(pts - np.asarray(b.position), axis=1)) > 0.3
+            covered["sweep"].append(_floor_near_path(sc, sweep.labels["anchors_outside"], r, SWEEP_LANE_M))
+        covered["tour"] += [_floor_near_path(tour.scenario, tour.labels["anchors_outside"], r, SWEEP_LANE_M)
+                            for r in tour.scenario.robots]
+    # rubble and the clearance kept round the victims leave some floor unswept
+    assert min(covered["sweep"]) >= 0.6 and np.mean(covered["sweep"]) >= 0.85, covered
+    assert np.mean(covered["sweep"]) > np.mean(covered["tour"]) + 0.15, covered
+    with pytest.raises(ValueError, match="search must be one of"):
+        generate_site(1, search="spiral")
