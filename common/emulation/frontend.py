@@ -15,8 +15,8 @@ from typing import Sequence
 import numpy as np
 
 from common.propagation.channel import Clock, Room
-from common.propagation.radio import RadioConfig, build_link, frame, n0_for_snr
-from common.propagation.scene import Scene, crossings_response, paths_crossings, slab_reflections, wall_keys
+from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, frame, n0_for_snr
+from common.propagation.scene import Scene, crossings_responses, paths_crossings, slab_reflections, wall_keys
 
 __all__ = ["simulate_epoch", "smooth_response"]
 
@@ -35,19 +35,21 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     captures holds all of their frames (by default every anchor has its own).
     Returns (frames, true direct-path delays in s).
     """
-    links = []
     obstruction = partial(_scene_responses, scene=scene) if scene is not None and (scene.slabs or scene.bodies) else None
     # the walls, doors and rubble reflect as well as transmit (first order)
     reflectors = partial(slab_reflections, scene=scene, path_loss_exponent=cfg.path_loss_exponent) \
         if scene is not None and scene.slabs else None
     walls = partial(wall_keys, scene=scene) if scene is not None and scene.slabs else None
     scatter_room = _scatter_room(room, scene)
+    drafts = []
     for i, a in enumerate(np.asarray(anchors_m, float)):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
-        links.append(build_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
+        drafts.append(draw_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
                                 tx_offset_s=0.0 if tx_offsets_s is None else float(tx_offsets_s[i]),
-                                obstruction=obstruction, diffuse_rng=drng, reflectors=reflectors, walls=walls,
-                                scatter_room=scatter_room))
+                                scene_tested=obstruction is not None, diffuse_rng=drng, reflectors=reflectors,
+                                walls_tested=walls is not None, scatter_room=scatter_room))
+    # what every link's paths and rays cross, tested at once for the whole epoch
+    links = finish_links(drafts, obstruction, walls)
     if n0 is None:
         if snr_db is None:
             raise ValueError("give snr_db or n0")
@@ -106,7 +108,7 @@ class _BatchResponse:
         key = (f.shape, float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        h = smooth_response(lambda g: np.stack([crossings_response(g, c) for c in self.crossings]), f)
+        h = smooth_response(lambda g: crossings_responses(g, self.crossings), f)
         self._last = (key, h)
         return h
 

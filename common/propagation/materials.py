@@ -23,7 +23,7 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["EPS0", "ITU_P2040", "TISSUES", "permittivity", "cole_cole", "Layer",
-           "layered_response", "stack_transmission", "slab_transmission", "slab_reflection"]
+           "layered_response", "stack_transmission", "slab_transmission", "slab_transmissions", "slab_reflection"]
 
 EPS0 = 8.8541878128e-12
 C = 299_792_458.0
@@ -249,6 +249,42 @@ def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
     zeta = np.sqrt(permittivity(material, f) - (1.0 - c * c))
     with np.errstate(under="ignore"):
         return np.exp(-1j * k0d * (zeta - c))
+
+
+def slab_transmissions(f_hz: np.ndarray, material: str, thickness_m: float, cos_incidence: np.ndarray,
+                       te_weight: np.ndarray) -> np.ndarray:
+    """:func:`slab_transmission` (multiple reflections) of one slab met by several rays at
+    once: row ``i`` at ``cos_incidence[i]``, ``te_weight[i]``; shape (k, n_f), each row equal
+    to the one-ray call (the same operations, broadcast)."""
+    c = np.asarray(cos_incidence, float).reshape(-1, 1)
+    w_te = np.asarray(te_weight, float).reshape(-1, 1)
+    if not thickness_m >= 0:
+        raise ValueError("slab thickness must be >= 0")
+    if np.any((c <= 0.0) | (c > 1.0)):
+        raise ValueError("cos_incidence must be in (0, 1]")
+    if np.any((w_te < 0.0) | (w_te > 1.0)):
+        raise ValueError("te_weight must be in [0, 1]")
+    f = np.asarray(f_hz, float)
+    k0 = (2 * np.pi * f / C)[None, :]
+    s2 = 1.0 - c * c
+    eps = permittivity(material, f)[None, :]
+    z = np.sqrt(eps - s2)
+    z = np.where(z.imag > 0, -z, z)
+    d = float(thickness_m)
+    ref = np.exp(1j * k0 * d * c)
+    t_out = np.zeros(z.shape, complex)
+    with np.errstate(under="ignore"):
+        half = np.exp(-1j * k0 * d * z)
+        for weight, te in ((w_te, True), (1.0 - w_te, False)):
+            y_air = np.broadcast_to(c if te else 1.0 / c, z.shape).astype(complex)
+            y_in = z if te else eps / z
+            r0 = (y_air - y_in) / (y_air + y_in)
+            r1 = (y_in - y_air) / (y_in + y_air)
+            gp = r1 * half * half
+            den = 1 + r0 * gp
+            t = (1 + r1) * (1 + r0) * half / den
+            t_out += np.where(weight > 0, weight * t, 0.0)
+    return t_out * ref
 
 
 def slab_reflection(f_hz: np.ndarray, material: str, thickness_m: float, cos_incidence: float = 1.0,

@@ -209,6 +209,39 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
     cross what the direct path crosses.  ``scatter_room``: where scatterers can be
     (default ``room``; under an open sky, not above the site's walls).
     """
+    draft = draw_link(rng, tx_m, rx_m, pulse, symbols, cfg, room, tx_offset_s, extra_paths,
+                      obstruction is not None, gain_scale, diffuse_rng, reflectors, walls is not None, scatter_room)
+    return finish_links([draft], obstruction, walls)[0]
+
+
+@dataclass
+class LinkDraft:
+    """A link's paths and its random draws, before the scene's crossings are known
+    (:func:`draw_link`; :func:`finish_links` tests the crossings of many at once)."""
+
+    pulse: Callable
+    symbols: np.ndarray
+    tx_offset_s: float
+    tx: np.ndarray
+    rx: np.ndarray
+    paths: list
+    n_specular: int
+    polylines: list                 # the specular paths' and the early diffuse rays' legs
+    dd: np.ndarray                  # diffuse rays: delays (s), gains
+    dg: np.ndarray
+    early: list                     # (index in dd, scatterer) of the early diffuse rays tested
+    late: np.ndarray                # indices in dd of the later rays given a scatterer
+    late_q: np.ndarray              # their scatterers (k, 3) (tx where a ray has none)
+
+
+def draw_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pulse: Callable,
+              symbols: np.ndarray, cfg: RadioConfig, room: Room | None, tx_offset_s: float = 0.0,
+              extra_paths: Sequence[Path] = (), scene_tested: bool = False, gain_scale: float = 1.0,
+              diffuse_rng: np.random.Generator | None = None, reflectors=None, walls_tested: bool = False,
+              scatter_room: Room | None = None) -> LinkDraft:
+    """:func:`build_link`'s paths and random draws, in its order (``scene_tested``: an
+    ``obstruction`` will test the crossings; ``walls_tested``: ``walls`` will bin the later
+    diffuse rays')."""
     tx = np.asarray(tx_m, float)
     rx = np.asarray(rx_m, float)
     d = direct_path(tx, rx, cfg.path_loss_exponent)
@@ -229,52 +262,77 @@ def build_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, pul
         dd, dg = diffuse_paths(drng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
                                (d.gain * gain_scale) ** 2, cfg.diffuse_to_direct_db,
                                cfg.channel_span_s * 0.75)
-    early = []                                   # (index in dd, scatterer) of the diffuse rays tested
-    if obstruction is not None and room is not None and cfg.diffuse_geometry_s > 0 and dd.size:
+    early = []
+    if scene_tested and room is not None and cfg.diffuse_geometry_s > 0 and dd.size:
         near = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
         qs = diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, scatter_room or room)
         early = [(j, q) for j, q in zip(near, qs) if q is not None]
         polylines += [(tx, q, rx) for _, q in early]
-    groups = {} if walls is None or room is None else _late_ray_groups(
-        drng, tx, rx, dd, d.delay_s, cfg.diffuse_geometry_s, walls, scatter_room or room)
-    if obstruction is not None:
-        responses = obstruction(polylines)       # one call: the scene tests all legs at once
-        for k, resp in enumerate(responses[:n_specular]):
+    late, late_q = np.empty(0, int), np.empty((0, 3))
+    if walls_tested and room is not None:
+        late, late_q = _late_scatterers(drng, tx, rx, dd, d.delay_s, cfg.diffuse_geometry_s, scatter_room or room)
+    return LinkDraft(pulse, symbols, tx_offset_s, tx, rx, paths, n_specular, polylines, dd, dg, early, late, late_q)
+
+
+def finish_links(drafts: Sequence[LinkDraft], obstruction=None, walls=None) -> list[Link]:
+    """The links of ``drafts``, with what their paths cross: one ``obstruction`` call for every
+    polyline of every draft, one ``walls`` call for every later diffuse ray's legs (see
+    :func:`build_link`)."""
+    responses = [None] * sum(len(dr.polylines) for dr in drafts)
+    if obstruction is not None and responses:
+        responses = obstruction([pl for dr in drafts for pl in dr.polylines])
+    keys: list = []
+    if walls is not None:
+        with_late = [dr for dr in drafts if dr.late.size]
+        if with_late:
+            a = np.vstack([np.vstack([np.repeat(dr.tx[None], dr.late.size, 0), dr.late_q]) for dr in with_late])
+            b = np.vstack([np.vstack([dr.late_q, np.repeat(dr.rx[None], dr.late.size, 0)]) for dr in with_late])
+            keys = walls(a, b)
+    links, at, at_key = [], 0, 0
+    for dr in drafts:
+        resp = responses[at:at + len(dr.polylines)]
+        at += len(dr.polylines)
+        groups: dict[tuple, list[int]] = {}
+        if dr.late.size:
+            n = dr.late.size
+            k_out, k_back = keys[at_key:at_key + n], keys[at_key + n:at_key + 2 * n]
+            at_key += 2 * n
+            for j, k1, k2 in zip(dr.late.tolist(), k_out, k_back):
+                if k1 or k2:
+                    groups.setdefault(tuple(sorted(k1 + k2)), []).append(j)
+        links.append(_assemble(dr, resp if obstruction is not None else None, groups))
+    return links
+
+
+def _assemble(dr: LinkDraft, responses, groups: dict) -> Link:
+    paths, dd, dg = list(dr.paths), dr.dd, dr.dg
+    shadowed = []
+    if responses is not None:
+        for k, resp in enumerate(responses[:dr.n_specular]):
             if resp is not None:
                 own = paths[k].response
                 paths[k] = replace(paths[k], response=resp if own is None else _Product(own, resp))
-        shadowed = []
-        for (j, q), resp in zip(early, responses[n_specular:]):
+        for (j, q), resp in zip(dr.early, responses[dr.n_specular:]):
             if resp is not None:
                 paths.append(Path(float(dd[j]), float(dg[j]), resp, "diffuse", (q,)))
                 shadowed.append(j)
-    else:
-        shadowed = []
     through = tuple((key, dd[ids], dg[ids]) for key, ids in groups.items())
     drop = shadowed + [j for ids in groups.values() for j in ids]
     if drop:
         dd, dg = np.delete(dd, drop), np.delete(dg, drop)
-    return Link(pulse, paths, symbols, tx_offset_s, dd, dg, through)
+    return Link(dr.pulse, paths, dr.symbols, dr.tx_offset_s, dd, dg, through)
 
 
-def _late_ray_groups(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, dd: np.ndarray, direct_s: float,
-                     early_s: float, walls, room: Room) -> dict[tuple, list[int]]:
-    """The diffuse rays later than ``early_s`` after the direct path, by what their legs cross
-    (``walls``, binned): a scatterer each (:func:`diffuse_points`; one without crosses what the
-    direct path crosses), and the indices in ``dd`` of the rays of each crossing key (rays
-    that cross nothing are not listed)."""
+def _late_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, dd: np.ndarray, direct_s: float,
+                     early_s: float, room: Room) -> tuple[np.ndarray, np.ndarray]:
+    """The diffuse rays later than ``early_s`` after the direct path: their indices in ``dd``
+    and a scatterer each (:func:`diffuse_points`; a ray without one is given ``tx``, so that its
+    legs cross what the direct path crosses)."""
     far = np.flatnonzero(dd - direct_s > early_s) if early_s > 0 else np.arange(dd.size)
-    groups: dict[tuple, list[int]] = {}
     if not far.size:
-        return groups
+        return far, np.empty((0, 3))
     q = diffuse_points(rng, tx, rx, dd[far] * C_M_S, room)
-    q = np.where(np.isfinite(q[:, :1]), q, tx)             # no scatterer: the direct path's crossings
-    n = far.size
-    keys = walls(np.vstack([np.repeat(tx[None], n, 0), q]), np.vstack([q, np.repeat(rx[None], n, 0)]))
-    for j, k1, k2 in zip(far.tolist(), keys[:n], keys[n:]):
-        if k1 or k2:
-            groups.setdefault(tuple(sorted(k1 + k2)), []).append(j)
-    return groups
+    return far, np.where(np.isfinite(q[:, :1]), q, tx)
 
 
 class _Product:

@@ -23,11 +23,11 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from common.propagation.body import POSTURES, BodyScreen, body_response
 from common.propagation.channel import C_M_S, Path
-from common.propagation.materials import ITU_P2040, slab_reflection, slab_transmission
+from common.propagation.materials import ITU_P2040, slab_reflection, slab_transmission, slab_transmissions
 
 __all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "path_response", "path_crossings", "paths_crossings",
            "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing",
-           "wall_keys", "wall_response"]
+           "crossings_responses", "wall_keys", "wall_response"]
 
 
 class _Model(BaseModel):
@@ -351,6 +351,33 @@ def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:
 
 
 
+
+
+def crossings_responses(f_hz: np.ndarray, crossings_list) -> np.ndarray:
+    """:func:`crossings_response` of several paths, each crossing something: shape (n_paths, n_f).
+    The crossings of one slab (material and thickness) by every path are evaluated together
+    (:func:`slab_transmissions`); the products are taken in each path's order, as one by one."""
+    f = np.asarray(f_hz, float)
+    slabs: dict[tuple, list] = {}
+    factor: dict[tuple[int, int], np.ndarray] = {}
+    for k, crossings in enumerate(crossings_list):
+        for j, (obj, what) in enumerate(crossings):
+            if isinstance(obj, Slab):
+                slabs.setdefault((obj.material, what.thickness_m), []).append((k, j, what))
+            else:
+                factor[k, j] = body_response(f, what)
+    for (material, thickness), items in slabs.items():
+        rows = slab_transmissions(f, material, thickness, [w.cos_incidence for _, _, w in items],
+                                  [w.te_weight for _, _, w in items])
+        for (k, j, _), row in zip(items, rows):
+            factor[k, j] = row
+    out = np.empty((len(crossings_list), f.size), complex)
+    for k, crossings in enumerate(crossings_list):
+        h = factor[k, 0]
+        for j in range(1, len(crossings)):
+            h = h * factor[k, j]
+        out[k] = h
+    return out
 
 
 #: the late diffuse rays' crossings are binned: cosine of incidence in 6 bins over
