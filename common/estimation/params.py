@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.propagation.scene import crossings_response, segment_crossings
+from common.propagation.scene import crossings_responses, segment_crossings
 
 __all__ = ["ReceiverParams", "EpochGeometry", "Prior", "check_prior"]
 
@@ -186,14 +186,14 @@ class EpochGeometry:
         a = np.tile(self.anchors_m, (len(offsets), 1))
         b = np.concatenate([p + o for o in offsets])
         hits = segment_crossings(a, b, self.plan)
-        out = []
-        for i in range(self.n):
-            crossed = {tuple(id(obj) for obj, _ in hits[k * self.n + i]) for k in range(len(offsets))}
-            here = hits[i]
-            h = crossings_response(f_hz, here) if here and len(crossed) == 1 else None
+        known = [i for i in range(self.n)
+                 if hits[i] and len({tuple(id(obj) for obj, _ in hits[k * self.n + i]) for k in range(len(offsets))}) == 1]
+        out: list = [None] * self.n
+        # every known link's crossings at once (the same products as one by one)
+        for i, h in zip(known, crossings_responses(f_hz, [hits[i] for i in known]) if known else ()):
             # a slab the plan says lets nothing through (a metal door: under -60 dB) says
             # nothing about what arrives instead (it went round): judged against free space
-            out.append(None if h is None or float(np.max(np.abs(h))) < self.PLAN_OPAQUE else h)
+            out[i] = None if float(np.max(np.abs(h))) < self.PLAN_OPAQUE else h
         return out
 
     @property
