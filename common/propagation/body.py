@@ -33,7 +33,8 @@ from scipy.special import fresnel
 
 from common.propagation.materials import Layer, stack_transmission
 
-__all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "body_transmission", "body_response", "POSTURES"]
+__all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "body_transmission", "body_response", "body_responses",
+           "POSTURES"]
 
 C = 299_792_458.0
 
@@ -55,6 +56,15 @@ def fresnel_aperture(nu1: np.ndarray, nu2: np.ndarray) -> np.ndarray:
     s2, c2 = fresnel(nu2)
     s1, c1 = fresnel(nu1)
     return (1 + 1j) / 2 * ((c2 - c1) - 1j * (s2 - s1))
+
+
+def _half_aperture(nu: np.ndarray, upper: bool) -> np.ndarray:
+    """:func:`fresnel_aperture` from ``nu`` to +inf (``upper``) or from -inf to ``nu``, with the
+    Fresnel integrals at infinity taken as their limits (+-1/2, what scipy returns there)."""
+    s, c = fresnel(nu)
+    if upper:
+        return (1 + 1j) / 2 * ((0.5 - c) - 1j * (0.5 - s))
+    return (1 + 1j) / 2 * ((c - -0.5) - 1j * (s - -0.5))
 
 
 @dataclass(frozen=True)
@@ -139,9 +149,7 @@ def body_response(f_hz: np.ndarray, screen: BodyScreen) -> np.ndarray:
         for edge, sign in ((lo, -1.0), (hi, 1.0)):
             if not np.isfinite(edge):
                 continue                    # the body rests on the floor: no edge there
-            nu = edge * k
-            kk = fresnel_aperture(nu, np.full_like(k, np.inf)) if sign > 0 else \
-                fresnel_aperture(np.full_like(k, -np.inf), nu)
+            kk = _half_aperture(edge * k, sign > 0)
             if blocked and rounded:
                 kk = kk * creeping_decay(f, screen.radius_m, screen.d1_m, screen.d2_m,
                                          shift_m=sign * centre)
@@ -154,4 +162,46 @@ def body_response(f_hz: np.ndarray, screen: BodyScreen) -> np.ndarray:
     kx = edges(screen.x_lo_m, screen.x_hi_m, screen.sides_axis == "x")
     ky = edges(screen.y_lo_m, screen.y_hi_m, screen.sides_axis == "y")
     t = body_transmission(f, screen.chord_m) if screen.chord_m > 0 else 0.0
+    return kx + ky - kx * ky + (1 - kx) * (1 - ky) * t
+
+
+def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
+    """:func:`body_response` of several screens at once, shape (n_screens, n_f); each row the
+    one-screen call's (the same operations, broadcast over the screens)."""
+    f = np.maximum(np.asarray(f_hz, float), 1e6)
+    lam = C / f
+    col = {name: np.array([getattr(sc, name) for sc in screens], float)[:, None]
+           for name in ("d1_m", "d2_m", "x_lo_m", "x_hi_m", "y_lo_m", "y_hi_m", "chord_m", "radius_m")}
+    d1, d2 = col["d1_m"], col["d2_m"]
+    k = np.sqrt(2 * (d1 + d2) / (lam * d1 * d2))
+    blocked = ((col["x_lo_m"] < 0) & (0 < col["x_hi_m"]) & (col["y_lo_m"] < 0) & (0 < col["y_hi_m"]))[:, 0]
+
+    def edges(lo, hi, rounded):
+        out = np.zeros(k.shape, complex)
+        with np.errstate(invalid="ignore"):
+            centre = np.where(np.isfinite(lo + hi), (lo + hi) / 2, 0.0)[:, 0]
+        for edge, sign in ((lo[:, 0], -1.0), (hi[:, 0], 1.0)):
+            rows = np.flatnonzero(np.isfinite(edge))
+            if not rows.size:
+                continue
+            kk = _half_aperture(edge[rows, None] * k[rows], sign > 0)
+            for j, r in enumerate(rows):
+                if blocked[r] and rounded[r]:
+                    kk[j] = kk[j] * creeping_decay(f, screens[r].radius_m, screens[r].d1_m, screens[r].d2_m,
+                                                   shift_m=sign * centre[r])
+                elif blocked[r]:
+                    e = float(edge[r])
+                    legs = np.hypot(screens[r].d1_m, e) + np.hypot(screens[r].d2_m, e)
+                    kk[j] = kk[j] * (screens[r].d1_m + screens[r].d2_m) / legs
+            out[rows] = out[rows] + kk
+        return out
+
+    x_sides = np.array([sc.sides_axis == "x" for sc in screens])
+    y_sides = np.array([sc.sides_axis == "y" for sc in screens])
+    kx = edges(col["x_lo_m"], col["x_hi_m"], x_sides)
+    ky = edges(col["y_lo_m"], col["y_hi_m"], y_sides)
+    t = np.zeros(k.shape, complex)
+    for r, sc in enumerate(screens):
+        if sc.chord_m > 0:
+            t[r] = body_transmission(f, sc.chord_m)
     return kx + ky - kx * ky + (1 - kx) * (1 - ky) * t

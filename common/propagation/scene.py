@@ -21,7 +21,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from common.propagation.body import POSTURES, BodyScreen, body_response
+from common.propagation.body import POSTURES, BodyScreen, body_response, body_responses
 from common.propagation.channel import C_M_S, Path
 from common.propagation.materials import ITU_P2040, slab_reflection, slab_transmission, slab_transmissions
 
@@ -359,13 +359,17 @@ def crossings_responses(f_hz: np.ndarray, crossings_list) -> np.ndarray:
     (:func:`slab_transmissions`); the products are taken in each path's order, as one by one."""
     f = np.asarray(f_hz, float)
     slabs: dict[tuple, list] = {}
+    bodies: list = []
     factor: dict[tuple[int, int], np.ndarray] = {}
     for k, crossings in enumerate(crossings_list):
         for j, (obj, what) in enumerate(crossings):
             if isinstance(obj, Slab):
                 slabs.setdefault((obj.material, what.thickness_m), []).append((k, j, what))
             else:
-                factor[k, j] = body_response(f, what)
+                bodies.append((k, j, what))
+    if bodies:
+        for (k, j, _), row in zip(bodies, body_responses(f, [w for _, _, w in bodies])):
+            factor[k, j] = row
     for (material, thickness), items in slabs.items():
         rows = slab_transmissions(f, material, thickness, [w.cos_incidence for _, _, w in items],
                                   [w.te_weight for _, _, w in items])

@@ -88,3 +88,27 @@ def test_an_epoch_synthesized_at_once_is_reproducible_and_crosses_the_scene():
     bare = simulate_epoch(np.random.default_rng(3), ROBOT, ANCHORS, pulses, syms, CFG, SITE, None, Clock(),
                           snr_db=30.0)[0]
     assert not np.array_equal(run[0][0], bare[0])
+
+
+def test_body_responses_are_the_one_screen_responses_row_by_row():
+    from common.propagation.body import body_response, body_responses
+    from common.propagation.scene import body_screen
+    rng = np.random.default_rng(11)
+    screens = []
+    for posture in ("standing", "sitting", "lying"):
+        body = Body(id="v", position=(5.0, 5.0), posture=posture, heading_deg=float(rng.uniform(0, 180)))
+        for _ in range(30):
+            a = np.r_[rng.uniform(0, 10, 2), rng.uniform(0.1, 2.0)]
+            across = rng.normal(0, 0.3, 2)
+            b = 2 * np.r_[5.0 + across[0], 5.0 + across[1], rng.uniform(0.1, 1.5)] - a   # through the body's box
+            scr = body_screen(a, b, body)
+            if scr is not None:
+                screens.append(scr)
+    assert len(screens) > 40
+    assert any(s.chord_m > 0 for s in screens) and any(s.chord_m == 0 for s in screens)
+    assert {s.sides_axis for s in screens} == {"x", "y"}
+    assert any(not np.isfinite(s.y_lo_m) for s in screens)           # resting on the floor
+    f = np.linspace(3e9, 10e9, 33)
+    rows = body_responses(f, screens)
+    for row, scr in zip(rows, screens):
+        assert np.array_equal(row, body_response(f, scr))
