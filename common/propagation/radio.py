@@ -255,22 +255,26 @@ def draw_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, puls
     if gain_scale != 1.0:
         paths = [replace(p, gain=p.gain * gain_scale) for p in paths]
     polylines = [(tx, *p.via, rx) for p in paths[:n_specular]]
+    drng = diffuse_rng or rng
     if cfg.channel_model == "none":
         dd, dg = np.empty(0), np.empty(0)
     else:
-        drng = diffuse_rng or rng
         dd, dg = diffuse_paths(drng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
                                (d.gain * gain_scale) ** 2, cfg.diffuse_to_direct_db,
                                cfg.channel_span_s * 0.75)
-    early = []
-    if scene_tested and room is not None and cfg.diffuse_geometry_s > 0 and dd.size:
-        near = np.flatnonzero(dd - d.delay_s <= cfg.diffuse_geometry_s)
-        qs = diffuse_scatterers(drng, tx, rx, dd[near] * C_M_S, scatter_room or room)
-        early = [(j, q) for j, q in zip(near, qs) if q is not None]
-        polylines += [(tx, q, rx) for _, q in early]
-    late, late_q = np.empty(0, int), np.empty((0, 3))
-    if walls_tested and room is not None:
-        late, late_q = _late_scatterers(drng, tx, rx, dd, d.delay_s, cfg.diffuse_geometry_s, scatter_room or room)
+    # scatterers: the early rays' (tested against the whole scene), then the later rays'
+    # (walls only), drawn in that order in one call (the generator's stream is the same)
+    geom = cfg.diffuse_geometry_s
+    none = np.empty(0, int)
+    near = np.flatnonzero(dd - d.delay_s <= geom) if scene_tested and room is not None and geom > 0 else none
+    late = ((np.flatnonzero(dd - d.delay_s > geom) if geom > 0 else np.arange(dd.size))
+            if walls_tested and room is not None else none)
+    q = diffuse_points(drng, tx, rx, dd[np.r_[near, late]] * C_M_S, scatter_room or room) \
+        if near.size + late.size else np.zeros((0, 3))
+    early = [(j, p) for j, p in zip(near, q[:near.size]) if not np.isnan(p[0])]
+    polylines += [(tx, p, rx) for _, p in early]
+    # a later ray with no scatterer in the site crosses what the direct path crosses
+    late_q = np.where(np.isfinite(q[near.size:, :1]), q[near.size:], tx)
     return LinkDraft(pulse, symbols, tx_offset_s, tx, rx, paths, n_specular, polylines, dd, dg, early, late, late_q)
 
 
@@ -321,18 +325,6 @@ def _assemble(dr: LinkDraft, responses, groups: dict) -> Link:
     if drop:
         dd, dg = np.delete(dd, drop), np.delete(dg, drop)
     return Link(dr.pulse, paths, dr.symbols, dr.tx_offset_s, dd, dg, through)
-
-
-def _late_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, dd: np.ndarray, direct_s: float,
-                     early_s: float, room: Room) -> tuple[np.ndarray, np.ndarray]:
-    """The diffuse rays later than ``early_s`` after the direct path: their indices in ``dd``
-    and a scatterer each (:func:`diffuse_points`; a ray without one is given ``tx``, so that its
-    legs cross what the direct path crosses)."""
-    far = np.flatnonzero(dd - direct_s > early_s) if early_s > 0 else np.arange(dd.size)
-    if not far.size:
-        return far, np.empty((0, 3))
-    q = diffuse_points(rng, tx, rx, dd[far] * C_M_S, room)
-    return far, np.where(np.isfinite(q[:, :1]), q, tx)
 
 
 class _Product:
