@@ -309,6 +309,9 @@ def finish_links(drafts: Sequence[LinkDraft], obstruction=None, walls=None) -> l
 
 
 def _assemble(dr: LinkDraft, responses, groups: dict) -> Link:
+    """The link of a draft: its specular paths and early rays with what they cross
+    (``responses``, one per polyline; None without a scene), its later rays grouped by the
+    walls they cross (``groups``: key -> indices in ``dr.dd``), the others free."""
     paths, dd, dg = list(dr.paths), dr.dd, dr.dg
     shadowed = []
     if responses is not None:
