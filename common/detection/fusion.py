@@ -22,7 +22,12 @@ victim if at least ``min_detections`` blocked links pass over it; the blocked
 links that pass near it are then explained and taken out, the image is
 recomputed from the others, and the search goes on.  The ghosts where two
 victims' shadows cross lose their support once the real victims have claimed
-their links.  Each victim gets the peak refined to the evidence-weighted
+their links.  A peak whose blocked links come from fewer than ``min_anchors``
+anchors (each with ``min_links_per_anchor``) is set aside without explaining them:
+every link of an anchor passes over the anchor's own cell, so the links that walls,
+rubble and bodies block from one anchor pile up at the anchor (and along one line
+of sight), and a victim reported there would take the links of the real victims
+with it.  Each victim gets the peak refined to the evidence-weighted
 centroid of its neighbourhood, a sigma from the spread of the region around
 it, the number of blocked links it explains, and the first and last times it
 was seen.  Clear links are what separates two victims close together and what
@@ -83,7 +88,13 @@ class FusionParams:
     body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
     threshold: float = 10.0
     relative: float = 0.2
+    relative_within_m: float | None = None
     min_detections: int = 8
+    #: pursuit: a victim's blocked links come from this many anchors, each with this many
+    #: (one anchor's links alone converge at the anchor and run along one line of sight)
+    min_anchors: int = 2
+    min_links_per_anchor: int = 3
+    max_peaks: int = 60              # pursuit: peaks examined at most (set-aside ones count)
     #: pursuit: a peak within a wall or door of the plan (its half thickness and this much: a
     #: body's centre is at least half its depth, 0.14 m standing, from the wall's face) is the
     #: wall's: its blocked links are explained by the wall and no victim is reported
@@ -135,6 +146,8 @@ class ShadowGrid:
         # per link: per body height its footprint cells and weights; tomography target 2p - 1,
         # time, log-odds
         self._rows: list[tuple[tuple, float, float, float]] = []
+        self._anchor_of: list[int] = []          # per row, which anchor (by position) sent it
+        self._anchors: dict[tuple, int] = {}
 
     def _footprint(self, obs: LinkObservation, h: float) -> np.ndarray:
         """Weights in [0, 1] of the cells whose body column of height ``h`` the link passes near.
@@ -196,6 +209,8 @@ class ShadowGrid:
             prints.append((nz, flat[nz]))
         if prints[0][0].size:         # the tallest column: a link that misses it misses them all
             self._rows.append((tuple(prints), 2 * pc - 1, float(obs.t), lg))
+            key = tuple(np.round(np.asarray(obs.anchor_m, float), 2))
+            self._anchor_of.append(self._anchors.setdefault(key, len(self._anchors)))
 
     def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
         """The log-odds floor image of every link (the pursuit's first images: positive where
@@ -225,9 +240,14 @@ class ShadowGrid:
             return []
         found = (self._victims_by_evidence_pursuit() if self.params.method == "pursuit"
                  else self._victims_by_tomography())
+        p = self.params
         if found:
-            top = found[0].score
-            found = [v for v in found if v.score >= self.params.relative * top]
+            # a remnant: weaker than ``relative`` times a victim within ``relative_within_m``
+            # of it (None: anywhere on the site)
+            found = [v for v in found if not any(
+                u.score * p.relative > v.score and (p.relative_within_m is None or
+                                                     np.hypot(*(u.enu_m[:2] - v.enu_m[:2])) <= p.relative_within_m)
+                for u in found)]
         return [Victim(i + 1, v.enu_m, v.sigma_m, v.detections, v.first_seen, v.last_seen, v.score)
                 for i, v in enumerate(found)]
 
@@ -272,7 +292,7 @@ class ShadowGrid:
         cells = self._cells.reshape(-1, 2)
         allowed = np.ones((len(Ws), len(cells)), bool)        # per posture
         found: list[Victim] = []
-        for _ in range(20):
+        for _ in range(p.max_peaks):
             if (blocked & active).sum() < p.min_detections:
                 break
             imgs = np.stack([W.T @ np.where(active, lg, 0.0) for W in Ws])
@@ -292,6 +312,9 @@ class ShadowGrid:
                 active &= ~claim
                 allowed[:, dist <= p.radius_m] = False
                 continue
+            if not self._seen_from_enough_anchors(claim):
+                allowed[h] &= dist > 2 * p.radius_m
+                continue
             level = p.local_fraction * peak
             w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
             c = (w[:, None] * cells).sum(axis=0) / w.sum()
@@ -307,6 +330,16 @@ class ShadowGrid:
             active &= ~claim
             self._record(found, c, var, claim, t, peak)
         return found
+
+    def _seen_from_enough_anchors(self, claim: np.ndarray) -> bool:
+        """The blocked links over a peak come from ``min_anchors`` anchors or more, each with
+        ``min_links_per_anchor`` of them: a peak that one anchor's links alone make is where
+        its fan converges (at the anchor itself, or along one line of sight), not a place."""
+        p = self.params
+        if p.min_anchors <= 1:
+            return True
+        per = np.bincount(np.asarray(self._anchor_of)[claim], minlength=len(self._anchors))
+        return int(np.sum(per >= p.min_links_per_anchor)) >= p.min_anchors
 
     def _victims_by_tomography(self) -> list[Victim]:
         """The ``"tomography"`` method: the same pursuit over the damped least-squares image.
