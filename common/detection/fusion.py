@@ -22,12 +22,13 @@ victim if at least ``min_detections`` blocked links pass over it; the blocked
 links that pass near it are then explained and taken out, the image is
 recomputed from the others, and the search goes on.  The ghosts where two
 victims' shadows cross lose their support once the real victims have claimed
-their links.  A peak whose blocked links come from fewer than ``min_anchors``
-anchors (each with ``min_links_per_anchor``) is set aside without explaining them:
-every link of an anchor passes over the anchor's own cell, so the links that walls,
-rubble and bodies block from one anchor pile up at the anchor (and along one line
-of sight), and a victim reported there would take the links of the real victims
-with it.  Each victim gets the peak refined to the evidence-weighted
+their links.  With ``min_anchors=2`` (an option; the default, 1, does not test
+it) a peak over which the links (blocked or clear) of fewer than ``min_anchors``
+anchors pass (each with ``min_links_per_anchor``) is set aside without explaining
+its links: every link of an anchor passes over the anchor's own
+cell and no other anchor's does, so what walls, rubble and bodies block from one
+anchor piles up there, and a victim reported at the anchor would take the links of
+the real victims with it.  Each victim gets the peak refined to the evidence-weighted
 centroid of its neighbourhood, a sigma from the spread of the region around
 it, the number of blocked links it explains, and the first and last times it
 was seen.  Clear links are what separates two victims close together and what
@@ -90,11 +91,15 @@ class FusionParams:
     relative: float = 0.2
     relative_within_m: float | None = None
     min_detections: int = 8
-    #: pursuit: a victim's blocked links come from this many anchors, each with this many
-    #: (one anchor's links alone converge at the anchor and run along one line of sight)
-    min_anchors: int = 2
+    #: pursuit: a victim's cell is crossed by the links (blocked or clear) of this many
+    #: anchors, each with this many (where one anchor's links alone pass, at the anchor
+    #: itself or along one line of sight, the place is not determined)
+    min_anchors: int = 1
     min_links_per_anchor: int = 3
-    max_peaks: int = 60              # pursuit: peaks examined at most (set-aside ones count)
+    #: ... within this horizontal distance of an anchor (None: everywhere); the rescuers
+    #: who set an anchor up saw its surroundings
+    anchor_zone_m: float | None = None
+    max_peaks: int = 20              # pursuit: peaks examined at most (set-aside ones count)
     #: pursuit: a peak within a wall or door of the plan (its half thickness and this much: a
     #: body's centre is at least half its depth, 0.14 m standing, from the wall's face) is the
     #: wall's: its blocked links are explained by the wall and no victim is reported
@@ -312,7 +317,7 @@ class ShadowGrid:
                 active &= ~claim
                 allowed[:, dist <= p.radius_m] = False
                 continue
-            if not self._seen_from_enough_anchors(claim):
+            if not self._seen_from_enough_anchors(passes[h], k):
                 allowed[h] &= dist > 2 * p.radius_m
                 continue
             level = p.local_fraction * peak
@@ -331,14 +336,20 @@ class ShadowGrid:
             self._record(found, c, var, claim, t, peak)
         return found
 
-    def _seen_from_enough_anchors(self, claim: np.ndarray) -> bool:
-        """The blocked links over a peak come from ``min_anchors`` anchors or more, each with
-        ``min_links_per_anchor`` of them: a peak that one anchor's links alone make is where
-        its fan converges (at the anchor itself, or along one line of sight), not a place."""
+    def _seen_from_enough_anchors(self, passes, k: int) -> bool:
+        """Cell ``k`` is farther than ``anchor_zone_m`` from every anchor, or the links over it
+        (blocked or clear) come from ``min_anchors`` anchors or more, each with
+        ``min_links_per_anchor`` of them: at an anchor its links converge and no other
+        anchor's pass, and what its links cross anywhere piles up there."""
         p = self.params
         if p.min_anchors <= 1:
             return True
-        per = np.bincount(np.asarray(self._anchor_of)[claim], minlength=len(self._anchors))
+        here = self._cells.reshape(-1, 2)[k]
+        if p.anchor_zone_m is not None and not any(np.hypot(a[0] - here[0], a[1] - here[1]) <= p.anchor_zone_m
+                                                   for a in self._anchors):
+            return True
+        links = passes[:, k].indices
+        per = np.bincount(np.asarray(self._anchor_of)[links], minlength=len(self._anchors))
         return int(np.sum(per >= p.min_links_per_anchor)) >= p.min_anchors
 
     def _victims_by_tomography(self) -> list[Victim]:

@@ -223,3 +223,29 @@ def test_a_peak_inside_a_wall_of_the_plan_is_the_walls(seed):
     found = planned.victims()
     assert not [v for v in found if abs(v.enu_m[0] - 3.0) < 0.25]
     assert any(np.hypot(*(v.enu_m[:2] - victim)) < 0.15 for v in found)
+
+
+def test_the_two_anchor_option_sets_aside_what_piles_up_at_an_anchor():
+    # anchors on tripods outside a 6 x 6 m floor; a slab south of the floor (not on any plan)
+    # blocks every link of the south-west anchor that leaves it eastwards, so those
+    # blocked links converge at that anchor; one victim stands in the middle
+    site = np.array([[-1.5, -1.5, 0.5], [7.5, -1.5, 0.5], [-1.5, 7.5, 0.5], [7.5, 7.5, 0.5]])
+    victim = np.array([3.0, 3.2])
+    rng = np.random.default_rng(4)
+
+    def grid(params):
+        g = ShadowGrid((-2, -2), (8, 8), params)
+        for t, p in enumerate(lawnmower()):
+            robot = np.array([*p, 0.1])
+            for i, a in enumerate(site):
+                hit = seg_dist_to_column(a, robot, victim) < 0.22
+                slab = i == 0 and robot[1] < 2.0            # the south-west anchor's low links
+                prob = 0.97 if hit or slab else 0.03
+                g.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), float(np.clip(prob + rng.normal(0, 0.01), 0, 1))))
+        return g.victims()
+
+    plain = grid(FusionParams())
+    assert any(np.hypot(*(v.enu_m[:2] - site[0, :2])) < 1.0 for v in plain)     # a false victim at the anchor
+    two = grid(FusionParams(min_anchors=2, max_peaks=60))
+    assert not any(np.hypot(*(v.enu_m[:2] - site[0, :2])) < 1.0 for v in two)
+    assert min(np.hypot(*(v.enu_m[:2] - victim)) for v in two) < 0.3
