@@ -18,7 +18,10 @@ fix error figures are the tracked estimate's over every epoch (``raw_*``: the
 UWB fixes alone, over the epochs that had one).  Reported per site, pooled, and by category (anchors
 outside / inside, concrete / none, standing / sitting / lying victims): fix
 error median, p95 and the fraction over 0.5 m; victims found within 0.3 and
-0.5 m, false victims per site; the detector's calls per link class.
+0.5 m, false victims per site; the detector's calls per link class.  Per victim
+also the links that reached the fusion and that its body alone shadows by 3 dB or
+more (``victim_links``), and the figures over the "observable" victims, those with
+at least the fusion's ``min_detections`` of them.
 
 Seeds: the benchmark's sites are drawn from seeds 1000 and up, which nothing
 in the project was fitted on (the detector was fitted on the paper's six cases;
