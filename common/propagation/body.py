@@ -131,43 +131,14 @@ def body_transmission(f_hz: np.ndarray, chord_m: float) -> np.ndarray:
 
 
 def body_response(f_hz: np.ndarray, screen: BodyScreen) -> np.ndarray:
-    """Field behind the body relative to the unobstructed field, ``E / E0``."""
-    f = np.maximum(np.asarray(f_hz, float), 1e6)
-    lam = C / f
-    k = np.sqrt(2 * (screen.d1_m + screen.d2_m) / (lam * screen.d1_m * screen.d2_m))
-    blocked = screen.x_lo_m < 0 < screen.x_hi_m and screen.y_lo_m < 0 < screen.y_hi_m
-
-    def edges(lo, hi, rounded):
-        """Field diffracted by the two edges of one axis.
-
-        ``rounded``: the edges are the body's rounded sides (creeping decay);
-        otherwise they are its ends (head, feet), treated as knife edges with
-        the exact two-leg spreading instead of the paraxial one.
-        """
-        out = np.zeros(k.shape, complex)
-        centre = (lo + hi) / 2 if np.isfinite(lo + hi) else 0.0
-        for edge, sign in ((lo, -1.0), (hi, 1.0)):
-            if not np.isfinite(edge):
-                continue                    # the body rests on the floor: no edge there
-            kk = _half_aperture(edge * k, sign > 0)
-            if blocked and rounded:
-                kk = kk * creeping_decay(f, screen.radius_m, screen.d1_m, screen.d2_m,
-                                         shift_m=sign * centre)
-            elif blocked:
-                legs = np.hypot(screen.d1_m, edge) + np.hypot(screen.d2_m, edge)
-                kk = kk * (screen.d1_m + screen.d2_m) / legs
-            out = out + kk
-        return out
-
-    kx = edges(screen.x_lo_m, screen.x_hi_m, screen.sides_axis == "x")
-    ky = edges(screen.y_lo_m, screen.y_hi_m, screen.sides_axis == "y")
-    t = body_transmission(f, screen.chord_m) if screen.chord_m > 0 else 0.0
-    return kx + ky - kx * ky + (1 - kx) * (1 - ky) * t
+    """Field behind the body relative to the unobstructed field, ``E / E0`` (one screen of
+    :func:`body_responses`)."""
+    return body_responses(f_hz, [screen])[0]
 
 
 def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
-    """:func:`body_response` of several screens at once, shape (n_screens, n_f); each row the
-    one-screen call's (the same operations, broadcast over the screens)."""
+    """Field behind each body relative to the unobstructed field, ``E / E0``, for several
+    screens at once: shape (n_screens, n_f), each row independent of the others."""
     f = np.maximum(np.asarray(f_hz, float), 1e6)
     lam = C / f
     col = {name: np.array([getattr(sc, name) for sc in screens], float)[:, None]
@@ -177,6 +148,13 @@ def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
     blocked = ((col["x_lo_m"] < 0) & (0 < col["x_hi_m"]) & (col["y_lo_m"] < 0) & (0 < col["y_hi_m"]))[:, 0]
 
     def edges(lo, hi, rounded):
+        """Field diffracted by the two edges of one axis, per screen.
+
+        ``rounded``: the edges are the body's rounded sides (creeping decay);
+        otherwise they are its ends (head, feet), treated as knife edges with
+        the exact two-leg spreading instead of the paraxial one.  An infinite edge is
+        absent (the body rests on the floor).
+        """
         out = np.zeros(k.shape, complex)
         with np.errstate(invalid="ignore"):
             centre = np.where(np.isfinite(lo + hi), (lo + hi) / 2, 0.0)[:, 0]
