@@ -376,34 +376,52 @@ def design_pulses(n_pulses: int, basis: BasisSpec, mask: Mask, *, rng: np.random
     for l in range(n_pulses):
         bz = null_space(_constraint_rows(gram, pulses))
         if method == "slsqp":
-            best, best_val = None, -np.inf
-            for _ in range(n_starts):
-                c, r = _solve_one(model, bz, rng.standard_normal(bz.shape[1]), work, maxiter)
-                refinements += r
-                val = float(model.nesp(c))
-                if val > best_val:
-                    best, best_val = c, val
-                tick(f"pulse {l + 1}/{n_pulses}")
+            best, r = _best_of_starts(model, bz, rng, work, maxiter, n_starts,
+                                      lambda: tick(f"pulse {l + 1}/{n_pulses}"))
+            refinements += r
         else:
             best = _ga_one(model, bz, rng, work, ga_population, ga_generations,
                            lambda g: tick(f"GA pulse {l + 1}/{n_pulses}"))
         pulses.append(best)
     if method == "slsqp":
-        for _ in range(refine_rounds):
-            for l in range(n_pulses):
-                others = [c for p, c in enumerate(pulses) if p != l]
-                bz = null_space(_constraint_rows(gram, others))
-                z0 = bz.T @ pulses[l]                       # current pulse is feasible here
-                c, r = _solve_one(model, bz, z0, work, maxiter)
-                refinements += r
-                if model.nesp(c) > model.nesp(pulses[l]):
-                    pulses[l] = c
-                tick("refine")
+        refinements += _refine(model, gram, pulses, work, maxiter, refine_rounds, lambda: tick("refine"))
     coeffs = np.array(pulses)
     coeffs /= np.sqrt(np.einsum("lk,kj,lj->l", coeffs, gram, coeffs))[:, None]
     info = {"working_bins": int(work.size),
             "n_starts": n_starts, "cutting_plane_solves": refinements}
     return PulseSet(basis, coeffs, mask, f_max_hz, model.nesp(coeffs), method, info)
+
+
+def _best_of_starts(model, bz: np.ndarray, rng: np.random.Generator, work, maxiter: int, n_starts: int,
+                    tick) -> tuple[np.ndarray, int]:
+    """The best of ``n_starts`` random starts in the subspace ``bz`` (coefficients, and the
+    cutting-plane solves they took)."""
+    best, best_val, solves = None, -np.inf, 0
+    for _ in range(n_starts):
+        c, r = _solve_one(model, bz, rng.standard_normal(bz.shape[1]), work, maxiter)
+        solves += r
+        val = float(model.nesp(c))
+        if val > best_val:
+            best, best_val = c, val
+        tick()
+    return best, solves
+
+
+def _refine(model, gram: np.ndarray, pulses: list, work, maxiter: int, rounds: int, tick) -> int:
+    """Re-optimize each pulse in place against all the others, ``rounds`` times (keeping a
+    result only if it is better); returns the cutting-plane solves taken."""
+    solves = 0
+    for _ in range(rounds):
+        for l in range(len(pulses)):
+            others = [c for p, c in enumerate(pulses) if p != l]
+            bz = null_space(_constraint_rows(gram, others))
+            z0 = bz.T @ pulses[l]                       # current pulse is feasible here
+            c, r = _solve_one(model, bz, z0, work, maxiter)
+            solves += r
+            if model.nesp(c) > model.nesp(pulses[l]):
+                pulses[l] = c
+            tick()
+    return solves
 
 
 def single_pulse_lp_bound(basis: BasisSpec, mask: Mask, f_max_hz: float = 12e9,
