@@ -3,6 +3,7 @@ whole loop on emulated epochs of a five-anchor site with one faulty anchor."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -227,8 +228,30 @@ def test_five_anchor_site_excludes_a_faulty_anchor_and_fixes_on(fault):
     assert len(after) >= 20 and np.median(after) < 0.02 and max(after) < 0.1
 
 
+def test_four_anchors_with_one_link_out_keep_the_clock_tracked():
+    """Four anchors, one of them announced 20 dB stronger than it transmits: its link reads
+    attenuated (as through rubble) and leaves the fix, on time.  The fixes of the other three
+    have no link to spare, but the fix of all four agrees, so they feed the clock tracking
+    and the capture window follows an oscillator drifting by 49 ns a second (1.5 m an
+    epoch; a window never moved loses the pulses within three seconds)."""
+    sc = default_scenario()
+    emu = sc.emulator(sc.robots[0], np.random.default_rng(3), default_detector())
+    emu.clock = (8e-9, -4.9e-8)
+    views = [replace(v, tx_gain=10.0) if k == 2 else v for k, v in enumerate(_views(sc, "none"))]
+    errors, out_of_fix = [], 0
+    for k in range(80):
+        out = emu.epoch(0.1 * k, views, sc.timing.mode == "simultaneous")
+        res = out.result
+        errors.append(np.inf if res.fix is None else float(np.linalg.norm(res.fix.position_m[:2] - out.truth_m[:2])))
+        out_of_fix += res.fix is not None and not res.used[2]
+    assert out_of_fix >= 70                                  # the weak link is left out
+    assert emu.bias_hist and emu.bias_hist[-1][0] > 7.0      # and the clock still fed at the end
+    late = np.array(errors[30:])
+    assert np.mean(late < 0.05) >= 0.95 and np.median(late) < 0.02
+
+
 def test_the_default_site_clock_only_learns_from_checked_fixes():
-    """A fix with no link to spare never feeds the clock tracking."""
+    """An epoch with no link to spare never feeds the clock tracking."""
     sc = default_scenario()
     emu = sc.emulator(sc.robots[0], np.random.default_rng(2), default_detector())
     views = _views(sc, "none")
