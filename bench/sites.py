@@ -6,6 +6,7 @@
     python bench/sites.py --sites 5 --gps standalone --json F  # standalone-GPS anchors (2-5 m)
     python bench/sites.py --quick --links-out DIR --json FILE  # also save each site's fusion input
     python bench/sites.py --refuse DIR --json FILE             # only the fusion again, on those links
+    python bench/sites.py --refuse DIR --fusion '{"evidence": "anchor_rate", "threshold": 5}' --json F
     python bench/sites.py --sites 30 --search sweep --json F   # the robots sweep every room in lanes
 
 Each site (``common.edge.site_generator``) runs without the network, as
@@ -200,14 +201,16 @@ def save_links(path: Path, kept: list[tuple], victim_links: list[int]) -> None:
                         p_human=np.asarray(cols[4], float), victim_links=np.asarray(victim_links, int))
 
 
-def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tour") -> dict:
-    """The victims of the current fusion on a site's saved links (``links_<seed>.npz``), with
+def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tour",
+           fusion: FusionParams = FusionParams()) -> dict:
+    """The victims of the fusion ``fusion`` on a site's saved links (``links_<seed>.npz``), with
     the site's plan known to it (``plan``: "known" or "none"; the links were saved with
     whichever plan the robots had)."""
     seed = int(path.stem.split("_")[-1])
     sc = generate_site(seed, gps=gps, search=search).scenario
     d = np.load(path)
-    grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=sc.scene.plan().wall_rows() if plan == "known" else None)
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2], fusion,
+                      walls=sc.scene.plan().wall_rows() if plan == "known" else None)
     for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
         grid.add(LinkObservation(a, r, c, float(t), float(p)))
     errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
@@ -324,6 +327,8 @@ def main(argv=None) -> int:
                     help="save each site's fusion input (links_<seed>.npz) for --refuse")
     ap.add_argument("--refuse", type=Path, metavar="DIR",
                     help="run only the fusion again on the links saved by --links-out in DIR")
+    ap.add_argument("--fusion", type=json.loads, default={}, metavar="JSON",
+                    help="with --refuse: FusionParams fields, e.g. '{\"evidence\": \"anchor_rate\", \"threshold\": 5}'")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
@@ -344,8 +349,12 @@ def main(argv=None) -> int:
             ap.error(f"no links_<seed>.npz in {args.refuse}")
         if args.plan == "wrong":
             ap.error("--refuse takes --plan known or none")
-        runs = [refuse(q, args.gps, args.plan, args.search) for q in files]
-        out = {"refused": str(args.refuse), "seeds": [r["seed"] for r in runs], "sites": runs,
+        try:
+            fusion = FusionParams(**args.fusion)
+        except (TypeError, ValueError) as e:
+            ap.error(f"--fusion: {e}")
+        runs = [refuse(q, args.gps, args.plan, args.search, fusion) for q in files]
+        out = {"refused": str(args.refuse), "fusion": args.fusion, "seeds": [r["seed"] for r in runs], "sites": runs,
                "summary": victims_summary(runs)}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))

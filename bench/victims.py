@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._progress import Bar  # noqa: E402
 from common.detection.detector import DetectorParams  # noqa: E402
 from common.edge.detector_file import load_detector  # noqa: E402
-from common.detection.fusion import LinkObservation, ShadowGrid  # noqa: E402
+from common.detection.fusion import FusionParams, LinkObservation, ShadowGrid  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.emulation.robot_model import AnchorView, CoefficientPulse, path_position  # noqa: E402
 from common.edge.scenario import default_scenario, load_scenario  # noqa: E402
@@ -101,7 +101,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", help="several runs; the JSON then holds one entry per seed")
     ap.add_argument("--detector-model", type=Path,
                     help="detector model JSON (bench/detection.py --write-model); default: the shipped one")
+    ap.add_argument("--fusion", type=json.loads, default={}, metavar="JSON",
+                    help="FusionParams fields, e.g. '{\"evidence\": \"anchor_rate\", \"threshold\": 5}'")
     args = ap.parse_args(argv)
+    try:
+        fusion = FusionParams(**args.fusion)
+    except (TypeError, ValueError) as e:
+        ap.error(f"--fusion: {e}")
     sc = load_scenario(args.scenario) if args.scenario else default_scenario()
     try:
         detector = load_detector(args.detector_model)
@@ -111,7 +117,7 @@ def main(argv=None) -> int:
     if args.seeds:
         runs = []
         for seed in args.seeds:
-            r = run_once(sc, seed, args.loops, detector)
+            r = run_once(sc, seed, args.loops, detector, fusion)
             runs.append({"seed": seed, **r})
             print(f"seed {seed}: victim errors {np.round(r['errors_m'], 3).tolist()} m, false victims "
                   f"{r['false_victims']}; after one loop {np.round(r['errors_after_one_loop_m'], 3).tolist()}; "
@@ -123,7 +129,7 @@ def main(argv=None) -> int:
         args.json.write_text(json.dumps(out, indent=1))
         print(f"{ok} of {len(runs)} runs with every victim within 0.3 m and no false victim; wrote {args.json}")
         return 0
-    out = run_once(sc, args.seed, args.loops, detector)
+    out = run_once(sc, args.seed, args.loops, detector, fusion)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
     errs, false = out["errors_m"], out["false_victims"]
@@ -141,7 +147,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def run_once(sc, seed: int, loops: float, detector: DetectorParams) -> dict:
+def run_once(sc, seed: int, loops: float, detector: DetectorParams, fusion: FusionParams = FusionParams()) -> dict:
     """One traversal: the fusion's victims against the truth, and the error curve."""
     emu = emulator_for(sc, seed, detector)
     views = anchor_views(sc)
@@ -152,7 +158,7 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams) -> dict:
     n_epochs = int(loops * length / r.speed_m_s * sc.timing.rate_hz)
     one_loop = int(length / r.speed_m_s * sc.timing.rate_hz)
     after_one = None
-    grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=sc.scene.plan().wall_rows())     # the plan, as the robot
+    grid = ShadowGrid((0, 0), sc.room.size_m[:2], fusion, walls=sc.scene.plan().wall_rows())     # the plan, as the robot
     observations, add_s = [], 0.0
     fix_err, curve, t0 = [], [], time.perf_counter()
     calls = {k: [0, 0] for k in ("body", "slab", "clear")}      # links of each truth: [declared human, all]

@@ -15,7 +15,20 @@ that pass below 0.28 m, where the links over it do not count against it.
   somewhere on it;
 * a clear link adds ``logit(p)`` too, which is negative: nobody is there.
 
-The sum is a log-odds image (back-projection).  Victims come out of the images by an
+With ``evidence="anchor_rate"`` (an option, with ``threshold=5``) a link adds its
+likelihood ratio instead: ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 -
+Pb))`` if clear (mixed by ``p``).  ``Pd`` is the detector's rate of blocked calls on
+links a body shadows (``body_detection``, measured on training sites) and ``Pb`` the
+rate at which the links of the same anchor through the same walls and doors of the
+plan are called blocked.  So an anchor's links together add nothing where they all
+pass (its own cell: without a plan the share of blocked calls there is the anchor's,
+and the sum is minus its divergence from ``Pd``), and what a wall of the plan makes
+the detector call on the links through it is the wall's.  It is not the default: a
+victim that most of one anchor's links through a wall pass raises that rate itself
+and loses its own evidence (the default room's V2 on four seeds of nine);
+docs/detection.md has the figures.
+
+The sum is an evidence image (back-projection).  Victims come out of the images by an
 explaining-away pursuit (method ``"pursuit"``, the default): the strongest peak of any image,
 where the most blocked links cross and the fewest clear links pass, is a
 victim if at least ``min_detections`` blocked links pass over it; the blocked
@@ -87,7 +100,7 @@ class FusionParams:
     #: the body columns the links are judged against, one evidence image each: standing,
     #: sitting and lying (:data:`common.propagation.body.POSTURES`)
     body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
-    threshold: float = 10.0
+    threshold: float = 10.0         # pursuit: a peak below this evidence ends the search
     relative: float = 0.2
     relative_within_m: float | None = None
     min_detections: int = 8
@@ -107,6 +120,16 @@ class FusionParams:
     claim_weight: float = 0.2        # a link passes over a cell: its footprint weight there exceeds this
     claim_reach_m: float = 0.25      # pursuit: a victim explains the blocked links over cells this close to it
     p_clip: float = 0.995
+    #: what a link's verdict weighs (see the module's doc): ``"logit"``, its log-odds; or
+    #: ``"anchor_rate"``, the likelihood ratio of a body on the link against the rate at which
+    #: the links of its anchor through the same walls and doors of the plan are called blocked
+    evidence: str = "logit"
+    #: the detector's rate of blocked calls on links a body shadows (measured on training sites)
+    body_detection: float = 0.79
+    #: ``"anchor_rate"``: that rate is shrunk by this many links toward the anchor's share, and
+    #: that toward ``base_blocked``
+    base_blocked: float = 0.05
+    base_links: float = 20.0
     method: str = "pursuit"          # or "tomography" (the damped least-squares image; docs/detection.md)
     local_radius_m: float = 0.25     # pursuit: the peak's refinement window
     local_fraction: float = 0.7      # pursuit: cells above this fraction of the peak refine it
@@ -118,6 +141,10 @@ class FusionParams:
             raise ValueError(f"unknown fusion method {self.method!r}; choose 'pursuit' or 'tomography'")
         if not self.body_heights_m or min(self.body_heights_m) <= 0:
             raise ValueError("body_heights_m needs one or more heights > 0")
+        if self.evidence not in ("logit", "anchor_rate"):
+            raise ValueError(f"unknown fusion evidence {self.evidence!r}; choose 'logit' or 'anchor_rate'")
+        if not 0 < self.base_blocked < self.body_detection < 1:
+            raise ValueError("fusion needs 0 < base_blocked < body_detection < 1")
 
 
 @dataclass
@@ -153,6 +180,8 @@ class ShadowGrid:
         self._rows: list[tuple[tuple, float, float, float]] = []
         self._anchor_of: list[int] = []          # per row, which anchor (by position) sent it
         self._anchors: dict[tuple, int] = {}
+        self._group_of: list[int] = []           # per row: its anchor and the plan's walls it crosses
+        self._groups: dict[tuple, int] = {}
 
     def _footprint(self, obs: LinkObservation, h: float) -> np.ndarray:
         """Weights in [0, 1] of the cells whose body column of height ``h`` the link passes near.
@@ -216,6 +245,10 @@ class ShadowGrid:
             self._rows.append((tuple(prints), 2 * pc - 1, float(obs.t), lg))
             key = tuple(np.round(np.asarray(obs.anchor_m, float), 2))
             self._anchor_of.append(self._anchors.setdefault(key, len(self._anchors)))
+            crossed = _crossed_walls(np.asarray(obs.anchor_m, float)[:2], np.asarray(obs.robot_m, float)[:2],
+                                     self.walls)
+            self._group_of.append(self._groups.setdefault((self._anchor_of[-1], crossed.tobytes()),
+                                                          len(self._groups)))
 
     def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
         """The log-odds floor image of every link (the pursuit's first images: positive where
@@ -224,11 +257,9 @@ class ShadowGrid:
         ``max_cells`` a side; and its cell size (m)."""
         img = np.zeros(self.shape)
         if self._rows:
-            imgs = []
-            for k in range(len(self.params.body_heights_m)):
-                W, _, lg, _ = self._system(k)
-                imgs.append(np.asarray(W.T @ lg).reshape(self.shape))
-            img = _largest(np.stack(imgs))
+            systems = [self._system(k) for k in range(len(self.params.body_heights_m))]
+            imgs = self._images([sy[0] for sy in systems], systems[0][2], np.ones(len(self._rows), bool))
+            img = _largest(imgs.reshape(len(imgs), *self.shape))
         k = max(1, int(np.ceil(max(self.shape) / max_cells)))
         if k > 1:
             nx, ny = -(-self.shape[0] // k), -(-self.shape[1] // k)
@@ -266,6 +297,36 @@ class ShadowGrid:
         W = csr_matrix((val, idx, ptr), shape=(len(rows), int(np.prod(self.shape))))
         return W, np.array([r[1] for r in rows]), np.array([r[3] for r in rows]), np.array([r[2] for r in rows])
 
+    def _images(self, Ws: list, lg: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """The evidence images (one per posture's footprint matrix in ``Ws``) of the ``active``
+        links, each adding its log-odds ``lg`` (``evidence="logit"``) or its likelihood ratio
+        (``"anchor_rate"``, :meth:`_rate_weights`)."""
+        w = lg if self.params.evidence == "logit" else self._rate_weights()
+        return np.stack([W.T @ np.where(active, w, 0.0) for W in Ws])
+
+    def _rate_weights(self) -> np.ndarray:
+        """Per link, ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 - Pb))`` if clear
+        (mixed by ``p``): ``Pd`` = ``body_detection``, ``Pb`` the share of blocked calls among
+        the links of the same anchor through the same walls and doors of the plan, shrunk by
+        ``base_links`` toward the anchor's share, and that toward ``base_blocked``.  Where all
+        of an anchor's links pass (its own cell) their sum is minus the divergence of the
+        anchor's share from ``Pd`` (without a plan; with one, of each group's share), never
+        above zero."""
+        p = self.params
+        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
+        called = (pc > 0.5).astype(float)
+        anchor = np.asarray(self._anchor_of)
+        n_a = np.bincount(anchor, minlength=len(self._anchors))
+        pb = ((np.bincount(anchor, weights=called, minlength=len(self._anchors)) + p.base_blocked * p.base_links)
+              / (n_a + p.base_links))[anchor]
+        group = np.asarray(self._group_of)
+        n_g = np.bincount(group, minlength=len(self._groups))[group]
+        pb = (np.bincount(group, weights=called, minlength=len(self._groups))[group] + pb * p.base_links) / (
+            n_g + p.base_links)
+        pd = p.body_detection
+        pb = np.minimum(pb, pd)
+        return np.log((pc * pd + (1 - pc) * (1 - pd)) / (pc * pb + (1 - pc) * (1 - pb)))
+
     def _claims(self, passes, cells: np.ndarray, eligible: np.ndarray) -> np.ndarray:
         """The eligible links that pass over any of ``cells`` (flat indices)."""
         over = np.zeros(eligible.size, bool)
@@ -292,7 +353,7 @@ class ShadowGrid:
         Ws = [sy[0] for sy in systems]
         lg, t = systems[0][2], systems[0][3]
         passes = [(W > p.claim_weight).tocsc() for W in Ws]
-        blocked = lg > 0
+        blocked = systems[0][1] > 0                    # called a body (p > 0.5)
         active = np.ones(lg.size, bool)
         cells = self._cells.reshape(-1, 2)
         allowed = np.ones((len(Ws), len(cells)), bool)        # per posture
@@ -300,7 +361,7 @@ class ShadowGrid:
         for _ in range(p.max_peaks):
             if (blocked & active).sum() < p.min_detections:
                 break
-            imgs = np.stack([W.T @ np.where(active, lg, 0.0) for W in Ws])
+            imgs = self._images(Ws, lg, active)
             h, k = np.unravel_index(int(np.argmax(np.where(allowed, imgs, -np.inf))), imgs.shape)
             img, peak = imgs[h], float(imgs[h, k])
             if not allowed[h, k] or peak <= p.threshold:
@@ -424,6 +485,21 @@ def _inside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float) 
         across = np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
         out |= (along >= 0) & (along <= length) & (across <= th / 2 + margin_m)
     return out
+
+
+def _crossed_walls(a: np.ndarray, b: np.ndarray, walls: np.ndarray | None) -> np.ndarray:
+    """Which walls of ``walls`` (rows x0, y0, x1, y1, thickness; their centre lines) the floor
+    segment ``a``-``b`` crosses (bool per wall)."""
+    if walls is None or len(walls) == 0:
+        return np.zeros(0, bool)
+    w = np.asarray(walls, float).reshape(-1, 5)
+    p0, p1 = w[:, :2], w[:, 2:4]
+
+    def side(o, u, q):                       # sign of the cross product (u - o) x (q - o)
+        return np.sign((u[..., 0] - o[..., 0]) * (q[..., 1] - o[..., 1])
+                       - (u[..., 1] - o[..., 1]) * (q[..., 0] - o[..., 0]))
+
+    return (side(p0, p1, a) * side(p0, p1, b) < 0) & (side(a, b, p0) * side(a, b, p1) < 0)
 
 
 def _largest(imgs: np.ndarray) -> np.ndarray:

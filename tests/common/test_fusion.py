@@ -244,8 +244,61 @@ def test_the_two_anchor_option_sets_aside_what_piles_up_at_an_anchor():
                 g.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), float(np.clip(prob + rng.normal(0, 0.01), 0, 1))))
         return g.victims()
 
-    plain = grid(FusionParams())
+    plain = grid(FusionParams(evidence="logit"))
     assert any(np.hypot(*(v.enu_m[:2] - site[0, :2])) < 1.0 for v in plain)     # a false victim at the anchor
     two = grid(FusionParams(min_anchors=2, max_peaks=60))
     assert not any(np.hypot(*(v.enu_m[:2] - site[0, :2])) < 1.0 for v in two)
     assert min(np.hypot(*(v.enu_m[:2] - victim)) for v in two) < 0.3
+
+
+def test_an_anchor_whose_links_are_often_called_blocked_makes_no_victim_at_itself():
+    # the south-west anchor's links are called blocked at random, 55 % of them (rubble, doors and
+    # walls all round it); the others' read clear; nobody is on the floor
+    site = np.array([[-1.5, -1.5, 0.5], [7.5, -1.5, 0.5], [-1.5, 7.5, 0.5], [7.5, 7.5, 0.5]])
+
+    def grid(params):
+        rng = np.random.default_rng(8)
+        g = ShadowGrid((-2, -2), (8, 8), params)
+        for t, p in enumerate(lawnmower()):
+            for i, a in enumerate(site):
+                prob = 0.97 if i == 0 and rng.random() < 0.55 else 0.03
+                g.add(LinkObservation(a, np.array([*p, 0.1]), np.eye(3) * 1e-6, float(t), prob))
+        return g
+
+    def at_anchor(g):
+        return [v for v in g.victims() if np.hypot(*(v.enu_m[:2] - site[0, :2])) < 1.0]
+
+    assert at_anchor(grid(FusionParams(evidence="logit")))        # the log-odds pile up there
+    rate = grid(FusionParams(evidence="anchor_rate", threshold=5.0))
+    assert not rate.victims()
+    img, cell = rate.evidence()
+    k = np.floor((site[0, :2] - rate.lo_m) / cell).astype(int)
+    assert img[k[0], k[1]] <= 0            # where every link of the anchor passes, nothing gathers
+
+
+def test_a_victim_only_one_anchor_sees_is_kept_by_the_anchor_rate_evidence():
+    # the robot keeps to the north-east of the floor: only the south-west anchor's links
+    # pass the victim in the south-west corner (as the default room's V2 behind its partition)
+    site = np.array([[-1.5, -1.5, 0.5], [7.5, -1.5, 0.5], [-1.5, 7.5, 0.5], [7.5, 7.5, 0.5]])
+    victim = np.array([1.0, 1.0])
+    rng = np.random.default_rng(6)
+    path = [p for p in lawnmower() if min(p) > 1.6]
+
+    def grid(params):
+        g = ShadowGrid((-2, -2), (8, 8), params)
+        for t, p in enumerate(path):
+            robot = np.array([*p, 0.1])
+            for a in site:
+                prob = 0.97 if seg_dist_to_column(a, robot, victim) < 0.22 else 0.03
+                g.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), float(np.clip(prob + rng.normal(0, 0.01), 0, 1))))
+        return g.victims()
+
+    rate = grid(FusionParams(evidence="anchor_rate", threshold=5.0))
+    # one anchor's view fixes the victim's bearing, not where it is along it (no other
+    # anchor's link cuts that fan): kept, on the fan between the anchor and the robots
+    assert len(rate) == 1
+    u = (victim - site[0, :2]) / np.hypot(*(victim - site[0, :2]))
+    off = rate[0].enu_m[:2] - victim
+    assert abs(off[0] * u[1] - off[1] * u[0]) < 0.15 and -np.hypot(*(victim - site[0, :2])) < off @ u < 0.6
+    two = grid(FusionParams(min_anchors=2, max_peaks=60))              # the two-anchor rule loses it
+    assert not any(np.hypot(*(v.enu_m[:2] - victim)) < 1.0 for v in two)
