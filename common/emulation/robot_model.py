@@ -312,24 +312,29 @@ class RobotEmulator:
                 or res.all_links_rms_m <= self.params.trust_rms_m)
 
     def feeds_clock(self, res: EpochResult, t_s: float) -> bool:
-        """A fix the clock tracking may learn from: consistent (``params.fde_rms_m``), and
-        checkable: a link to spare in it, or, without one but with a link to spare in the
-        epoch (four anchors, one link left out as attenuated), the fix of all the epoch's
-        links agreed (``params.trust_rms_m``).  (A fix of exactly the links it needs fits
-        any ranges, so its bias alone is no evidence, and one inside the prior may be the
-        wrong one, self-confirming; but a clock that is never fed leaves the capture window
-        to slide with the oscillator's drift, tens of nanoseconds a second, until the
-        pulses leave it.  An epoch with no link to spare never feeds it.)
-        and with a bias where the tracking predicts it, within ``params.clock_jump_m`` plus ``params.clock_jump_rate_m_s`` per second since the
-        last fix that fed it (modulo a whole symbol period, which is the same frame timing;
-        ``params.clock_max_drift`` of the oscillator per second while only one fix has fed it).
-        A bias that jumps is a fault, not a new truth; after ``params.reset_after_s``
-        of such fixes refused, the tracking starts again from the next one."""
+        """A fix the clock tracking may learn from: consistent (``params.fde_rms_m``);
+        checkable: a link to spare in it, or, without one but with exactly one link to
+        spare in the epoch (four anchors, one link left out as a body or attenuated), the
+        fix of all the epoch's links agreed (``params.trust_rms_m``); and with a bias
+        where the tracking predicts it, within ``params.clock_jump_m`` plus
+        ``params.clock_jump_rate_m_s`` per second since the last fix that fed it (modulo a
+        whole symbol period, which is the same frame timing; ``params.clock_max_drift`` of
+        the oscillator per second while only one fix has fed it).
+
+        A fix of exactly the links it needs fits any ranges, so its bias alone is no
+        evidence; but with four anchors and one link always read a body a clock that is
+        never fed leaves the capture window to slide with the oscillator's drift, tens of
+        nanoseconds a second, until the pulses leave it.  An epoch with no link to spare
+        never feeds it.  With more anchors a fix keeps a link to spare unless two or more
+        are out, and feeding the clock from three-link fixes there lost the track on four
+        generated sites of 5-7 anchors.  A bias that jumps is a fault, not a new truth;
+        after ``params.reset_after_s`` of such fixes refused, the tracking starts again
+        from the next one."""
         p = self.params
         if res.fix is None or rms_residual(res.fix) > p.fde_rms_m:
             return False
         if int(np.sum(res.used)) <= self.links_needed:
-            if len(res.used) <= self.links_needed or res.all_links_rms_m > p.trust_rms_m:
+            if len(res.used) != self.links_needed + 1 or res.all_links_rms_m > p.trust_rms_m:
                 return False
         if not self.bias_hist:
             return True
