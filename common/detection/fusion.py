@@ -23,10 +23,10 @@ rate at which the links of the same anchor through the same walls and doors of t
 plan are called blocked.  So an anchor's links together add nothing where they all
 pass (its own cell: without a plan the share of blocked calls there is the anchor's,
 and the sum is minus its divergence from ``Pd``), and what a wall of the plan makes
-the detector call on the links through it is the wall's.  It is not the default: a
-victim that most of one anchor's links through a wall pass raises that rate itself
-and loses its own evidence (the default room's V2 on four seeds of nine);
-docs/detection.md has the figures.
+the detector call on the links through it is the wall's (a victim that most of one
+anchor's links through a wall pass raises that rate itself).  On held-out generated
+sites it finds more victims with fewer false ones than the log-odds; docs/sites.md has
+the figures, and why it is not yet the default.
 
 The sum is an evidence image (back-projection).  Victims come out of the images by an
 explaining-away pursuit (method ``"pursuit"``, the default): the strongest peak of any image,
