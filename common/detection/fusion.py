@@ -245,10 +245,11 @@ class ShadowGrid:
             self._rows.append((tuple(prints), 2 * pc - 1, float(obs.t), lg))
             key = tuple(np.round(np.asarray(obs.anchor_m, float), 2))
             self._anchor_of.append(self._anchors.setdefault(key, len(self._anchors)))
-            crossed = _crossed_walls(np.asarray(obs.anchor_m, float)[:2], np.asarray(obs.robot_m, float)[:2],
-                                     self.walls)
-            self._group_of.append(self._groups.setdefault((self._anchor_of[-1], crossed.tobytes()),
-                                                          len(self._groups)))
+            if self.params.evidence == "anchor_rate":       # only that evidence reads the groups
+                crossed = _crossed_walls(np.asarray(obs.anchor_m, float)[:2], np.asarray(obs.robot_m, float)[:2],
+                                         self.walls)
+                self._group_of.append(self._groups.setdefault((self._anchor_of[-1], crossed.tobytes()),
+                                                              len(self._groups)))
 
     def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
         """The log-odds floor image of every link (the pursuit's first images: positive where
@@ -257,9 +258,10 @@ class ShadowGrid:
         ``max_cells`` a side; and its cell size (m)."""
         img = np.zeros(self.shape)
         if self._rows:
-            systems = [self._system(k) for k in range(len(self.params.body_heights_m))]
-            imgs = self._images([sy[0] for sy in systems], systems[0][2], np.ones(len(self._rows), bool))
-            img = _largest(imgs.reshape(len(imgs), *self.shape))
+            w = self._weights(np.array([r[3] for r in self._rows]))
+            imgs = [np.asarray(self._system(k)[0].T @ w).reshape(self.shape)
+                    for k in range(len(self.params.body_heights_m))]
+            img = _largest(np.stack(imgs))
         k = max(1, int(np.ceil(max(self.shape) / max_cells)))
         if k > 1:
             nx, ny = -(-self.shape[0] // k), -(-self.shape[1] // k)
@@ -297,12 +299,10 @@ class ShadowGrid:
         W = csr_matrix((val, idx, ptr), shape=(len(rows), int(np.prod(self.shape))))
         return W, np.array([r[1] for r in rows]), np.array([r[3] for r in rows]), np.array([r[2] for r in rows])
 
-    def _images(self, Ws: list, lg: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """The evidence images (one per posture's footprint matrix in ``Ws``) of the ``active``
-        links, each adding its log-odds ``lg`` (``evidence="logit"``) or its likelihood ratio
-        (``"anchor_rate"``, :meth:`_rate_weights`)."""
-        w = lg if self.params.evidence == "logit" else self._rate_weights()
-        return np.stack([W.T @ np.where(active, w, 0.0) for W in Ws])
+    def _weights(self, lg: np.ndarray) -> np.ndarray:
+        """What each link adds to the cells it passes: its log-odds ``lg`` (``evidence="logit"``)
+        or its likelihood ratio (``"anchor_rate"``, :meth:`_rate_weights`)."""
+        return lg if self.params.evidence == "logit" else self._rate_weights()
 
     def _rate_weights(self) -> np.ndarray:
         """Per link, ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 - Pb))`` if clear
@@ -351,17 +351,17 @@ class ShadowGrid:
         p = self.params
         systems = [self._system(k) for k in range(len(p.body_heights_m))]
         Ws = [sy[0] for sy in systems]
-        lg, t = systems[0][2], systems[0][3]
+        lw, t = self._weights(systems[0][2]), systems[0][3]       # what each link adds
         passes = [(W > p.claim_weight).tocsc() for W in Ws]
         blocked = systems[0][1] > 0                    # called a body (p > 0.5)
-        active = np.ones(lg.size, bool)
+        active = np.ones(lw.size, bool)
         cells = self._cells.reshape(-1, 2)
         allowed = np.ones((len(Ws), len(cells)), bool)        # per posture
         found: list[Victim] = []
         for _ in range(p.max_peaks):
             if (blocked & active).sum() < p.min_detections:
                 break
-            imgs = self._images(Ws, lg, active)
+            imgs = np.stack([W.T @ np.where(active, lw, 0.0) for W in Ws])
             h, k = np.unravel_index(int(np.argmax(np.where(allowed, imgs, -np.inf))), imgs.shape)
             img, peak = imgs[h], float(imgs[h, k])
             if not allowed[h, k] or peak <= p.threshold:
