@@ -4,7 +4,7 @@
     GET /api/site         the site: origin, floor, the plan's walls and doors, run id
     GET /api/state        everything the page draws, now (anchors, robots, victims, warnings)
     GET /api/stream       the same, live, as server-sent events (text/event-stream)
-    GET /api/evidence     the fusion's floor image (log-odds per cell)
+    GET /api/evidence     the fusion's floor image (evidence per cell)
     GET /api/export?format=geojson|kml|csv   the run's victims, tracks and anchors, WGS84
 
 docs/protocol.md describes every document.  The stream coalesces: each event has a

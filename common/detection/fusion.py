@@ -11,22 +11,24 @@ clear link that passes a metre above a cell says nobody stands there, not
 that nobody lies there, so a lying victim is sought in the image of the links
 that pass below 0.28 m, where the links over it do not count against it.
 
-* a blocked link (``p > 0.5``) adds ``logit(p)`` to those cells: a victim is
-  somewhere on it;
-* a clear link adds ``logit(p)`` too, which is negative: nobody is there.
+What a link adds to the cells it passes (``evidence``):
 
-With ``evidence="anchor_rate"`` (an option, with ``threshold=5``) a link adds its
-likelihood ratio instead: ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 -
-Pb))`` if clear (mixed by ``p``).  ``Pd`` is the detector's rate of blocked calls on
-links a body shadows (``body_detection``, measured on training sites) and ``Pb`` the
-rate at which the links of the same anchor through the same walls and doors of the
-plan are called blocked.  So an anchor's links together add nothing where they all
-pass (its own cell: without a plan the share of blocked calls there is the anchor's,
-and the sum is minus its divergence from ``Pd``), and what a wall of the plan makes
-the detector call on the links through it is the wall's (a victim that most of one
-anchor's links through a wall pass raises that rate itself).  On held-out generated
-sites it finds more victims with fewer false ones than the log-odds; docs/sites.md has
-the figures, and why it is not yet the default.
+* ``"anchor_rate"`` (the default, with ``threshold=5``): its likelihood ratio,
+  ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 - Pb))`` if clear (mixed by
+  ``p``).  ``Pd`` is the detector's rate of blocked calls on links a body shadows
+  (``body_detection``, measured on training sites) and ``Pb`` the rate at which the
+  links of the same anchor through the same walls and doors of the plan are called
+  blocked.  So an anchor's links together add nothing where they all pass (its own
+  cell: without a plan the share of blocked calls there is the anchor's, and the sum
+  is minus its divergence from ``Pd``), and what a wall of the plan makes the detector
+  call on the links through it is the wall's (a victim that most of one anchor's links
+  through a wall pass raises that rate itself).
+* ``"logit"`` (with ``threshold=10``): its log-odds ``logit(p)``, positive for a blocked
+  link (a victim is somewhere on it), negative for a clear one (nobody is there).  What
+  walls, rubble and bodies block from one anchor then piles up at the anchor's own cell.
+
+On held-out generated sites the likelihood ratio finds more victims with fewer false
+ones than the log-odds; docs/sites.md and docs/detection.md have the figures.
 
 The sum is an evidence image (back-projection).  Victims come out of the images by an
 explaining-away pursuit (method ``"pursuit"``, the default): the strongest peak of any image,
@@ -100,7 +102,9 @@ class FusionParams:
     #: the body columns the links are judged against, one evidence image each: standing,
     #: sitting and lying (:data:`common.propagation.body.POSTURES`)
     body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
-    threshold: float = 10.0         # pursuit: a peak below this evidence ends the search
+    #: pursuit: a peak below this evidence ends the search (None: 5 for ``"anchor_rate"``, 10
+    #: for ``"logit"``; the likelihood ratio weighs about 0.4 times a link's log-odds)
+    threshold: float | None = None
     relative: float = 0.2
     relative_within_m: float | None = None
     min_detections: int = 8
@@ -123,7 +127,7 @@ class FusionParams:
     #: what a link's verdict weighs (see the module's doc): ``"logit"``, its log-odds; or
     #: ``"anchor_rate"``, the likelihood ratio of a body on the link against the rate at which
     #: the links of its anchor through the same walls and doors of the plan are called blocked
-    evidence: str = "logit"
+    evidence: str = "anchor_rate"
     #: the detector's rate of blocked calls on links a body shadows (measured on training sites)
     body_detection: float = 0.79
     #: ``"anchor_rate"``: that rate is shrunk by this many links toward the anchor's share, and
@@ -145,11 +149,13 @@ class FusionParams:
             raise ValueError(f"unknown fusion evidence {self.evidence!r}; choose 'logit' or 'anchor_rate'")
         if not 0 < self.base_blocked < self.body_detection < 1:
             raise ValueError("fusion needs 0 < base_blocked < body_detection < 1")
+        if self.threshold is None:
+            object.__setattr__(self, "threshold", 5.0 if self.evidence == "anchor_rate" else 10.0)
 
 
 @dataclass
 class ShadowGrid:
-    """The log-odds floor image and the links that built it.
+    """The evidence floor image and the links that built it.
 
     Parameters
     ----------
@@ -252,7 +258,7 @@ class ShadowGrid:
                                                               len(self._groups)))
 
     def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
-        """The log-odds floor image of every link (the pursuit's first images: positive where
+        """The evidence floor image of every link (each link's weight, see ``evidence``) (the pursuit's first images: positive where
         blocked links cross, negative where clear ones pass; per cell the posture's image of
         largest magnitude), shape (east, north), pooled by its largest magnitude to at most
         ``max_cells`` a side; and its cell size (m)."""
@@ -336,7 +342,7 @@ class ShadowGrid:
     def _victims_by_evidence_pursuit(self) -> list[Victim]:
         """Peaks of the evidence images, strongest first, each explaining its blocked links.
 
-        The log-odds images (one per body height) of the links not yet explained are
+        The evidence images (one per body height) of the links not yet explained are
         recomputed after each victim; the strongest peak of any of them is where the
         most blocked links cross and the fewest clear links pass below that height.  The
         victim's position is the evidence-weighted centroid of the cells within
@@ -426,7 +432,7 @@ class ShadowGrid:
         active = np.ones(y.size, bool)
         blocked = y > 0
         cells = self._cells.reshape(-1, 2)
-        strong = W.T @ lg > p.threshold                         # the back-projected evidence
+        strong = W.T @ self._weights(lg) > p.threshold          # the back-projected evidence
         found = []
         smooth = None                                  # the image of the active links (redone when they change)
         for _ in range(20):
