@@ -121,6 +121,11 @@ class FusionParams:
     #: body's centre is at least half its depth, 0.14 m standing, from the wall's face) is the
     #: wall's: its blocked links are explained by the wall and no victim is reported
     wall_margin_m: float = 0.14
+    #: ... except a peak beside the wall's face (outside its thickness) whose image falls under
+    #: ``wall_ridge_fraction`` of the peak at ``wall_ridge_m`` either way along the wall: a
+    #: compact shadow, a body against the wall, not the wall's long one (0: no such exception)
+    wall_ridge_m: float = 0.5
+    wall_ridge_fraction: float = 0.5
     claim_weight: float = 0.2        # a link passes over a cell: its footprint weight there exceeds this
     claim_reach_m: float = 0.25      # pursuit: a victim explains the blocked links over cells this close to it
     p_clip: float = 0.995
@@ -181,6 +186,10 @@ class ShadowGrid:
         self.shape = (self.xs.size, self.ys.size)
         self._cells = np.stack(np.meshgrid(self.xs, self.ys, indexing="ij"), axis=-1)
         self._in_wall = _inside_walls(self._cells.reshape(-1, 2), self.walls, self.params.wall_margin_m)
+        # the band beside a wall's faces (inside the margin, outside the thickness) and, per
+        # cell there, the direction along its wall
+        self._beside_wall, self._wall_dir = _beside_walls(self._cells.reshape(-1, 2), self.walls,
+                                                          self.params.wall_margin_m, self.params.wall_ridge_m)
         # per link: per body height its footprint cells and weights; tomography target 2p - 1,
         # time, log-odds
         self._rows: list[tuple[tuple, float, float, float]] = []
@@ -258,8 +267,9 @@ class ShadowGrid:
                                                               len(self._groups)))
 
     def evidence(self, max_cells: int = 160) -> tuple[np.ndarray, float]:
-        """The evidence floor image of every link (each link's weight, see ``evidence``) (the pursuit's first images: positive where
-        blocked links cross, negative where clear ones pass; per cell the posture's image of
+        """The evidence floor image of every link (each link's weight, see ``evidence``; the
+        pursuit's first images: positive where blocked links cross, negative where clear ones
+        pass; per cell the posture's image of
         largest magnitude), shape (east, north), pooled by its largest magnitude to at most
         ``max_cells`` a side; and its cell size (m)."""
         img = np.zeros(self.shape)
@@ -377,10 +387,12 @@ class ShadowGrid:
             if claim.sum() < p.min_detections:
                 allowed[h] &= dist > 2 * p.radius_m
                 continue
-            if self._in_wall[k]:
+            if self._in_wall[k] and not (p.wall_ridge_m and self._beside_wall[k] and self._compact(img, k, peak)):
                 # no body stands inside a wall: the links that a wall of the plan still made
                 # read blocked cross at it, and it explains them (the next peak is sought
-                # without them); nothing is reported there
+                # without them); nothing is reported there.  A peak beside the wall's face
+                # that falls off along the wall is compact, a body against the wall, and goes
+                # on as any other peak
                 active &= ~claim
                 allowed[:, dist <= p.radius_m] = False
                 continue
@@ -402,6 +414,19 @@ class ShadowGrid:
             active &= ~claim
             self._record(found, c, var, claim, t, peak)
         return found
+
+    def _compact(self, img: np.ndarray, k: int, peak: float) -> bool:
+        """The image falls under ``wall_ridge_fraction`` of ``peak`` at ``wall_ridge_m`` either
+        way along the wall beside cell ``k``: a compact shadow (a body), not a wall's ridge."""
+        p = self.params
+        c = self.params.cell_m
+        for sign in (-1.0, 1.0):
+            x, y = self._cells.reshape(-1, 2)[k] + sign * p.wall_ridge_m * self._wall_dir[k]
+            i = int(np.clip(np.round((x - self.xs[0]) / c), 0, self.shape[0] - 1))
+            j = int(np.clip(np.round((y - self.ys[0]) / c), 0, self.shape[1] - 1))
+            if img[i * self.shape[1] + j] >= p.wall_ridge_fraction * peak:
+                return False
+        return True
 
     def _seen_from_enough_anchors(self, passes, k: int) -> bool:
         """Cell ``k`` is farther than ``anchor_zone_m`` from every anchor, or the links over it
@@ -491,6 +516,33 @@ def _inside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float) 
         across = np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
         out |= (along >= 0) & (along <= length) & (across <= th / 2 + margin_m)
     return out
+
+
+def _beside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float,
+                  end_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which floor points (n, 2) lie within ``margin_m`` of a wall's face but not inside its
+    thickness, nor within ``end_m`` of its ends (where it meets another wall or a door), and
+    per point the unit vector along that wall (zero elsewhere)."""
+    beside = np.zeros(len(cells), bool)
+    along_u = np.zeros((len(cells), 2))
+    if walls is None:
+        return beside, along_u
+    for x0, y0, x1, y1, th in np.asarray(walls, float).reshape(-1, 5):
+        d = np.array([x1 - x0, y1 - y0])
+        length = float(np.hypot(*d))
+        if length <= 0:
+            continue
+        u = d / length
+        rel = cells - [x0, y0]
+        along = rel @ u
+        across = np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
+        here = (along >= end_m) & (along <= length - end_m) & (across > th / 2) & (across <= th / 2 + margin_m) & ~beside
+        beside |= here
+        along_u[here] = u
+    inside = _inside_walls(cells, walls, 0.0)
+    beside &= ~inside
+    along_u[inside] = 0.0
+    return beside, along_u
 
 
 def _crossed_walls(a: np.ndarray, b: np.ndarray, walls: np.ndarray | None) -> np.ndarray:

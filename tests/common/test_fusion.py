@@ -302,3 +302,46 @@ def test_a_victim_only_one_anchor_sees_is_kept_by_the_anchor_rate_evidence():
     assert abs(off[0] * u[1] - off[1] * u[0]) < 0.15 and -np.hypot(*(victim - site[0, :2])) < off @ u < 0.6
     two = grid(FusionParams(min_anchors=2, max_peaks=60))              # the two-anchor rule loses it
     assert not any(np.hypot(*(v.enu_m[:2] - victim)) < 1.0 for v in two)
+
+
+def _victim_against_wall_links(seed: int, victim: np.ndarray):
+    """The wall of :func:`_wall_links` (x = 3, y 0.5-5.5, 0.2 m thick); every link through the
+    wall has a 15 % chance of reading blocked (a wall the detector sometimes takes for a
+    body, all along its length), and the links that pass within 0.25 m of a victim standing
+    against the wall's east face read blocked."""
+    rng = np.random.default_rng(seed)
+    anchors = [np.array([0.2, y, 2.0]) for y in (0.5, 2.0, 3.5, 5.0)] + [np.array([5.8, 0.2, 2.0]),
+                                                                         np.array([5.8, 5.8, 2.0])]
+    out = []
+    for _ in range(200):
+        r = np.array([rng.uniform(3.6, 5.6), rng.uniform(0.4, 5.6), 0.2])
+        for a in anchors:
+            u = a[:2] - r[:2]
+            s_wall = (3.0 - r[0]) / u[0] if abs(u[0]) > 1e-9 else -1.0
+            through = 0 < s_wall < 1 and 0.5 < r[1] + s_wall * u[1] < 5.5
+            v = victim - r[:2]
+            t = float(v @ u) / float(u @ u)
+            by_victim = 0 < t < 1 and np.linalg.norm(r[:2] + t * u - victim) < 0.25
+            blocked = by_victim or (through and rng.random() < 0.15)
+            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if blocked else 0.05))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_compact_peak_beside_a_wall_is_a_body_against_it(seed):
+    # a victim 0.1 m from the wall's face: its peak lies in the band where a peak is the wall's;
+    # the wall's own calls run all along it, the victim's shadow falls off within 0.5 m
+    victim = np.array([3.2, 3.0])
+    walls = np.array([[3.0, 0.5, 3.0, 5.5, 0.2]])
+    links = _victim_against_wall_links(seed, victim)
+
+    def found(params):
+        g = ShadowGrid((0, 0), (6, 6), params, walls=walls)
+        for o in links:
+            g.add(o)
+        return g.victims()
+    old = found(FusionParams(wall_ridge_m=0.0))         # every peak in the band is the wall's
+    assert not any(np.hypot(*(v.enu_m[:2] - victim)) < 0.3 for v in old)
+    new = found(FusionParams())
+    assert any(np.hypot(*(v.enu_m[:2] - victim)) < 0.15 for v in new)
+    assert all(np.hypot(*(v.enu_m[:2] - victim)) < 0.3 for v in new)       # and the wall makes none
