@@ -35,7 +35,10 @@ explaining-away pursuit (method ``"pursuit"``, the default): the strongest peak 
 where the most blocked links cross and the fewest clear links pass, is a
 victim if at least ``min_detections`` blocked links pass over it; the blocked
 links that pass near it are then explained and taken out, the image is
-recomputed from the others, and the search goes on.  The ghosts where two
+recomputed from the others, and the search goes on.  A peak inside a wall or door of
+the plan (grown by ``wall_margin_m``) is the wall's: it explains its links and nothing is
+reported, unless it lies beside the wall's face and its image falls off along the wall
+within ``wall_ridge_m`` (a body against the wall, not the wall's long ridge).  The ghosts where two
 victims' shadows cross lose their support once the real victims have claimed
 their links.  With ``min_anchors=2`` (an option; the default, 1, does not test
 it) a peak over which the links (blocked or clear) of fewer than ``min_anchors``
