@@ -502,21 +502,25 @@ class ShadowGrid:
                             int(claim.sum()), float(t[claim].min()), float(t[claim].max()), peak))
 
 
-def _inside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float) -> np.ndarray:
-    """Which floor points (n, 2) lie inside a wall of ``walls`` (rows x0, y0, x1, y1, thickness)
-    grown by ``margin_m`` across it."""
-    out = np.zeros(len(cells), bool)
-    if walls is None:
-        return out
-    for x0, y0, x1, y1, th in np.asarray(walls, float).reshape(-1, 5):
+def _wall_coordinates(cells: np.ndarray, walls: np.ndarray | None):
+    """Per wall of ``walls`` (rows x0, y0, x1, y1, thickness) of non-zero length: its unit
+    vector ``u``, its length, its thickness, and the floor points' (n, 2) distances along it
+    from its start and across its centre line."""
+    for x0, y0, x1, y1, th in ([] if walls is None else np.asarray(walls, float).reshape(-1, 5)):
         d = np.array([x1 - x0, y1 - y0])
         length = float(np.hypot(*d))
         if length <= 0:
             continue
         u = d / length
         rel = cells - [x0, y0]
-        along = rel @ u
-        across = np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
+        yield u, length, th, rel @ u, np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
+
+
+def _inside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float) -> np.ndarray:
+    """Which floor points (n, 2) lie inside a wall of ``walls`` (rows x0, y0, x1, y1, thickness)
+    grown by ``margin_m`` across it."""
+    out = np.zeros(len(cells), bool)
+    for _, length, th, along, across in _wall_coordinates(cells, walls):
         out |= (along >= 0) & (along <= length) & (across <= th / 2 + margin_m)
     return out
 
@@ -528,18 +532,9 @@ def _beside_walls(cells: np.ndarray, walls: np.ndarray | None, margin_m: float,
     per point the unit vector along that wall (zero elsewhere)."""
     beside = np.zeros(len(cells), bool)
     along_u = np.zeros((len(cells), 2))
-    if walls is None:
-        return beside, along_u
-    for x0, y0, x1, y1, th in np.asarray(walls, float).reshape(-1, 5):
-        d = np.array([x1 - x0, y1 - y0])
-        length = float(np.hypot(*d))
-        if length <= 0:
-            continue
-        u = d / length
-        rel = cells - [x0, y0]
-        along = rel @ u
-        across = np.abs(rel[:, 0] * u[1] - rel[:, 1] * u[0])
-        here = (along >= end_m) & (along <= length - end_m) & (across > th / 2) & (across <= th / 2 + margin_m) & ~beside
+    for u, length, th, along, across in _wall_coordinates(cells, walls):
+        here = ((along >= end_m) & (along <= length - end_m) & (across > th / 2)
+                & (across <= th / 2 + margin_m) & ~beside)
         beside |= here
         along_u[here] = u
     inside = _inside_walls(cells, walls, 0.0)

@@ -186,15 +186,14 @@ def test_a_lying_victim_is_found_under_the_clear_links_that_pass_over_it(seed):
     assert not any(np.hypot(*(v.enu_m[:2] - victim)) < 0.5 for v in tall.victims())
 
 
-def _wall_links(seed: int):
-    """A wall of the plan from (3, 0.5) to (3, 5.5), 0.2 m thick, between anchors on the west
-    side and a robot driving on the east side.  Links that cross the wall within 0.3 m of
-    (3, 3) read blocked (the wall still looks like a body there), and so do those that pass
-    within 0.25 m of a victim standing at (4, 2); all the others read clear."""
+def _links_past_the_wall(seed: int, victim: np.ndarray, blocked_if):
+    """Anchors on the west side of a wall of the plan from (3, 0.5) to (3, 5.5), 0.2 m thick,
+    and a robot driving on its east side; ``blocked_if(rng, y_wall, through, by_victim)`` says
+    which links read blocked (``y_wall``: where the link crosses x = 3; ``through``: it crosses
+    the wall; ``by_victim``: it passes within 0.25 m of the victim)."""
     rng = np.random.default_rng(seed)
     anchors = [np.array([0.2, y, 2.0]) for y in (0.5, 2.0, 3.5, 5.0)] + [np.array([5.8, 0.2, 2.0]),
                                                                          np.array([5.8, 5.8, 2.0])]
-    victim = np.array([4.0, 2.0])
     out = []
     for _ in range(200):
         r = np.array([rng.uniform(3.6, 5.6), rng.uniform(0.4, 5.6), 0.2])
@@ -202,12 +201,22 @@ def _wall_links(seed: int):
             u = a[:2] - r[:2]
             s_wall = (3.0 - r[0]) / u[0] if abs(u[0]) > 1e-9 else -1.0
             y_wall = r[1] + s_wall * u[1]
-            on_wall = 0 < s_wall < 1 and abs(y_wall - 3.0) < 0.3
             v = victim - r[:2]
             t = float(v @ u) / float(u @ u)
-            by_victim = 0 < t < 1 and np.linalg.norm(r[:2] + t * u - victim) < 0.25
-            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if (on_wall or by_victim) else 0.05))
-    return victim, out
+            by_victim = bool(0 < t < 1 and np.linalg.norm(r[:2] + t * u - victim) < 0.25)
+            through = bool(0 < s_wall < 1 and 0.5 < y_wall < 5.5)
+            blocked = blocked_if(rng, y_wall, through, by_victim)
+            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if blocked else 0.05))
+    return out
+
+
+def _wall_links(seed: int):
+    """Links that cross the wall within 0.3 m of (3, 3) read blocked (the wall still looks like
+    a body there), and so do those that pass within 0.25 m of a victim standing at (4, 2); all
+    the others read clear."""
+    victim = np.array([4.0, 2.0])
+    return victim, _links_past_the_wall(
+        seed, victim, lambda rng, y_wall, through, by_victim: (through and abs(y_wall - 3.0) < 0.3) or by_victim)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -305,26 +314,11 @@ def test_a_victim_only_one_anchor_sees_is_kept_by_the_anchor_rate_evidence():
 
 
 def _victim_against_wall_links(seed: int, victim: np.ndarray):
-    """The wall of :func:`_wall_links` (x = 3, y 0.5-5.5, 0.2 m thick); every link through the
-    wall has a 15 % chance of reading blocked (a wall the detector sometimes takes for a
-    body, all along its length), and the links that pass within 0.25 m of a victim standing
-    against the wall's east face read blocked."""
-    rng = np.random.default_rng(seed)
-    anchors = [np.array([0.2, y, 2.0]) for y in (0.5, 2.0, 3.5, 5.0)] + [np.array([5.8, 0.2, 2.0]),
-                                                                         np.array([5.8, 5.8, 2.0])]
-    out = []
-    for _ in range(200):
-        r = np.array([rng.uniform(3.6, 5.6), rng.uniform(0.4, 5.6), 0.2])
-        for a in anchors:
-            u = a[:2] - r[:2]
-            s_wall = (3.0 - r[0]) / u[0] if abs(u[0]) > 1e-9 else -1.0
-            through = 0 < s_wall < 1 and 0.5 < r[1] + s_wall * u[1] < 5.5
-            v = victim - r[:2]
-            t = float(v @ u) / float(u @ u)
-            by_victim = 0 < t < 1 and np.linalg.norm(r[:2] + t * u - victim) < 0.25
-            blocked = by_victim or (through and rng.random() < 0.15)
-            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if blocked else 0.05))
-    return out
+    """Every link through the wall has a 15 % chance of reading blocked (a wall the detector
+    sometimes takes for a body, all along its length), and the links that pass within 0.25 m
+    of a victim standing against the wall's east face read blocked."""
+    return _links_past_the_wall(seed, victim,
+                                lambda rng, y_wall, through, by_victim: by_victim or (through and rng.random() < 0.15))
 
 
 @pytest.mark.parametrize("seed", [0, 1])
