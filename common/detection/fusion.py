@@ -157,8 +157,14 @@ class FusionParams:
             raise ValueError(f"unknown fusion evidence {self.evidence!r}; choose 'logit' or 'anchor_rate'")
         if not 0 < self.base_blocked < self.body_detection < 1:
             raise ValueError("fusion needs 0 < base_blocked < body_detection < 1")
-        if self.threshold is None:
-            object.__setattr__(self, "threshold", 5.0 if self.evidence == "anchor_rate" else 10.0)
+
+    @property
+    def peak_threshold(self) -> float:
+        """``threshold``, or its evidence's own value when it is None (derived, so that
+        ``dataclasses.replace(params, evidence=...)`` never carries the other one's)."""
+        if self.threshold is not None:
+            return self.threshold
+        return 5.0 if self.evidence == "anchor_rate" else 10.0
 
 
 @dataclass
@@ -383,7 +389,7 @@ class ShadowGrid:
             imgs = np.stack([W.T @ np.where(active, lw, 0.0) for W in Ws])
             h, k = np.unravel_index(int(np.argmax(np.where(allowed, imgs, -np.inf))), imgs.shape)
             img, peak = imgs[h], float(imgs[h, k])
-            if not allowed[h, k] or peak <= p.threshold:
+            if not allowed[h, k] or peak <= p.peak_threshold:
                 break
             claim = self._claims(passes[h], np.array([k]), blocked & active)
             dist = np.hypot(*(cells - cells[k]).T)
@@ -422,14 +428,10 @@ class ShadowGrid:
         """The image falls under ``wall_ridge_fraction`` of ``peak`` at ``wall_ridge_m`` either
         way along the wall beside cell ``k``: a compact shadow (a body), not a wall's ridge."""
         p = self.params
-        c = self.params.cell_m
-        for sign in (-1.0, 1.0):
-            x, y = self._cells.reshape(-1, 2)[k] + sign * p.wall_ridge_m * self._wall_dir[k]
-            i = int(np.clip(np.round((x - self.xs[0]) / c), 0, self.shape[0] - 1))
-            j = int(np.clip(np.round((y - self.ys[0]) / c), 0, self.shape[1] - 1))
-            if img[i * self.shape[1] + j] >= p.wall_ridge_fraction * peak:
-                return False
-        return True
+        at = self._cells.reshape(-1, 2)[k] + np.outer([-1.0, 1.0], p.wall_ridge_m * self._wall_dir[k])
+        i = np.clip(np.round((at[:, 0] - self.xs[0]) / p.cell_m).astype(int), 0, self.shape[0] - 1)
+        j = np.clip(np.round((at[:, 1] - self.ys[0]) / p.cell_m).astype(int), 0, self.shape[1] - 1)
+        return bool(np.all(img[i * self.shape[1] + j] < p.wall_ridge_fraction * peak))
 
     def _seen_from_enough_anchors(self, passes, k: int) -> bool:
         """Cell ``k`` is farther than ``anchor_zone_m`` from every anchor, or the links over it
@@ -460,7 +462,7 @@ class ShadowGrid:
         active = np.ones(y.size, bool)
         blocked = y > 0
         cells = self._cells.reshape(-1, 2)
-        strong = W.T @ self._weights(lg) > p.threshold          # the back-projected evidence
+        strong = W.T @ self._weights(lg) > p.peak_threshold     # the back-projected evidence
         found = []
         smooth = None                                  # the image of the active links (redone when they change)
         for _ in range(20):
