@@ -9,14 +9,16 @@ Pure: numpy in, numpy out.
 
 from __future__ import annotations
 
-from functools import lru_cache, partial
+from functools import partial
 from typing import Sequence
 
 import numpy as np
 
 from common.propagation.channel import Clock, Room
 from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, frame, n0_for_snr
-from common.propagation.scene import Scene, crossings_responses, paths_crossings, slab_reflections, wall_keys
+from common.propagation.materials import slab_echoes
+from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections, wall_keys
+from common.propagation.smooth import smooth_response, step_for
 
 __all__ = ["simulate_epoch", "smooth_response"]
 
@@ -108,7 +110,10 @@ class _BatchResponse:
         key = (f.shape, float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        h = smooth_response(lambda g: crossings_responses(g, self.crossings), f)
+        slabs = [(obj.material, w.thickness_m, w.cos_incidence) for c in self.crossings for obj, w in c
+                 if isinstance(obj, Slab)]
+        step = step_for(f, slab_echoes(*(list(col) for col in zip(*slabs)))) if slabs else 8
+        h = smooth_response(lambda g: crossings_responses(g, self.crossings), f, step=step)
         self._last = (key, h)
         return h
 
@@ -121,50 +126,3 @@ class _Row:
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
         return self.batch(f)[self.row]
-
-
-def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
-    """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
-    uniform increasing grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
-    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
-    that band (where the front end has cut the signal by 20-50 dB) the edge values
-    are held.  A short grid is evaluated directly.  ``fn`` may return several
-    responses, shape (..., n_f)."""
-    if f.ndim != 1 or f.size < 64 * step:
-        return fn(f)
-    idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
-    n_sub = -(-(idx[-1] - idx[0]) // step) + 1 if idx.size else 0
-    if n_sub < 8:
-        return fn(f)
-    sub = idx[0] + step * np.arange(n_sub)
-    # the last coarse point may lie past the grid's end (a baseband grid is all band):
-    # the response is defined there too
-    f_sub = f[idx[0]] + (f[1] - f[0]) * (sub - idx[0])
-    inside = sub < f.size
-    f_sub[inside] = f[sub[inside]]
-    hs = fn(f_sub)
-    if hs is None:
-        return None
-    lead = hs.shape[:-1]
-    hs = hs.reshape(-1, n_sub)
-    y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
-    # uniform Catmull-Rom: every coarse interval holds ``step`` fine bins at the same
-    # fractions t, so the spline is one small product with precomputed weights
-    ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
-    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2 m, n_sub - 1, 4)
-    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), -1), y[:, -1:]], axis=1)
-    val = val[:, :idx.size]
-    m = len(hs)
-    out = np.empty((m, f.size), complex)
-    out[:, idx[0]:idx[-1] + 1] = val[:m] * np.exp(1j * val[m:])
-    out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
-    out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
-    return out.reshape(*lead, f.size)
-
-
-@lru_cache(maxsize=4)
-def _catmull_rom_weights(step: int) -> np.ndarray:
-    """(4, step) weights of p0..p3 at t = 0, 1/step, ..., (step - 1)/step."""
-    t = np.arange(step) / step
-    return 0.5 * np.array([-t + 2 * t ** 2 - t ** 3, 2 - 5 * t ** 2 + 3 * t ** 3,
-                           t + 4 * t ** 2 - 3 * t ** 3, -t ** 2 + t ** 3])

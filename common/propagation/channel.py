@@ -445,12 +445,30 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     inner = np.exp(-2j * np.pi * np.outer(tau, np.arange(block) * df))           # (P, block)
     outer = np.exp(-2j * np.pi * np.outer(tau, f[0] + np.arange(nb) * block * df))  # (P, nb)
     plain = np.array([p.response is None for p in link.paths])
+    prefill_responses(f, [link.paths[i].response for i in np.flatnonzero(~plain)])
     if plain.any():
         out += ((g[plain, None] * outer[plain]).T @ inner[plain]).ravel()[:f.size]
     for i in np.flatnonzero(~plain):
         ph = (outer[i][:, None] * inner[i][None, :]).ravel()[:f.size]
         out += g[i] * ph * link.paths[i].response(f)
     return out
+
+
+def prefill_responses(f: np.ndarray, responses) -> None:
+    """Evaluate on ``f`` at once the responses (or their ``parts``) whose type can evaluate
+    several of its kind together (an ``evaluate_many(f, items)`` static method that
+    remembers each result): a frame's slab echoes in one broadcast call instead of one
+    call each."""
+    kinds: dict[type, list] = {}
+    stack = list(responses)
+    while stack:
+        r = stack.pop()
+        if hasattr(r, "parts"):
+            stack.extend(r.parts)
+        elif hasattr(type(r), "evaluate_many"):
+            kinds.setdefault(type(r), []).append(r)
+    for kind, items in kinds.items():
+        kind.evaluate_many(f, items)
 
 
 def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:
@@ -492,11 +510,24 @@ def _ray_train(delays_s: np.ndarray, gains: np.ndarray, fe: FrontEnd, n_fft: int
 
 @lru_cache(maxsize=512)
 def _through_response(key: tuple, fe: "FrontEnd", n_fft: int) -> np.ndarray:
-    """What the binned crossings ``key`` pass, on the front end's DFT grid (read-only; the
-    bins repeat from epoch to epoch, so this is computed once per bin and grid).  Outside
+    """What the binned crossings ``key`` pass, on the front end's DFT grid (read-only): the
+    product, in the key's order, of each crossing's transmission (:func:`_crossing_response`),
+    so equal to :func:`common.propagation.scene.wall_response` of the key to the last bit.
+    A site with many walls has more combinations of crossings than this cache holds, but
+    few crossings (slab, incidence bin, TE bin): those are computed once per run."""
+    out = np.ones(fe.grid(n_fft).shape, complex)
+    for crossing in key:
+        out = out * _crossing_response(crossing, fe, n_fft)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=2048)
+def _crossing_response(crossing: tuple, fe: "FrontEnd", n_fft: int) -> np.ndarray:
+    """One binned crossing's transmission on the front end's DFT grid (read-only).  Outside
     1-16 GHz, where the front end has cut the signal, the edge values are held."""
     from common.propagation.scene import wall_response      # the scene builds on this module
-    out = wall_response(np.clip(fe.grid(n_fft), 1.0e9, 16.0e9), key)
+    out = wall_response(np.clip(fe.grid(n_fft), 1.0e9, 16.0e9), (crossing,))
     out.setflags(write=False)
     return out
 

@@ -23,7 +23,8 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["EPS0", "ITU_P2040", "TISSUES", "permittivity", "cole_cole", "Layer",
-           "layered_response", "stack_transmission", "slab_transmission", "slab_transmissions", "slab_reflection"]
+           "layered_response", "stack_transmission", "slab_transmission", "slab_transmissions", "slab_reflection",
+           "slab_reflections_of", "slab_echoes"]
 
 EPS0 = 8.8541878128e-12
 C = 299_792_458.0
@@ -251,14 +252,50 @@ def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,
         return np.exp(-1j * k0d * (zeta - c))
 
 
-def slab_transmissions(f_hz: np.ndarray, material: str, thickness_m: float, cos_incidence: np.ndarray,
+def slab_transmissions(f_hz: np.ndarray, material, thickness_m, cos_incidence: np.ndarray,
                        te_weight: np.ndarray) -> np.ndarray:
-    """:func:`slab_transmission` (multiple reflections) of one slab met by several rays at
-    once: row ``i`` at ``cos_incidence[i]``, ``te_weight[i]``; shape (k, n_f), each row equal
-    to the one-ray call (the same operations, broadcast)."""
+    """:func:`slab_transmission` (multiple reflections) of several rays at once: row ``i``
+    through ``material[i]`` of ``thickness_m[i]`` at ``cos_incidence[i]``, ``te_weight[i]``
+    (a single material or thickness stands for every row); shape (k, n_f), each row equal to
+    the one-ray call to the last bit (the same operations, broadcast)."""
+    return _slabs(f_hz, material, thickness_m, cos_incidence, te_weight, reflect=False)
+
+
+def slab_echoes(material, thickness_m, cos_incidence, band_hz=(3.1e9, 6.85e9, 10.6e9)) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, a slab's internal echo: its round-trip delay (s), ``2 d Re(zeta) / c``, and its
+    largest amplitude over ``band_hz`` (``|r|^2`` times the round trip's loss, TE): how finely
+    and how deeply its transmission and reflection ripple in frequency (period ``1 / delay``).
+    Rows as :func:`slab_transmissions`."""
+    c = np.asarray(cos_incidence, float).reshape(-1, 1)
+    mats = [material] * len(c) if isinstance(material, str) else list(material)
+    d = np.broadcast_to(np.asarray(thickness_m, float).reshape(-1, 1), c.shape)
+    f = np.asarray(band_hz, float)
+    eps = np.stack([permittivity(m, f) for m in mats])                    # (rows, bands)
+    z = np.sqrt(eps - (1.0 - c * c))
+    z = np.where(z.imag > 0, -z, z)
+    r = (c - z) / (c + z)
+    with np.errstate(under="ignore"):
+        amp = np.abs(r) ** 2 * np.exp(4 * np.pi * f / C * d * z.imag)
+    return 2 * d[:, 0] * z.real.max(axis=1) / C, amp.max(axis=1)
+
+
+def slab_reflections_of(f_hz: np.ndarray, material, thickness_m, cos_incidence: np.ndarray,
+                        te_weight: np.ndarray) -> np.ndarray:
+    """:func:`slab_reflection` of several rays at once (rows as :func:`slab_transmissions`),
+    each row equal to the one-ray call to the last bit."""
+    return _slabs(f_hz, material, thickness_m, cos_incidence, te_weight, reflect=True)
+
+
+def _slabs(f_hz, material, thickness_m, cos_incidence, te_weight, reflect: bool) -> np.ndarray:
+    """One layer's transmission (or reflection), row by row, as :func:`layered_response`."""
     c = np.asarray(cos_incidence, float).reshape(-1, 1)
     w_te = np.asarray(te_weight, float).reshape(-1, 1)
-    if not thickness_m >= 0:
+    k = len(c)
+    mats = [material] * k if isinstance(material, str) else list(material)
+    d = np.asarray(thickness_m, float).reshape(-1, 1)
+    if len(mats) != k or len(w_te) != k or len(d) not in (1, k):
+        raise ValueError("one material, thickness, incidence and TE share per row")
+    if not np.all(d >= 0):
         raise ValueError("slab thickness must be >= 0")
     if np.any((c <= 0.0) | (c > 1.0)):
         raise ValueError("cos_incidence must be in (0, 1]")
@@ -267,11 +304,14 @@ def slab_transmissions(f_hz: np.ndarray, material: str, thickness_m: float, cos_
     f = np.asarray(f_hz, float)
     k0 = (2 * np.pi * f / C)[None, :]
     s2 = 1.0 - c * c
-    eps = permittivity(material, f)[None, :]
+    names = sorted(set(mats))
+    if len(names) == 1:
+        eps = permittivity(names[0], f)[None, :]
+    else:
+        table = np.stack([permittivity(m, f) for m in names])
+        eps = table[[names.index(m) for m in mats]]
     z = np.sqrt(eps - s2)
     z = np.where(z.imag > 0, -z, z)
-    d = float(thickness_m)
-    ref = np.exp(1j * k0 * d * c)
     t_out = np.zeros(z.shape, complex)
     with np.errstate(under="ignore"):
         half = np.exp(-1j * k0 * d * z)
@@ -282,9 +322,9 @@ def slab_transmissions(f_hz: np.ndarray, material: str, thickness_m: float, cos_
             r1 = (y_in - y_air) / (y_in + y_air)
             gp = r1 * half * half
             den = 1 + r0 * gp
-            t = (1 + r1) * (1 + r0) * half / den
+            t = (r0 + gp) / den if reflect else (1 + r1) * (1 + r0) * half / den
             t_out += np.where(weight > 0, weight * t, 0.0)
-    return t_out * ref
+    return t_out if reflect else t_out * np.exp(1j * k0 * d * c)
 
 
 def slab_reflection(f_hz: np.ndarray, material: str, thickness_m: float, cos_incidence: float = 1.0,

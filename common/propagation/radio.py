@@ -335,6 +335,7 @@ class _Product:
 
     def __init__(self, a, b):
         self.a, self.b = a, b
+        self.parts = (a, b)          # for :func:`common.propagation.channel.prefill_responses`
 
     def __call__(self, f):
         return self.a(f) * self.b(f)

@@ -23,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from common.propagation.body import POSTURES, BodyScreen, body_response, body_responses
 from common.propagation.channel import C_M_S, Path
-from common.propagation.materials import ITU_P2040, slab_reflection, slab_transmission, slab_transmissions
+from common.propagation.materials import (ITU_P2040, slab_reflections_of, slab_transmission,
+                                          slab_transmissions)
 
 __all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "path_response", "path_crossings", "paths_crossings",
            "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing",
@@ -355,25 +356,22 @@ def crossings_response(f_hz: np.ndarray, crossings) -> np.ndarray | None:
 
 def crossings_responses(f_hz: np.ndarray, crossings_list) -> np.ndarray:
     """:func:`crossings_response` of several paths, each crossing something: shape (n_paths, n_f).
-    The crossings of one slab (material and thickness) by every path are evaluated together
+    Every slab crossing of every path is evaluated in one broadcast call
     (:func:`slab_transmissions`); the products are taken in each path's order, as one by one."""
     f = np.asarray(f_hz, float)
-    slabs: dict[tuple, list] = {}
+    slabs: list = []
     bodies: list = []
     factor: dict[tuple[int, int], np.ndarray] = {}
     for k, crossings in enumerate(crossings_list):
         for j, (obj, what) in enumerate(crossings):
-            if isinstance(obj, Slab):
-                slabs.setdefault((obj.material, what.thickness_m), []).append((k, j, what))
-            else:
-                bodies.append((k, j, what))
+            (slabs if isinstance(obj, Slab) else bodies).append((k, j, obj, what))
     if bodies:
-        for (k, j, _), row in zip(bodies, body_responses(f, [w for _, _, w in bodies])):
+        for (k, j, _, _), row in zip(bodies, body_responses(f, [w for _, _, _, w in bodies])):
             factor[k, j] = row
-    for (material, thickness), items in slabs.items():
-        rows = slab_transmissions(f, material, thickness, [w.cos_incidence for _, _, w in items],
-                                  [w.te_weight for _, _, w in items])
-        for (k, j, _), row in zip(items, rows):
+    if slabs:
+        rows = slab_transmissions(f, [o.material for _, _, o, _ in slabs], [w.thickness_m for _, _, _, w in slabs],
+                                  [w.cos_incidence for _, _, _, w in slabs], [w.te_weight for _, _, _, w in slabs])
+        for (k, j, _, _), row in zip(slabs, rows):
             factor[k, j] = row
     out = np.empty((len(crossings_list), f.size), complex)
     for k, crossings in enumerate(crossings_list):
@@ -432,14 +430,40 @@ def plan_responses(f_hz: np.ndarray, anchors_m: np.ndarray, position_m: np.ndarr
 
 
 class _SlabEcho:
-    """``f -> R(f)`` of one slab's face at one incidence (hashable by its parameters)."""
+    """``f -> R(f)`` of one slab's face at one incidence.  The echoes of one frame are
+    evaluated together (:meth:`evaluate_many`) and remembered for the grid they were
+    evaluated on."""
 
     def __init__(self, material: str, thickness_m: float, cos_incidence: float, te_weight: float):
         self.args = (material, thickness_m, cos_incidence, te_weight)
+        self._last = (None, None)
 
     def __call__(self, f_hz: np.ndarray) -> np.ndarray:
-        m, t, c, te = self.args
-        return slab_reflection(np.asarray(f_hz, float), m, t, cos_incidence=c, te_weight=te)
+        f = np.asarray(f_hz, float)
+        key = _grid_key(f)
+        if self._last[0] != key:
+            _SlabEcho.evaluate_many(f, [self])
+        return self._last[1]
+
+    @staticmethod
+    def evaluate_many(f_hz: np.ndarray, echoes: list) -> None:
+        """Evaluate ``echoes`` on ``f_hz`` in one broadcast call (each row equal to its own
+        :func:`slab_reflection` to rounding, :func:`slab_reflections_of`) and remember them.
+        Not interpolated from a coarse grid as the transmissions are: a low-loss slab's echo
+        has nulls where its phase jumps (very dry ground or marble at grazing incidence:
+        5-25 % errors on every 8th bin)."""
+        f = np.asarray(f_hz, float)
+        key = _grid_key(f)
+        todo = [e for e in echoes if e._last[0] != key]
+        if not todo:
+            return
+        rows = slab_reflections_of(f, *(list(col) for col in zip(*(e.args for e in todo))))
+        for e, row in zip(todo, rows):
+            e._last = (key, row)
+
+
+def _grid_key(f: np.ndarray) -> tuple:
+    return (f.shape, float(f.flat[0]), float(f.flat[-1])) if f.size else (f.shape,)
 
 
 def slab_reflections(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene, path_loss_exponent: float = 2.0) -> list[Path]:

@@ -185,3 +185,27 @@ def load_scenario_text(tmp_path, text):
     p = tmp_path / "site.toml"
     p.write_text(text)
     return load_scenario(p)
+
+
+def test_interpolated_slab_transmissions_resolve_the_slabs_internal_echo():
+    # a low-loss slab's internal echo ripples its transmission with period 1 / (its round
+    # trip); on every 8th bin a metre of very dry ground at grazing incidence was 20 % off
+    # (and 1 m of marble 7 %): the coarse step follows the echo
+    from common.propagation.materials import ITU_P2040, slab_echoes, slab_transmission
+    from common.propagation.smooth import smooth_response, step_for
+    f = np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9))
+    band = (f >= 3.1e9) & (f <= 10.6e9)
+    worst, fixed_worst = 0.0, 0.0
+    for m in sorted(ITU_P2040):
+        for d in (0.0005, 0.02, 0.05, 0.1, 0.3, 1.0):
+            for c in (1.0, 0.5, 0.1):
+                exact = slab_transmission(f, m, d, cos_incidence=c, te_weight=0.7)
+                scale = max(np.abs(exact[band]).max(), 1e-30)
+                fn = lambda g: slab_transmission(g, m, d, cos_incidence=c, te_weight=0.7)  # noqa: E731
+                approx = smooth_response(fn, f, step=step_for(f, slab_echoes(m, d, c)))
+                worst = max(worst, np.abs(approx - exact)[band].max() / scale)
+                fixed_worst = max(fixed_worst, np.abs(smooth_response(fn, f) - exact)[band].max() / scale)
+    assert worst < 1e-2
+    assert fixed_worst > 0.1            # what the fixed step did
+    # a lossy wall's echo is negligible: the step stays coarse
+    assert step_for(f, slab_echoes("concrete", 0.2, 1.0)) == 8

@@ -5,6 +5,7 @@ crossings' responses of many paths."""
 from functools import partial
 
 import numpy as np
+import pytest
 
 from common.edge.pulse_library import load_pulse_set
 from common.emulation.frontend import _scatter_room, _scene_responses, simulate_epoch
@@ -39,6 +40,20 @@ def test_slab_transmissions_are_the_one_ray_transmissions_row_by_row():
             one = slab_transmission(f, material, 0.17, cos_incidence=float(c[i]), te_weight=float(te[i]))
             assert np.array_equal(rows[i], one), material
 
+
+
+def test_slab_transmissions_of_mixed_slabs_are_the_one_ray_transmissions_row_by_row():
+    f = np.linspace(0.5e9, 12e9, 97)
+    rng = np.random.default_rng(6)
+    mats = [str(m) for m in rng.choice(sorted(ITU_P2040), 12)]
+    d = rng.uniform(0.0005, 1.0, 12)
+    c, te = rng.uniform(0.02, 1.0, 12), rng.uniform(0, 1, 12)
+    rows = slab_transmissions(f, mats, d, c, te)
+    for i in range(12):
+        one = slab_transmission(f, mats[i], float(d[i]), cos_incidence=float(c[i]), te_weight=float(te[i]))
+        assert np.array_equal(rows[i], one), mats[i]
+    with pytest.raises(ValueError, match="one material"):
+        slab_transmissions(f, mats[:3], d[:3], c[:4], te[:4])
 
 def test_crossings_responses_are_the_path_by_path_products():
     legs = [np.array([a, ROBOT]) for a in ANCHORS] + [np.array([ANCHORS[0], [7.0, 9.0, 1.0], ROBOT])]

@@ -1,0 +1,72 @@
+"""Responses that are smooth in frequency (slabs, bodies, their echoes), evaluated on a
+coarse grid and interpolated onto the synthesis grid.  Pure: numpy in, numpy out."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["smooth_response", "step_for"]
+
+
+def step_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> int:
+    """The coarse step (bins of the uniform grid ``f``, at most ``step``) for responses that
+    ripple with slab echoes ``(delays_s, amplitudes)``
+    (:func:`common.propagation.materials.slab_echoes`): each echo turns its phase by
+    ``x = 2 pi delay step df`` between coarse bins and the interpolation's error grows as
+    ``amplitude x^3``, kept under ``tol``."""
+    delay, amp = (np.asarray(v, float) for v in echoes)
+    if f.size < 2 or not delay.size:
+        return step
+    df = abs(float(f[1] - f[0]))
+    x = (tol / np.maximum(amp, 1e-300)) ** (1 / 3)             # the largest phase step each allows
+    allowed = np.floor(x / np.maximum(2 * np.pi * delay * df, 1e-300))
+    return int(np.clip(allowed.min(), 1, step))
+
+
+def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
+    """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
+    uniform increasing grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
+    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
+    that band (where the front end has cut the signal by 20-50 dB) the edge values
+    are held.  A short grid is evaluated directly.  ``fn`` may return several
+    responses, shape (..., n_f)."""
+    if f.ndim != 1 or f.size < 64 * step:
+        return fn(f)
+    idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
+    n_sub = -(-(idx[-1] - idx[0]) // step) + 1 if idx.size else 0
+    if n_sub < 8:
+        return fn(f)
+    sub = idx[0] + step * np.arange(n_sub)
+    # the last coarse point may lie past the grid's end (a baseband grid is all band):
+    # the response is defined there too
+    f_sub = f[idx[0]] + (f[1] - f[0]) * (sub - idx[0])
+    inside = sub < f.size
+    f_sub[inside] = f[sub[inside]]
+    hs = fn(f_sub)
+    if hs is None:
+        return None
+    lead = hs.shape[:-1]
+    hs = hs.reshape(-1, n_sub)
+    y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
+    # uniform Catmull-Rom: every coarse interval holds ``step`` fine bins at the same
+    # fractions t, so the spline is one small product with precomputed weights
+    ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
+    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2 m, n_sub - 1, 4)
+    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), -1), y[:, -1:]], axis=1)
+    val = val[:, :idx.size]
+    m = len(hs)
+    out = np.empty((m, f.size), complex)
+    out[:, idx[0]:idx[-1] + 1] = val[:m] * np.exp(1j * val[m:])
+    out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
+    out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
+    return out.reshape(*lead, f.size)
+
+
+@lru_cache(maxsize=4)
+def _catmull_rom_weights(step: int) -> np.ndarray:
+    """(4, step) weights of p0..p3 at t = 0, 1/step, ..., (step - 1)/step."""
+    t = np.arange(step) / step
+    return 0.5 * np.array([-t + 2 * t ** 2 - t ** 3, 2 - 5 * t ** 2 + 3 * t ** 3,
+                           t + 4 * t ** 2 - 3 * t ** 3, -t ** 2 + t ** 3])
