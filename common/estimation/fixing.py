@@ -10,7 +10,7 @@ of all links, or of all but the wild one.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations
+from itertools import combinations, islice
 from typing import Iterator
 
 import numpy as np
@@ -18,7 +18,7 @@ import numpy as np
 from common.detection.detector import excess_attenuation_db
 from common.estimation.links import LinkMeasurements
 from common.estimation.params import EpochGeometry, Prior, ReceiverParams
-from common.estimation.position import Fix, GeometryError, gauss_newton, gauss_newton_many, locate
+from common.estimation.position import Fix, GeometryError, gauss_newton, gauss_newton_many, locate, locate_many
 
 __all__ = ["Solver", "FirstFix", "first_fix", "best_inside_prior", "largest_consistent_subset", "rms_residual"]
 
@@ -45,6 +45,12 @@ class Solver:
         g = self.geometry
         return locate(g.anchors_m[mask], self.rho[mask], known_height_m=g.known_height_m, bounds=g.bounds,
                       sigma_m=self.params.range_sigma_m)
+
+    def solve_many(self, masks: np.ndarray) -> list[Fix | None]:
+        """:meth:`solve` of many subsets at once (None where it would raise), to rounding."""
+        g = self.geometry
+        return locate_many(g.anchors_m, self.rho, masks, known_height_m=g.known_height_m, bounds=g.bounds,
+                           sigma_m=self.params.range_sigma_m)
 
     def solve_from(self, mask: np.ndarray, start: Fix, warm_first: bool = False) -> Fix:
         """A subset's fix: the closed form, or Gauss-Newton started at a fix of a
@@ -96,13 +102,10 @@ class Solver:
         (none with no link to spare; a subset without a root is skipped)."""
         if self.n - 1 < self.geometry.need:
             return
-        for i in range(self.n):
-            m = np.ones(self.n, bool)
-            m[i] = False
-            try:
-                yield i, m, self.solve(m)
-            except GeometryError:
-                continue
+        masks = ~np.eye(self.n, dtype=bool)
+        for i, fix in enumerate(self.solve_many(masks)):
+            if fix is not None:
+                yield i, masks[i], fix
 
 
 @dataclass(frozen=True)
@@ -205,15 +208,13 @@ def largest_consistent_subset(solver: Solver, links: LinkMeasurements, prior: Pr
     tried = 0
     for k in range(2, n - g.need):
         best, pick = None, None
-        for out in combinations(range(n), k):
-            if tried >= budget:
-                return pick
-            tried += 1
-            mask = np.ones(n, bool)
-            mask[list(out)] = False
-            try:
-                cand = solver.solve(mask)
-            except GeometryError:
+        outs = list(islice(combinations(range(n), k), max(budget - tried, 0)))
+        tried += len(outs)
+        masks = np.ones((len(outs), n), bool)
+        for row, out in enumerate(outs):
+            masks[row, list(out)] = False
+        for out, mask, cand in zip(outs, masks, solver.solve_many(masks) if outs else ()):
+            if cand is None:
                 continue
             rms = rms_residual(cand)
             if rms > params.fde_rms_m:
@@ -227,7 +228,7 @@ def largest_consistent_subset(solver: Solver, links: LinkMeasurements, prior: Pr
             merit = (prior is None or prior.holds(cand.position_m), min(late) >= -params.early_m, att, -rms)
             if best is None or merit > best:
                 best, pick = merit, (cand, mask)
-        if pick is not None:
+        if pick is not None or tried >= budget:
             return pick
     return None
 

@@ -287,8 +287,9 @@ def _jacobians(a: np.ndarray, p: np.ndarray, known_height: bool) -> tuple[np.nda
 def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p0: np.ndarray, b0: float,
                       sigma_m: float = 1.0, known_height: bool = False, iterations: int = 10,
                       tol_m: float = 1e-9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`gauss_newton` of many subsets of the same links at once, all started at
-    ``(p0, b0)``: the detector's leave-one-out reference fixes.
+    """:func:`gauss_newton` of many subsets of the same links at once, started at ``(p0, b0)``
+    (one start for all, or one per subset: shapes (m, 3) and (m,)): the detector's
+    leave-one-out reference fixes, the subset searches' fixes.
 
     ``masks`` (m, n) selects each subset's links.  Each subset iterates exactly as
     :func:`gauss_newton` would on its own links (a converged one stops); the sums run
@@ -301,8 +302,8 @@ def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p
     r = np.asarray(rho, float)
     w = np.asarray(masks, bool).astype(float) / float(sigma_m) ** 2          # (m, n)
     m = w.shape[0]
-    p = np.tile(np.asarray(p0, float), (m, 1))
-    b = np.full(m, float(b0))
+    p = np.array(np.broadcast_to(np.asarray(p0, float), (m, 3)))
+    b = np.array(np.broadcast_to(np.asarray(b0, float), (m,)))
     active = np.ones(m, bool)
     ok = np.ones(m, bool)
     for _ in range(iterations):
@@ -338,6 +339,48 @@ def gauss_newton_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, p
         ok[idx[ev[:, 0] <= 1e-12 * ev[:, -1]]] = False
     return p, b, ok
 
+
+def locate_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, *, known_height_m: float | None = None,
+                sigma_m: float = 1.0, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> list[Fix | None]:
+    """:func:`locate` of many subsets (``masks``, (m, n)) of the same links: each subset's
+    closed form, then one batched Gauss-Newton of all (:func:`gauss_newton_many`); equal to
+    :func:`locate` to rounding.  None for a subset that has no root or whose Gauss-Newton
+    fails (where :func:`locate` raises :class:`GeometryError`)."""
+    a = np.asarray(anchors, float)
+    r = np.asarray(rho, float)
+    masks = np.asarray(masks, bool).reshape(-1, len(r))
+    known = known_height_m is not None
+    need = 3 if known else 4
+    starts, rows = [], []
+    for k, mk in enumerate(masks):
+        if mk.sum() < need:
+            continue
+        try:
+            starts.append(solve_known_height(a[mk], r[mk], known_height_m, bounds) if known
+                          else bancroft(a[mk], r[mk], bounds))
+        except GeometryError:
+            continue
+        rows.append(k)
+    out: list[Fix | None] = [None] * len(masks)
+    if not rows:
+        return out
+    p0 = np.array([s[0] for s in starts], float)
+    b0 = np.array([s[1] for s in starts], float)
+    pos, bias, ok = gauss_newton_many(a, r, masks[rows], p0, b0, sigma_m, known_height=known)
+    method = ("known_height" if known else "bancroft") + "+gauss_newton"
+    n_state = 3 if known else 4
+    good = [j for j in range(len(rows)) if ok[j]]
+    if not good:
+        return out
+    J, d = _jacobians(a, pos[good], known)
+    w = masks[[rows[j] for j in good]].astype(float) / float(sigma_m) ** 2
+    cov_s = np.linalg.inv((np.swapaxes(J, 1, 2) * w[:, None, :]) @ J)
+    for g, j in enumerate(good):
+        mk = masks[rows[j]]
+        cov = np.zeros((3, 3))
+        cov[:n_state - 1, :n_state - 1] = cov_s[g, :n_state - 1, :n_state - 1]
+        out[rows[j]] = Fix(pos[j].copy(), float(bias[j]), cov, r[mk] - d[g, mk] - bias[j], method)
+    return out
 
 def gdop(anchors: np.ndarray, p: np.ndarray, known_height: bool = False) -> float:
     """Geometric dilution of precision ``sqrt(trace((H^T H)^-1))`` over position and bias."""

@@ -155,6 +155,42 @@ def test_batched_leave_one_out_fixes_equal_one_by_one():
             assert np.abs(f.position_m - pos[i]).max() < 1e-7 and abs(f.bias_m - bias[i]) < 1e-7
 
 
+
+def test_batched_subset_fixes_equal_locate_one_by_one():
+    # the subset searches (one link out, several out) solve their subsets at once; each must
+    # be what locate gives on its own links (closed form, Gauss-Newton, covariance,
+    # residuals), and None where locate raises
+    from itertools import combinations
+    from common.estimation.position import GeometryError, locate, locate_many
+    rng = np.random.default_rng(43)
+    failures, total = 0, 0
+    for trial in range(40):
+        n = int(rng.integers(4, 9))
+        known = 0.1 if trial % 2 else None
+        anchors = np.c_[rng.uniform(0, 12, (n, 2)), rng.uniform(0.2, 2.9, n)]
+        robot = np.r_[rng.uniform(1, 11, 2), 0.1]
+        rho = np.linalg.norm(anchors - robot, axis=1) + 1.3 + rng.normal(0, 0.01, n)
+        rho[rng.choice(n, 2, replace=False)] += rng.uniform(0.3, 4.0, 2)         # two blocked links
+        bounds = (np.zeros(3), np.array([12.0, 12.0, 3.0]))
+        masks = np.array([[i not in out for i in range(n)] for k in (1, 2) for out in combinations(range(n), k)])
+        many = locate_many(anchors, rho, masks, known_height_m=known, sigma_m=0.01, bounds=bounds)
+        total += len(masks)
+        for mk, got in zip(masks, many):
+            try:
+                one = locate(anchors[mk], rho[mk], known_height_m=known, sigma_m=0.01, bounds=bounds)
+            except GeometryError:
+                assert got is None
+                failures += 1
+                continue
+            assert got is not None and got.method == one.method
+            # to rounding (a fix hundreds of metres off, where ten iterations do not converge,
+            # to 1e-8 of its distance)
+            assert np.allclose(got.position_m, one.position_m, rtol=1e-8, atol=1e-7)
+            assert np.isclose(got.bias_m, one.bias_m, rtol=1e-8, atol=1e-7)
+            assert np.allclose(got.residuals_m, one.residuals_m, rtol=1e-8, atol=1e-7)
+            assert np.allclose(got.cov_m2, one.cov_m2, rtol=1e-6, atol=1e-12)
+    assert total - failures > 200            # subsets with a fix to compare (too few links: none)
+
 def test_with_four_anchors_the_root_inside_the_site_wins_over_one_in_its_margin():
     # both roots of the quadratic fit four ranges exactly; the site decides
     from common.estimation.position import bancroft, bancroft_roots
