@@ -169,9 +169,11 @@ def _footprints(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=32)
+@lru_cache(maxsize=32)
 def _slab_arrays(scene: Scene) -> tuple[np.ndarray, ...]:
     """The slabs as arrays: start (n, 2), unit direction (n, 2), unit normal (n, 2),
-    length, half thickness, bottom and top (n,) each (the scene has slabs)."""
+    length, half thickness, bottom and top (n,) each (the scene has slabs); computed once
+    per scene, read-only."""
     p0 = np.array([sl.p0 for sl in scene.slabs], float)
     d = np.array([sl.p1 for sl in scene.slabs], float) - p0
     length = np.linalg.norm(d, axis=1)
@@ -180,7 +182,10 @@ def _slab_arrays(scene: Scene) -> tuple[np.ndarray, ...]:
     half = np.array([sl.thickness / 2 for sl in scene.slabs])
     z0 = np.array([sl.z0 for sl in scene.slabs])
     z1 = z0 + np.array([sl.height for sl in scene.slabs])
-    return p0, d, n, length, half, z0, z1
+    out = (p0, d, n, length, half, z0, z1)
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 def _slab_chords(a: np.ndarray, b: np.ndarray, scene: Scene) -> np.ndarray:
@@ -484,29 +489,30 @@ def slab_reflections(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene, path_loss
     p0, t_dir, nrm, length, half, z0, z1 = _slab_arrays(scene)
     dt = np.einsum("nk,nk->n", tx[:2] - p0, nrm)
     dr = np.einsum("nk,nk->n", rx[:2] - p0, nrm)
+    ks = np.flatnonzero((np.sign(dt) == np.sign(dr)) & (np.abs(dt) > half) & (np.abs(dr) > half))
+    if not ks.size:
+        return []
+    # every slab with both ends on one side at once: the transmitter mirrored in the face
+    # towards the link, and where the image-to-receiver segment meets that face
+    n3 = np.c_[nrm[ks], np.zeros(ks.size)]
+    face = np.sign(dt[ks]) * half[ks]
+    img = tx - 2 * (dt[ks] - face)[:, None] * n3
+    d_img = np.einsum("nk,nk->n", img[:, :2] - p0[ks], nrm[ks])
+    den = dr[ks] - d_img
+    ok = np.abs(den) >= 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = img + (rx - img) * ((face - d_img) / np.where(ok, den, 1.0))[:, None]
+    along = np.einsum("nk,nk->n", q[:, :2] - p0[ks], t_dir[ks])
+    dist = np.linalg.norm(rx - img, axis=1)
+    ok &= (along >= 0.0) & (along <= length[ks]) & (q[:, 2] >= z0[ks]) & (q[:, 2] <= z1[ks]) & (dist > 0)
+    if not ok.any():
+        return []
+    cos_i, te = _incidence(rx - q[ok], nrm[ks[ok]])
     out = []
-    for k in np.flatnonzero((np.sign(dt) == np.sign(dr)) & (np.abs(dt) > half) & (np.abs(dr) > half)):
-        side = np.sign(dt[k])
-        n3 = np.r_[nrm[k], 0.0]
-        face = side * half[k]                      # the face towards the link, along the normal
-        img = tx - 2 * (dt[k] - face) * n3
-        d_img, d_rx = float(np.dot(img[:2] - p0[k], nrm[k])), dr[k]
-        den = d_rx - d_img
-        if abs(den) < 1e-12:
-            continue
-        q = img + (rx - img) * ((face - d_img) / den)
-        along = float(np.dot(q[:2] - p0[k], t_dir[k]))
-        if not (0.0 <= along <= length[k] and z0[k] <= q[2] <= z1[k]):
-            continue
-        dist = float(np.linalg.norm(rx - img))
-        if dist <= 0:
-            continue
-        u = (rx - q)[None, :]
-        cos_i, te = _incidence(u, nrm[k:k + 1])
+    for k, qk, dk, c, w in zip(ks[ok].tolist(), q[ok], dist[ok].tolist(), cos_i.tolist(), te.tolist()):
         sl = scene.slabs[k]
-        out.append(Path(dist / C_M_S, dist ** (-path_loss_exponent / 2),
-                        _SlabEcho(sl.material, sl.thickness, float(cos_i[0]), float(te[0])),
-                        f"reflection:slab{k}", (q,)))
+        out.append(Path(dk / C_M_S, dk ** (-path_loss_exponent / 2), _SlabEcho(sl.material, sl.thickness, c, w),
+                        f"reflection:slab{k}", (qk,)))
     return out
 
 
