@@ -18,7 +18,7 @@ from common.propagation.channel import Clock, Room
 from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, frame, n0_for_snr
 from common.propagation.materials import slab_echoes
 from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections, wall_keys
-from common.propagation.smooth import smooth_response, step_for
+from common.propagation.smooth import smooth_response, steps_for
 
 __all__ = ["simulate_epoch", "smooth_response"]
 
@@ -110,10 +110,19 @@ class _BatchResponse:
         key = (f.shape, float(f.flat[0]), float(f.flat[-1]))
         if self._last[0] == key:
             return self._last[1]
-        slabs = [(obj.material, w.thickness_m, w.cos_incidence) for c in self.crossings for obj, w in c
-                 if isinstance(obj, Slab)]
-        step = step_for(f, slab_echoes(*(list(col) for col in zip(*slabs)))) if slabs else 8
-        h = smooth_response(lambda g: crossings_responses(g, self.crossings), f, step=step)
+        # each path on the coarse step its slabs' internal echoes allow (most walls: every
+        # 8th bin; a thick low-loss one finer), the paths of one step together
+        steps = np.full(len(self.crossings), 8)
+        slabs = [(k, obj.material, w.thickness_m, w.cos_incidence) for k, c in enumerate(self.crossings)
+                 for obj, w in c if isinstance(obj, Slab)]
+        if slabs:
+            owner, *cols = (list(col) for col in zip(*slabs))
+            np.minimum.at(steps, owner, steps_for(f, slab_echoes(*cols)))
+        h = np.empty((len(self.crossings), f.size), complex)
+        for step in np.unique(steps):
+            rows = np.flatnonzero(steps == step)
+            part = [self.crossings[k] for k in rows]
+            h[rows] = smooth_response(lambda g, part=part: crossings_responses(g, part), f, step=int(step))
         self._last = (key, h)
         return h
 

@@ -7,22 +7,27 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["smooth_response", "step_for"]
+__all__ = ["smooth_response", "step_for", "steps_for"]
 
 
 def step_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> int:
     """The coarse step (bins of the uniform grid ``f``, at most ``step``) for responses that
     ripple with slab echoes ``(delays_s, amplitudes)``
-    (:func:`common.propagation.materials.slab_echoes`): each echo turns its phase by
-    ``x = 2 pi delay step df`` between coarse bins and the interpolation's error grows as
-    ``amplitude x^3``, kept under ``tol``."""
-    delay, amp = (np.asarray(v, float) for v in echoes)
-    if f.size < 2 or not delay.size:
-        return step
+    (:func:`common.propagation.materials.slab_echoes`): the smallest of :func:`steps_for`."""
+    return int(np.min(steps_for(f, echoes, step, tol), initial=step))
+
+
+def steps_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> np.ndarray:
+    """Per echo ``(delay_s, amplitude)``, the coarse step (at most ``step``) that resolves it:
+    the echo turns its phase by ``x = 2 pi delay step df`` between coarse bins and the
+    interpolation's error grows as ``amplitude x^3``, kept under ``tol``."""
+    delay, amp = (np.asarray(v, float).ravel() for v in echoes)
+    if f.size < 2:
+        return np.full(delay.shape, step, int)
     df = abs(float(f[1] - f[0]))
     x = (tol / np.maximum(amp, 1e-300)) ** (1 / 3)             # the largest phase step each allows
     allowed = np.floor(x / np.maximum(2 * np.pi * delay * df, 1e-300))
-    return int(np.clip(allowed.min(), 1, step))
+    return np.clip(allowed, 1, step).astype(int)
 
 
 def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
