@@ -18,14 +18,17 @@ def step_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> int:
 
 
 def steps_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> np.ndarray:
-    """Per echo ``(delay_s, amplitude)``, the coarse step (at most ``step``) that resolves it:
-    the echo turns its phase by ``x = 2 pi delay step df`` between coarse bins and the
-    interpolation's error grows as ``amplitude x^3``, kept under ``tol``."""
+    """Per echo ``(delay_s, amplitude)``, the coarse step (at most ``step``) that resolves it.
+    The echo turns its phase by ``x = 2 pi delay step df`` between coarse bins; its ripple's
+    peaks narrow as ``1 - amplitude`` (a Fabry-Perot layer's finesse), and the interpolation's
+    error, measured over the ITU-R P.2040 materials at 0.5 mm - 1 m and 0-84 degrees, stays
+    under ``0.1 amplitude (x / (1 - amplitude))^3``: kept under ``tol``."""
     delay, amp = (np.asarray(v, float).ravel() for v in echoes)
     if f.size < 2:
         return np.full(delay.shape, step, int)
     df = abs(float(f[1] - f[0]))
-    x = (tol / np.maximum(amp, 1e-300)) ** (1 / 3)             # the largest phase step each allows
+    a = np.clip(amp, 1e-300, 1 - 1e-9)
+    x = (1 - a) * (10 * tol / a) ** (1 / 3)              # the largest phase step each allows
     allowed = np.floor(x / np.maximum(2 * np.pi * delay * df, 1e-300))
     return np.clip(allowed, 1, step).astype(int)
 

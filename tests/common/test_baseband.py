@@ -200,12 +200,15 @@ def test_interpolated_slab_transmissions_resolve_the_slabs_internal_echo():
         for d in (0.0005, 0.02, 0.05, 0.1, 0.3, 1.0):
             for c in (1.0, 0.5, 0.1):
                 exact = slab_transmission(f, m, d, cos_incidence=c, te_weight=0.7)
-                scale = max(np.abs(exact[band]).max(), 1e-30)
+                scale = np.abs(exact[band]).max()
+                if scale < 1e-6:                # under -120 dB (a metal sheet): nothing arrives
+                    continue
                 fn = lambda g: slab_transmission(g, m, d, cos_incidence=c, te_weight=0.7)  # noqa: E731
                 approx = smooth_response(fn, f, step=step_for(f, slab_echoes(m, d, c)))
                 worst = max(worst, np.abs(approx - exact)[band].max() / scale)
                 fixed_worst = max(fixed_worst, np.abs(smooth_response(fn, f) - exact)[band].max() / scale)
-    assert worst < 1e-2
+    assert worst < 5e-3
     assert fixed_worst > 0.1            # what the fixed step did
-    # a lossy wall's echo is negligible: the step stays coarse
+    # a lossy wall's echo is negligible, a brick wall's weak: the step stays coarse
     assert step_for(f, slab_echoes("concrete", 0.2, 1.0)) == 8
+    assert step_for(f, slab_echoes("brick", 0.25, 1.0)) == 8
