@@ -317,10 +317,12 @@ def _slabs(f_hz, material, thickness_m, cos_incidence, te_weight, reflect: bool)
     with np.errstate(under="ignore"):
         half = np.exp(-1j * k0 * d * z)
         for weight, te in ((w_te, True), (1.0 - w_te, False)):
-            y_air = np.broadcast_to(c if te else 1.0 / c, z.shape).astype(complex)
+            if not np.any(weight > 0):
+                continue
+            y_air = (c if te else 1.0 / c).astype(complex)                  # (k, 1), broadcast
             y_in = z if te else eps / z
             r0 = (y_air - y_in) / (y_air + y_in)
-            r1 = (y_in - y_air) / (y_in + y_air)
+            r1 = -r0                      # (y_in - y_air) / (y_in + y_air), to the last bit
             gp = r1 * half * half
             den = 1 + r0 * gp
             t = (r0 + gp) / den if reflect else (1 + r1) * (1 + r0) * half / den
