@@ -3,6 +3,7 @@ and whether whole sites keep up at 10 Hz.
 
     python bench/realtime.py --json out/realtime.json [--quick] [--anchors 4 8 16 32]
                              [--repeat 15] [--site-duration 30] [--no-sites]
+                             [--generated 1 4 7 10] [--generated-epochs 60]
 
 Measured in one run, so that the ratios hold on any machine of the kind:
 
@@ -14,6 +15,11 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   front end) and estimation (the receiver) separately, medians over ``--repeat``
   epochs along the robot's path after acquisition, in ms and in yardsticks, and a
   least-squares line ``cost = a + b n`` over the anchor counts;
+- the epoch cost of generated sites (``--generated``, seeds of ``bench/sites.py``'s
+  generator; by default training sites 1, 4, 7 and 10, anchors outside, 7-8 anchors,
+  concrete or brick walls, rubble): the first ``--generated-epochs`` epochs of robot 1,
+  acquisition included, their mean and median (the mean is what a ``bench/sites.py`` run
+  pays), in ms and in yardsticks;
 - sites through ``deploy/run_site.py`` (unless ``--no-sites``): the 16-anchor room
   and ``bench/scenarios/eight_anchors_three_robots.toml``, each for
   ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
@@ -40,10 +46,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _progress import Bar  # noqa: E402  (bench/ is the script's folder)
 from _siterun import ROOT, run_site, scenario_text  # noqa: E402
 
+from sites import anchor_views as site_views  # noqa: E402  (the site benchmark's view of the anchors)
 from victims import anchor_views  # noqa: E402
 
-from common.edge.detector_file import default_detector  # noqa: E402
+from common.edge.detector_file import default_detector, load_detector  # noqa: E402
 from common.edge.scenario import parse_scenario  # noqa: E402
+from common.edge.site_generator import generate_site  # noqa: E402
 
 YARDSTICK_SAMPLES = 156_000
 MULTI_ROBOT_SCENARIO = ROOT / "bench/scenarios/eight_anchors_three_robots.toml"
@@ -90,6 +98,22 @@ def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3) -> dict:
             "frame_samples": sc.radio.config().frame_samples}
 
 
+def generated_cost(seed: int, epochs: int, bar: Bar) -> dict:
+    """CPU time of the first ``epochs`` epochs of a generated site's first robot (s each)."""
+    sc = generate_site(seed).scenario
+    emu = sc.emulator(sc.robots[0], np.random.default_rng([seed, 0]), load_detector(None), plan=sc.scene.plan())
+    views = site_views(sc, np.random.default_rng([seed, 99]))
+    ts, fixed = [], 0
+    for e in range(epochs):
+        t0 = time.process_time()
+        out = emu.epoch(e / sc.timing.rate_hz, views, sc.timing.mode == "simultaneous")
+        ts.append(time.process_time() - t0)
+        fixed += out.result.fix is not None
+        bar.step(f"site {seed}")
+    return {"seed": seed, "anchors": len(sc.anchors), "epochs": epochs, "fixed": fixed,
+            "mean_s": float(np.mean(ts)), "median_s": float(np.median(ts))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, required=True)
@@ -98,24 +122,32 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, help="epochs timed per anchor count (default 15, quick 5)")
     ap.add_argument("--site-duration", type=float, help="measurement window of each site run (s; default 30, quick 10)")
     ap.add_argument("--no-sites", action="store_true", help="offline epoch costs only")
+    ap.add_argument("--generated", type=int, nargs="*", default=[1, 4, 7, 10],
+                    help="generated sites (seeds) whose epochs are timed; none: skip")
+    ap.add_argument("--generated-epochs", type=int, help="epochs timed per generated site (default 60, quick 20)")
     ap.add_argument("--port", type=int, default=17800)
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
         ap.error("--anchors: multiples of 4, at least 4 (anchors go around the ceiling edge)")
     repeat = args.repeat or (5 if args.quick else 15)
+    gen_epochs = args.generated_epochs or (20 if args.quick else 60)
     duration = args.site_duration or (10.0 if args.quick else 30.0)
-    if repeat < 1 or duration <= 0:
-        ap.error("--repeat and --site-duration must be positive")
+    if repeat < 1 or duration <= 0 or gen_epochs < 1:
+        ap.error("--repeat, --site-duration and --generated-epochs must be positive")
 
     y0 = yardstick_s()
-    bar = Bar(repeat * len(args.anchors))
+    bar = Bar(repeat * len(args.anchors) + gen_epochs * len(args.generated))
     costs = [epoch_cost(n, repeat, bar) for n in sorted(args.anchors)]
+    generated = [generated_cost(seed, gen_epochs, bar) for seed in args.generated]
     bar.close()
     y1 = yardstick_s()
     yard = float(np.median([y0, y1]))                   # before and after: the machine's noise shows
     for c in costs:
         for k in ("synthesis", "estimation", "total"):
             c[f"{k}_yardsticks"] = c[f"{k}_s"] / yard
+    for g in generated:
+        for k in ("mean", "median"):
+            g[f"{k}_yardsticks"] = g[f"{k}_s"] / yard
     ns = np.array([c["anchors"] for c in costs], float)
     fit = {}
     if len(ns) >= 2:
@@ -124,7 +156,8 @@ def main(argv=None) -> int:
             fit[k] = {"a_s": float(a), "b_s_per_anchor": float(b)}
     out = {"yardstick": {"what": f"median numpy.fft.rfft of {YARDSTICK_SAMPLES} samples", "s": yard,
                          "before_s": y0, "after_s": y1},
-           "epoch_cost": costs, "cost_fit_linear": fit, "targets": TARGETS, "sites": {}}
+           "epoch_cost": costs, "cost_fit_linear": fit, "generated_sites": generated,
+           "targets": TARGETS, "sites": {}}
     by_n = {c["anchors"]: c for c in costs}
     checks = {}
     if 16 in by_n:
@@ -135,6 +168,11 @@ def main(argv=None) -> int:
         print(f"{c['anchors']:>2} anchors: synthesis {1e3 * c['synthesis_s']:6.1f} ms, estimation "
               f"{1e3 * c['estimation_s']:6.1f} ms, total {c['total_yardsticks']:5.1f} yardsticks "
               f"({1e3 * yard:.2f} ms each)")
+    for g in generated:
+        print(f"generated site {g['seed']} ({g['anchors']} anchors): {1e3 * g['mean_s']:6.1f} ms an epoch on average "
+              f"({g['mean_yardsticks']:5.1f} yardsticks), median {1e3 * g['median_s']:6.1f} ms, {g['fixed']}/{g['epochs']} fixed")
+    if generated:
+        out["generated_mean_yardsticks"] = float(np.mean([g["mean_yardsticks"] for g in generated]))
 
     if not args.no_sites:
         runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
