@@ -309,10 +309,22 @@ def linear_phase_fit(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:
     and the RMS residual around it (rad)."""
     w = np.abs(h)
     ph = np.unwrap(np.angle(h))
-    A = np.column_stack([np.ones_like(f), f - f.mean()])
-    coef = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
-    res = ph - A @ coef
-    return float(coef[1]), float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
+    x = f - f.mean()
+    # the weighted least squares of ph ~ a + b x (rows weighted by w) in closed form: the
+    # 2 x 2 normal equations, as the SVD would solve them (to rounding); the SVD only
+    # where they are singular (fewer than two weighted bins)
+    w2 = w * w
+    s0, s1, s2 = w2.sum(), w2 @ x, w2 @ (x * x)
+    t0, t1 = w2 @ ph, w2 @ (x * ph)
+    det = s0 * s2 - s1 * s1
+    if det > 1e-12 * max(s0 * s2, 1e-300):
+        b = (s0 * t1 - s1 * t0) / det
+        a = (t0 - b * s1) / s0
+    else:
+        A = np.column_stack([np.ones_like(f), x])
+        a, b = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
+    res = ph - a - b * x
+    return float(b), float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
 
 
 def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:

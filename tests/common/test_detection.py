@@ -261,3 +261,24 @@ def test_an_unreadable_detector_model_names_the_file(tmp_path):
     (tmp_path / "broken.json").write_text("{")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_detector(tmp_path / "broken.json")
+
+
+def test_the_linear_phase_fit_is_the_weighted_least_squares_line():
+    # closed-form normal equations: the same slope and residual as the SVD solution
+    from common.detection.detector import linear_phase_fit
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        n = int(rng.integers(3, 400))
+        f = np.sort(rng.uniform(3e9, 10e9, n))
+        h = rng.uniform(0.01, 1, n) * np.exp(1j * (rng.uniform(-3, 3) * 2e-9 * np.pi * f + rng.normal(0, 0.3, n)))
+        w, ph = np.abs(h), np.unwrap(np.angle(h))
+        A = np.column_stack([np.ones_like(f), f - f.mean()])
+        coef = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
+        res = ph - A @ coef
+        slope, rms = linear_phase_fit(f, h)
+        assert np.isclose(slope, coef[1], rtol=1e-10, atol=1e-25)
+        assert np.isclose(rms, np.sqrt(np.sum(w * res ** 2) / np.sum(w)), rtol=1e-10)
+    # one weighted bin: no line through it is better than another, the SVD's is taken
+    f = np.linspace(3e9, 4e9, 5)
+    h = np.array([0, 0, 1j, 0, 0], complex)
+    assert np.isfinite(linear_phase_fit(f, h)[1])
