@@ -3,7 +3,7 @@ and whether whole sites keep up at 10 Hz.
 
     python bench/realtime.py --json out/realtime.json [--quick] [--anchors 4 8 16 32]
                              [--repeat 15] [--site-duration 30] [--no-sites]
-                             [--generated 1 4 7 10] [--generated-epochs 60]
+                             [--generated 1 4 7 10] [--generated-epochs 60] [--profile]
 
 Measured in one run, so that the ratios hold on any machine of the kind:
 
@@ -20,6 +20,8 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   concrete or brick walls, rubble): the first ``--generated-epochs`` epochs of robot 1,
   acquisition included, their mean and median (the mean is what a ``bench/sites.py`` run
   pays), in ms and in yardsticks;
+- with ``--profile``, the top entries of a profile (``cProfile``) of those generated
+  epochs, per epoch, in the JSON (``profile``) and printed;
 - sites through ``deploy/run_site.py`` (unless ``--no-sites``): the 16-anchor room
   and ``bench/scenarios/eight_anchors_three_robots.toml``, each for
   ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
@@ -34,7 +36,9 @@ least 99 %; a robot process under 300 MB at 16 anchors.  The JSON says which hol
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
+import pstats
 import sys
 import time
 from pathlib import Path
@@ -98,20 +102,38 @@ def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3) -> dict:
             "frame_samples": sc.radio.config().frame_samples}
 
 
-def generated_cost(seed: int, epochs: int, bar: Bar) -> dict:
-    """CPU time of the first ``epochs`` epochs of a generated site's first robot (s each)."""
+def generated_cost(seed: int, epochs: int, bar: Bar, prof: cProfile.Profile | None = None) -> dict:
+    """CPU time of the first ``epochs`` epochs of a generated site's first robot (s each);
+    ``prof`` profiles them (the epochs only, not the site's set-up)."""
     sc = generate_site(seed).scenario
     emu = sc.emulator(sc.robots[0], np.random.default_rng([seed, 0]), load_detector(None), plan=sc.scene.plan())
     views = site_views(sc, np.random.default_rng([seed, 99]))
     ts, fixed = [], 0
     for e in range(epochs):
+        if prof is not None:
+            prof.enable()
         t0 = time.process_time()
         out = emu.epoch(e / sc.timing.rate_hz, views, sc.timing.mode == "simultaneous")
         ts.append(time.process_time() - t0)
+        if prof is not None:
+            prof.disable()
         fixed += out.result.fix is not None
         bar.step(f"site {seed}")
     return {"seed": seed, "anchors": len(sc.anchors), "epochs": epochs, "fixed": fixed,
             "mean_s": float(np.mean(ts)), "median_s": float(np.median(ts))}
+
+
+def top_entries(prof: cProfile.Profile, epochs: int, n: int = 30) -> list[dict]:
+    """The ``n`` entries of the profile with the most cumulative time, per epoch (ms), this
+    repository's functions only (numpy's own calls are inside them)."""
+    st = pstats.Stats(prof)
+    rows = []
+    for (file, line, name), (_, calls, own, cum, _) in st.stats.items():
+        if str(ROOT) not in file:
+            continue
+        rows.append({"function": f"{Path(file).relative_to(ROOT)}:{line}({name})", "calls_per_epoch": calls / epochs,
+                     "own_ms": 1e3 * own / epochs, "cumulative_ms": 1e3 * cum / epochs})
+    return sorted(rows, key=lambda r: -r["cumulative_ms"])[:n]
 
 
 def main(argv=None) -> int:
@@ -125,6 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--generated", type=int, nargs="*", default=[1, 4, 7, 10],
                     help="generated sites (seeds) whose epochs are timed; none: skip")
     ap.add_argument("--generated-epochs", type=int, help="epochs timed per generated site (default 60, quick 20)")
+    ap.add_argument("--profile", action="store_true", help="profile the generated sites' epochs (top entries)")
     ap.add_argument("--port", type=int, default=17800)
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
@@ -138,7 +161,8 @@ def main(argv=None) -> int:
     y0 = yardstick_s()
     bar = Bar(repeat * len(args.anchors) + gen_epochs * len(args.generated))
     costs = [epoch_cost(n, repeat, bar) for n in sorted(args.anchors)]
-    generated = [generated_cost(seed, gen_epochs, bar) for seed in args.generated]
+    prof = cProfile.Profile() if args.profile else None
+    generated = [generated_cost(seed, gen_epochs, bar, prof) for seed in args.generated]
     bar.close()
     y1 = yardstick_s()
     yard = float(np.median([y0, y1]))                   # before and after: the machine's noise shows
@@ -173,6 +197,11 @@ def main(argv=None) -> int:
               f"({g['mean_yardsticks']:5.1f} yardsticks), median {1e3 * g['median_s']:6.1f} ms, {g['fixed']}/{g['epochs']} fixed")
     if generated:
         out["generated_mean_yardsticks"] = float(np.mean([g["mean_yardsticks"] for g in generated]))
+    if prof is not None and generated:
+        out["profile"] = top_entries(prof, len(generated) * gen_epochs)
+        print("profile of the generated epochs (ms per epoch: own, cumulative):")
+        for e in out["profile"]:
+            print(f"  {e['own_ms']:7.2f} {e['cumulative_ms']:7.2f}  {e['function']}")
 
     if not args.no_sites:
         runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
