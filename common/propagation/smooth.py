@@ -66,7 +66,9 @@ def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0
     val = val[:, :idx.size]
     m = len(hs)
     out = np.empty((m, f.size), complex)
-    out[:, idx[0]:idx[-1] + 1] = val[:m] * np.exp(1j * val[m:])
+    inner = out[:, idx[0]:idx[-1] + 1]                 # magnitude and phase, as mag * exp(1j phase)
+    np.multiply(val[:m], np.cos(val[m:]), out=inner.real)
+    np.multiply(val[:m], np.sin(val[m:]), out=inner.imag)
     out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
     out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
     return out.reshape(*lead, f.size)
