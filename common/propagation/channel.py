@@ -500,12 +500,13 @@ def _ray_train(delays_s: np.ndarray, gains: np.ndarray, fe: FrontEnd, n_fft: int
     idx = np.round((delays_s - base_delay_s) * fe.fs_hz).astype(int)
     keep = (idx >= 0) & (idx < n_fft)
     if fe.baseband:
-        h = np.zeros(n_fft, complex)
-        np.add.at(h, idx[keep], gains[keep] * np.exp(-2j * np.pi * fe.carrier_hz * idx[keep] / fe.fs_hz))
-    else:
-        h = np.zeros(n_fft)
-        np.add.at(h, idx[keep], gains[keep])
-    return h
+        w = gains[keep] * np.exp(-2j * np.pi * fe.carrier_hz * idx[keep] / fe.fs_hz)
+        h = np.empty(n_fft, complex)
+        # summed in the rays' order, as np.add.at would (to the last bit), but in one pass
+        h.real = np.bincount(idx[keep], w.real, n_fft)
+        h.imag = np.bincount(idx[keep], w.imag, n_fft)
+        return h
+    return np.bincount(idx[keep], gains[keep], n_fft).astype(float)
 
 
 @lru_cache(maxsize=512)
