@@ -20,8 +20,9 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   concrete or brick walls, rubble): the first ``--generated-epochs`` epochs of robot 1,
   acquisition included, their mean and median (the mean is what a ``bench/sites.py`` run
   pays), in ms and in yardsticks;
-- with ``--profile``, the top entries of a profile (``cProfile``) of those generated
-  epochs, per epoch, in the JSON (``profile``) and printed;
+- with ``--profile``, the top entries of a profile (``cProfile``) of the timed epochs
+  (per anchor count, and the generated sites'), per epoch, in the JSON (``profile``) and
+  printed; the profiler's overhead is then in the timings too (time without it);
 - sites through ``deploy/run_site.py`` (unless ``--no-sites``): the 16-anchor room
   and ``bench/scenarios/eight_anchors_three_robots.toml``, each for
   ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
@@ -76,8 +77,9 @@ def yardstick_s(repeat: int = 51) -> float:
     return float(np.median(ts))
 
 
-def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3) -> dict:
-    """Median synthesis and estimation time of one epoch of the ``n``-anchor room (s)."""
+def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3, prof: cProfile.Profile | None = None) -> dict:
+    """Median synthesis and estimation time of one epoch of the ``n``-anchor room (s);
+    ``prof`` profiles the timed epochs."""
     sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
     emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
     views = anchor_views(sc)
@@ -88,11 +90,15 @@ def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3) -> dict:
     for k in range(warmup, warmup + repeat):
         t = k * period
         b = emu.bias_estimate(t)
+        if prof is not None:
+            prof.enable()
         t0 = time.perf_counter()
         frames = emu._capture(t, views, False, b)
         t1 = time.perf_counter()
         res = emu._estimate(frames, views, False, b, t)
         t2 = time.perf_counter()
+        if prof is not None:
+            prof.disable()
         synth.append(t1 - t0)
         est.append(t2 - t1)
         fixed += res.fix is not None
@@ -160,7 +166,8 @@ def main(argv=None) -> int:
 
     y0 = yardstick_s()
     bar = Bar(repeat * len(args.anchors) + gen_epochs * len(args.generated))
-    costs = [epoch_cost(n, repeat, bar) for n in sorted(args.anchors)]
+    profs = {n: cProfile.Profile() for n in args.anchors} if args.profile else {}
+    costs = [epoch_cost(n, repeat, bar, prof=profs.get(n)) for n in sorted(args.anchors)]
     prof = cProfile.Profile() if args.profile else None
     generated = [generated_cost(seed, gen_epochs, bar, prof) for seed in args.generated]
     bar.close()
@@ -197,11 +204,14 @@ def main(argv=None) -> int:
               f"({g['mean_yardsticks']:5.1f} yardsticks), median {1e3 * g['median_s']:6.1f} ms, {g['fixed']}/{g['epochs']} fixed")
     if generated:
         out["generated_mean_yardsticks"] = float(np.mean([g["mean_yardsticks"] for g in generated]))
-    if prof is not None and generated:
-        out["profile"] = top_entries(prof, len(generated) * gen_epochs)
-        print("profile of the generated epochs (ms per epoch: own, cumulative):")
-        for e in out["profile"]:
-            print(f"  {e['own_ms']:7.2f} {e['cumulative_ms']:7.2f}  {e['function']}")
+    if args.profile:
+        out["profile"] = {f"anchors_{n}": top_entries(p, repeat) for n, p in sorted(profs.items())}
+        if generated:
+            out["profile"]["generated"] = top_entries(prof, len(generated) * gen_epochs)
+        for name, entries in out["profile"].items():
+            print(f"profile, {name} (ms per epoch: own, cumulative):")
+            for e in entries[:15]:
+                print(f"  {e['own_ms']:7.2f} {e['cumulative_ms']:7.2f}  {e['function']}")
 
     if not args.no_sites:
         runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
