@@ -382,6 +382,7 @@ def locate_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, *, know
         out[rows[j]] = Fix(pos[j].copy(), float(bias[j]), cov, r[mk] - d[g, mk] - bias[j], method)
     return out
 
+
 def gdop(anchors: np.ndarray, p: np.ndarray, known_height: bool = False) -> float:
     """Geometric dilution of precision ``sqrt(trace((H^T H)^-1))`` over position and bias."""
     a = np.asarray(anchors, float)

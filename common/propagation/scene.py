@@ -169,11 +169,10 @@ def _footprints(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=32)
-@lru_cache(maxsize=32)
 def _slab_arrays(scene: Scene) -> tuple[np.ndarray, ...]:
     """The slabs as arrays: start (n, 2), unit direction (n, 2), unit normal (n, 2),
-    length, half thickness, bottom and top (n,) each (the scene has slabs); computed once
-    per scene, read-only."""
+    length, half thickness, bottom and top (n,) each (the scene has slabs); read-only (shared
+    by every call on the scene)."""
     p0 = np.array([sl.p0 for sl in scene.slabs], float)
     d = np.array([sl.p1 for sl in scene.slabs], float) - p0
     length = np.linalg.norm(d, axis=1)
