@@ -65,10 +65,14 @@ TARGETS = {"epoch_16_yardsticks_max": 6.0, "epoch_4_yardsticks_max": 2.0, "site_
            "robot_rss_mb_16_max": 300.0}
 
 
-def yardstick_s(repeat: int = 51) -> float:
-    """Median time of one real FFT of :data:`YARDSTICK_SAMPLES` samples (numpy)."""
+def yardstick_s(repeat: int = 51, warm_s: float = 1.0) -> float:
+    """Median time of one real FFT of :data:`YARDSTICK_SAMPLES` samples (numpy), after
+    ``warm_s`` of the same FFTs: the epochs run on a busy core, and a core's clock rises
+    under load (measured cold, the yardstick read 2-3 times what it read after the epochs)."""
     x = np.random.default_rng(0).normal(size=YARDSTICK_SAMPLES)
-    np.fft.rfft(x)
+    t_end = time.perf_counter() + warm_s
+    while time.perf_counter() < t_end:
+        np.fft.rfft(x)
     ts = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -153,13 +157,16 @@ def main(argv=None) -> int:
     ap.add_argument("--generated", type=int, nargs="*", default=[1, 4, 7, 10],
                     help="generated sites (seeds) whose epochs are timed; none: skip")
     ap.add_argument("--generated-epochs", type=int, help="epochs timed per generated site (default 60, quick 20)")
-    ap.add_argument("--profile", action="store_true", help="profile the generated sites' epochs (top entries)")
+    ap.add_argument("--profile", action="store_true",
+                    help="profile the timed epochs (per anchor count and the generated sites'; top entries)")
     ap.add_argument("--port", type=int, default=17800)
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
         ap.error("--anchors: multiples of 4, at least 4 (anchors go around the ceiling edge)")
     repeat = args.repeat or (5 if args.quick else 15)
-    gen_epochs = args.generated_epochs or (20 if args.quick else 60)
+    gen_epochs = args.generated_epochs if args.generated_epochs is not None else (20 if args.quick else 60)
+    if any(seed < 0 for seed in args.generated):
+        ap.error("--generated: site seeds are >= 0")
     duration = args.site_duration or (10.0 if args.quick else 30.0)
     if repeat < 1 or duration <= 0 or gen_epochs < 1:
         ap.error("--repeat, --site-duration and --generated-epochs must be positive")
