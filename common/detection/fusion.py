@@ -105,6 +105,15 @@ class FusionParams:
     #: the body columns the links are judged against, one evidence image each: standing,
     #: sitting and lying (:data:`common.propagation.body.POSTURES`)
     body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
+    #: ... and their length along the body (:data:`common.propagation.body.POSTURES`).  With
+    #: ``lying_extent`` (an option, not yet validated on held-out sites), a body whose half length
+    #: exceeds ``local_radius_m + radius_m`` (lying) is taken to spread its evidence along it, its
+    #: peak at its head or feet: the victim is the centre of the connected region around the
+    #: peak above ``long_fraction`` of it, within the body's length, and it explains the
+    #: blocked links over that region (without it, one lying body can come out as two or
+    #: three victims 0.5-0.9 m from its centre)
+    body_lengths_m: tuple[float, ...] = (0.28, 0.60, 1.75)
+    lying_extent: bool = False
     #: pursuit: a peak below this evidence ends the search (None: 5 for ``"anchor_rate"``, 10
     #: for ``"logit"``; the likelihood ratio weighs about 0.4 times a link's log-odds)
     threshold: float | None = None
@@ -145,6 +154,7 @@ class FusionParams:
     method: str = "pursuit"          # or "tomography" (the damped least-squares image; docs/detection.md)
     local_radius_m: float = 0.25     # pursuit: the peak's refinement window
     local_fraction: float = 0.7      # pursuit: cells above this fraction of the peak refine it
+    long_fraction: float = 0.3       # ... of a lying body, whose evidence runs along it
     damp: float = 0.3                # tomography only
     image_threshold: float = 0.35    # tomography only
 
@@ -153,6 +163,8 @@ class FusionParams:
             raise ValueError(f"unknown fusion method {self.method!r}; choose 'pursuit' or 'tomography'")
         if not self.body_heights_m or min(self.body_heights_m) <= 0:
             raise ValueError("body_heights_m needs one or more heights > 0")
+        if len(self.body_lengths_m) < len(self.body_heights_m) or min(self.body_lengths_m) <= 0:
+            raise ValueError("body_lengths_m needs a length > 0 per body height")
         if self.evidence not in ("logit", "anchor_rate"):
             raise ValueError(f"unknown fusion evidence {self.evidence!r}; choose 'logit' or 'anchor_rate'")
         if not 0 < self.base_blocked < self.body_detection < 1:
@@ -409,15 +421,26 @@ class ShadowGrid:
                 allowed[h] &= dist > 2 * p.radius_m
                 continue
             level = p.local_fraction * peak
-            w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
+            labels, _ = ndimage.label((img > level).reshape(self.shape))
+            region = (labels == labels.flat[k]).ravel()
+            half = p.body_lengths_m[h] / 2
+            if p.lying_extent and half > p.local_radius_m + p.radius_m:
+                # a lying body: its evidence runs along it and the peak may be at its head or
+                # its feet; the centre of the region around the peak (above ``long_fraction``
+                # of it) within the body's length
+                low = p.long_fraction * peak
+                lab, _ = ndimage.label((img > low).reshape(self.shape))
+                near = (lab == lab.flat[k]).ravel() & (dist <= 2 * half)
+                w = np.where(near, img - low, 0.0)
+            else:
+                near = np.zeros(len(cells), bool)
+                w = np.where((dist <= p.local_radius_m) & (img > level), img - level, 0.0)
             c = (w[:, None] * cells).sum(axis=0) / w.sum()
             # it explains every blocked link that passes near it, not only over its peak:
             # the links of a fan that pass just beside the peak would otherwise be left
-            # to pile up into a remnant further along the fan
-            claim |= self._claims(passes[h], np.flatnonzero(np.hypot(*(cells - c).T) <= p.claim_reach_m),
+            # to pile up into a remnant further along the fan (a lying body: along itself)
+            claim |= self._claims(passes[h], np.flatnonzero((np.hypot(*(cells - c).T) <= p.claim_reach_m) | near),
                                   blocked & active)
-            labels, _ = ndimage.label((img > level).reshape(self.shape))
-            region = (labels == labels.flat[k]).ravel()
             wr = np.where(region, img - level, 0.0)
             var = float((wr * ((cells - c) ** 2).sum(axis=1)).sum() / wr.sum())
             active &= ~claim

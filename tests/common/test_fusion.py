@@ -339,3 +339,47 @@ def test_a_compact_peak_beside_a_wall_is_a_body_against_it(seed):
     new = found(FusionParams())
     assert any(np.hypot(*(v.enu_m[:2] - victim)) < 0.15 for v in new)
     assert all(np.hypot(*(v.enu_m[:2] - victim)) < 0.3 for v in new)       # and the wall makes none
+
+
+def _lying_body_links(seed: int, heading_deg: float):
+    """A body lying at (3, 3), 1.75 m long and 0.45 m wide along ``heading_deg``: the low links
+    (robot 0.2 m up, anchors on the ground) that pass over its box are blocked, the links to
+    anchors on masts and all the others clear."""
+    rng = np.random.default_rng(seed)
+    centre = np.array([3.0, 3.0])
+    u = np.array([np.cos(np.radians(heading_deg)), np.sin(np.radians(heading_deg))])
+
+    def gap(r, a):                     # the segment's distance from the body's box (sampled)
+        q = r + np.linspace(0, 1, 40)[:, None] * (a - r) - centre
+        along, across = q @ u, q @ np.array([-u[1], u[0]])
+        return float(np.min(np.hypot(np.maximum(np.abs(along) - 0.875, 0), np.maximum(np.abs(across) - 0.225, 0))))
+
+    low = [np.array([0.1, 2.7, 0.2]), np.array([5.9, 3.4, 0.2]), np.array([3.3, 0.1, 0.2]), np.array([2.6, 5.9, 0.2])]
+    high = [np.array([x, y, 2.5]) for x, y in ((0.1, 0.1), (5.9, 0.1), (5.9, 5.9), (0.1, 5.9))]
+    out = []
+    for _ in range(150):
+        r = np.array([*rng.uniform(0.5, 5.5, 2), 0.2])
+        if gap(r[:2], r[:2]) < 0.2:                      # the robot does not drive over the body
+            continue
+        for a in low + high:
+            blocked = a[2] < 1.0 and gap(r[:2], a[:2]) < 0.05
+            out.append(LinkObservation(a, r, np.eye(3) * 1e-4, 0.0, 0.95 if blocked else 0.05))
+    return centre, out
+
+
+def test_the_lying_extent_option_finds_a_lying_body_at_its_centre_once():
+    # the evidence of a lying body runs along it: without the option the pursuit reports it
+    # as two or three victims at its head, middle and feet; with it, once, near its centre
+    split = 0
+    for seed in range(3):
+        for heading in (0.0, 30.0, 60.0, 90.0):
+            centre, links = _lying_body_links(seed, heading)
+            plain = ShadowGrid((0, 0), (6, 6))
+            extent = ShadowGrid((0, 0), (6, 6), FusionParams(lying_extent=True))
+            for o in links:
+                plain.add(o)
+                extent.add(o)
+            found = extent.victims()
+            assert len(found) == 1 and np.hypot(*(found[0].enu_m[:2] - centre)) < 0.3, (seed, heading)
+            split += len(plain.victims()) > 1
+    assert split >= 6
