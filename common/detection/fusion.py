@@ -106,7 +106,7 @@ class FusionParams:
     #: sitting and lying (:data:`common.propagation.body.POSTURES`)
     body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
     #: ... and their length along the body (:data:`common.propagation.body.POSTURES`).  With
-    #: ``lying_extent`` (an option, not yet validated on held-out sites), a body whose half length
+    #: ``lying_extent`` (an option: a wash on generated training sites, docs/sites.md), a body whose half length
     #: exceeds ``local_radius_m + radius_m`` (lying) is taken to spread its evidence along it, its
     #: peak at its head or feet: the victim is the centre of the connected region around the
     #: peak above ``long_fraction`` of it, within the body's length, and it explains the
