@@ -106,12 +106,12 @@ class FusionParams:
     #: sitting and lying (:data:`common.propagation.body.POSTURES`)
     body_heights_m: tuple[float, ...] = (1.75, 1.0, 0.28)
     #: ... and their length along the body (:data:`common.propagation.body.POSTURES`).  With
-    #: ``lying_extent`` (an option: a wash on generated training sites, docs/sites.md), a body whose half length
-    #: exceeds ``local_radius_m + radius_m`` (lying) is taken to spread its evidence along it, its
-    #: peak at its head or feet: the victim is the centre of the connected region around the
-    #: peak above ``long_fraction`` of it, within the body's length, and it explains the
-    #: blocked links over that region (without it, one lying body can come out as two or
-    #: three victims 0.5-0.9 m from its centre)
+    #: ``lying_extent`` (an option: a wash on generated training sites, docs/sites.md), a body
+    #: whose half length exceeds ``local_radius_m + radius_m`` (lying) is taken to spread its
+    #: evidence along it, its peak at its head or feet: the victim is the centre of the
+    #: connected region around the peak above ``long_fraction`` of it, within the body's
+    #: length, and it explains the blocked links over that region (without it, one lying body
+    #: can come out as two or three victims 0.5-0.9 m from its centre)
     body_lengths_m: tuple[float, ...] = (0.28, 0.60, 1.75)
     lying_extent: bool = False
     #: pursuit: a peak below this evidence ends the search (None: 5 for ``"anchor_rate"``, 10
