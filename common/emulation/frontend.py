@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from common.propagation.channel import Clock, Room
+from common.propagation.channel import Clock, Room, grid_key
 from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, frame, n0_for_snr
 from common.propagation.materials import slab_echoes
 from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections, wall_keys
@@ -107,7 +107,7 @@ class _BatchResponse:
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
         f = np.asarray(f, float)
-        key = (f.shape, float(f.flat[0]), float(f.flat[-1]))
+        key = grid_key(f)
         if self._last[0] == key:
             return self._last[1]
         # each path on the coarse step its slabs' internal echoes allow (most walls: every

@@ -445,7 +445,6 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     inner = np.exp(-2j * np.pi * np.outer(tau, np.arange(block) * df))           # (P, block)
     outer = np.exp(-2j * np.pi * np.outer(tau, f[0] + np.arange(nb) * block * df))  # (P, nb)
     plain = np.array([p.response is None for p in link.paths])
-    prefill_responses(f, [link.paths[i].response for i in np.flatnonzero(~plain)])
     if plain.any():
         out += ((g[plain, None] * outer[plain]).T @ inner[plain]).ravel()[:f.size]
     for i in np.flatnonzero(~plain):
@@ -454,21 +453,11 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     return out
 
 
-def prefill_responses(f: np.ndarray, responses) -> None:
-    """Evaluate on ``f`` at once the responses (or their ``parts``) whose type can evaluate
-    several of its kind together (an ``evaluate_many(f, items)`` static method that
-    remembers each result): a frame's slab echoes in one broadcast call instead of one
-    call each."""
-    kinds: dict[type, list] = {}
-    stack = list(responses)
-    while stack:
-        r = stack.pop()
-        if hasattr(r, "parts"):
-            stack.extend(r.parts)
-        elif hasattr(type(r), "evaluate_many"):
-            kinds.setdefault(type(r), []).append(r)
-    for kind, items in kinds.items():
-        kind.evaluate_many(f, items)
+def grid_key(f: np.ndarray) -> tuple:
+    """What identifies a uniform frequency grid for the responses that remember their last one
+    (every path of a link, every epoch's detector, asks for the same grids)."""
+    f = np.asarray(f)
+    return (f.shape, float(f.flat[0]), float(f.flat[-1])) if f.size else (f.shape,)
 
 
 def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:

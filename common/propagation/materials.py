@@ -153,15 +153,12 @@ def layered_response(f_hz: np.ndarray, layers, cos_incidence: float = 1.0,
     f = np.asarray(f_hz, float)
     k0 = 2 * np.pi * f / C
     c = float(cos_incidence)
-    s2 = 1.0 - c * c
     eps_l, zeta_l, d_l = [], [], []
     for lay in layers:
         if not lay.thickness_m >= 0:
             raise ValueError("layer thickness must be >= 0")
         eps = permittivity(lay.material, f)
-        z = np.sqrt(eps - s2)
-        # the root that travels on and decays (Im <= 0 with exp(+jwt))
-        z = np.where(z.imag > 0, -z, z)
+        z = _normal_wavenumber(eps, c)
         eps_l.append(eps)
         zeta_l.append(z)
         d_l.append(float(lay.thickness_m))
@@ -267,17 +264,32 @@ def slab_echoes(material, thickness_m, cos_incidence, band_hz=(3.1e9, 6.85e9, 10
     and how deeply its transmission and reflection ripple in frequency (period ``1 / delay``).
     Rows as :func:`slab_transmissions`."""
     c = np.asarray(cos_incidence, float).reshape(-1, 1)
-    mats = [material] * len(c) if isinstance(material, str) else list(material)
     d = np.broadcast_to(np.asarray(thickness_m, float).reshape(-1, 1), c.shape)
     f = np.asarray(band_hz, float)
-    names = sorted(set(mats))
-    eps = np.stack([permittivity(m, f) for m in names])[[names.index(m) for m in mats]]   # (rows, bands)
-    z = np.sqrt(eps - (1.0 - c * c))
-    z = np.where(z.imag > 0, -z, z)
+    eps = _rows_permittivity(material, len(c), f)                             # (rows, bands)
+    z = _normal_wavenumber(eps, c)
     r = (c - z) / (c + z)
     with np.errstate(under="ignore"):
         amp = np.abs(r) ** 2 * np.exp(4 * np.pi * f / C * d * z.imag)
     return 2 * d[:, 0] * z.real.max(axis=1) / C, amp.max(axis=1)
+
+
+def _rows_permittivity(material, k: int, f: np.ndarray) -> np.ndarray:
+    """Permittivity per row on ``f``: (1, n_f) for one material, else (k, n_f), each material
+    evaluated once."""
+    if isinstance(material, str):
+        return permittivity(material, f)[None, :]
+    names = sorted(set(material))
+    if len(names) == 1:
+        return permittivity(names[0], f)[None, :]
+    return np.stack([permittivity(m, f) for m in names])[[names.index(m) for m in material]]
+
+
+def _normal_wavenumber(eps: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``zeta = sqrt(eps - sin^2)`` of the refracted wave (units of ``k0``), the root that
+    travels on and decays (``Im <= 0`` with ``exp(+jwt)``)."""
+    z = np.sqrt(eps - (1.0 - c * c))
+    return np.where(z.imag > 0, -z, z)
 
 
 def slab_reflections_of(f_hz: np.ndarray, material, thickness_m, cos_incidence: np.ndarray,
@@ -292,9 +304,8 @@ def _slabs(f_hz, material, thickness_m, cos_incidence, te_weight, reflect: bool)
     c = np.asarray(cos_incidence, float).reshape(-1, 1)
     w_te = np.asarray(te_weight, float).reshape(-1, 1)
     k = len(c)
-    mats = [material] * k if isinstance(material, str) else list(material)
     d = np.asarray(thickness_m, float).reshape(-1, 1)
-    if len(mats) != k or len(w_te) != k or len(d) not in (1, k):
+    if (not isinstance(material, str) and len(material) != k) or len(w_te) != k or len(d) not in (1, k):
         raise ValueError("one material, thickness, incidence and TE share per row")
     if not np.all(d >= 0):
         raise ValueError("slab thickness must be >= 0")
@@ -304,15 +315,8 @@ def _slabs(f_hz, material, thickness_m, cos_incidence, te_weight, reflect: bool)
         raise ValueError("te_weight must be in [0, 1]")
     f = np.asarray(f_hz, float)
     k0 = (2 * np.pi * f / C)[None, :]
-    s2 = 1.0 - c * c
-    names = sorted(set(mats))
-    if len(names) == 1:
-        eps = permittivity(names[0], f)[None, :]
-    else:
-        table = np.stack([permittivity(m, f) for m in names])
-        eps = table[[names.index(m) for m in mats]]
-    z = np.sqrt(eps - s2)
-    z = np.where(z.imag > 0, -z, z)
+    eps = _rows_permittivity(material, k, f)
+    z = _normal_wavenumber(eps, c)
     t_out = np.zeros(z.shape, complex)
     with np.errstate(under="ignore"):
         half = np.exp(-1j * k0 * d * z)

@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
-                      direct_path, image_paths, passband_equivalent, pulse_template, symbol_energy,
+                      direct_path, grid_key, image_paths, passband_equivalent, pulse_template, symbol_energy,
                       synthesize_frame, training_symbols)
 from common.pulses.pulse_design import PulseSet
 from common.estimation.toa import ToaContext, matched_filter
@@ -335,7 +335,6 @@ class _Product:
 
     def __init__(self, a, b):
         self.a, self.b = a, b
-        self.parts = (a, b)          # for :func:`common.propagation.channel.prefill_responses`
 
     def __call__(self, f):
         return self.a(f) * self.b(f)
@@ -384,8 +383,8 @@ class RxSpectrum:
         self._last = (None, None)
 
     def __call__(self, f: np.ndarray) -> np.ndarray:
-        key = (f.size, float(f[0]), float(f[-1])) if f.size else None
-        if key is not None and self._last[0] == key:
+        key = grid_key(f)
+        if self._last[0] == key:
             return self._last[1]
         out = self.pulse(f) * self.fe.response(f)
         self._last = (key, out)

@@ -22,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from common.propagation.body import POSTURES, BodyScreen, body_response, body_responses
-from common.propagation.channel import C_M_S, Path
+from common.propagation.channel import C_M_S, Path, grid_key
 from common.propagation.materials import (ITU_P2040, slab_reflections_of, slab_transmission,
                                           slab_transmissions)
 
@@ -433,41 +433,33 @@ def plan_responses(f_hz: np.ndarray, anchors_m: np.ndarray, position_m: np.ndarr
     return [crossings_response(f_hz, hits) if hits else None for hits in segment_crossings(a, b, plan)]
 
 
-class _SlabEcho:
-    """``f -> R(f)`` of one slab's face at one incidence.  The echoes of one frame are
-    evaluated together (:meth:`evaluate_many`) and remembered for the grid they were
-    evaluated on."""
+class _SlabEchoes:
+    """``f -> R(f)`` of a link's first-order wall echoes, (n_echoes, n_f): one slab face at one
+    incidence a row, all in one broadcast call (:func:`slab_reflections_of`, each row equal to
+    its own :func:`slab_reflection`), remembered for the last grid.  Not interpolated from a
+    coarse grid as the transmissions are: a low-loss slab's echo has nulls where its phase
+    jumps (very dry ground or marble at grazing incidence: 5-25 % off on every 8th bin)."""
 
-    def __init__(self, material: str, thickness_m: float, cos_incidence: float, te_weight: float):
-        self.args = (material, thickness_m, cos_incidence, te_weight)
+    def __init__(self, args: list[tuple]):
+        self.cols = [list(col) for col in zip(*args)]        # materials, thicknesses, cosines, TE shares
         self._last = (None, None)
 
     def __call__(self, f_hz: np.ndarray) -> np.ndarray:
         f = np.asarray(f_hz, float)
-        key = _grid_key(f)
+        key = grid_key(f)
         if self._last[0] != key:
-            _SlabEcho.evaluate_many(f, [self])
+            self._last = (key, slab_reflections_of(f, *self.cols))
         return self._last[1]
 
-    @staticmethod
-    def evaluate_many(f_hz: np.ndarray, echoes: list) -> None:
-        """Evaluate ``echoes`` on ``f_hz`` in one broadcast call (each row equal to its own
-        :func:`slab_reflection` to rounding, :func:`slab_reflections_of`) and remember them.
-        Not interpolated from a coarse grid as the transmissions are: a low-loss slab's echo
-        has nulls where its phase jumps (very dry ground or marble at grazing incidence:
-        5-25 % errors on every 8th bin)."""
-        f = np.asarray(f_hz, float)
-        key = _grid_key(f)
-        todo = [e for e in echoes if e._last[0] != key]
-        if not todo:
-            return
-        rows = slab_reflections_of(f, *(list(col) for col in zip(*(e.args for e in todo))))
-        for e, row in zip(todo, rows):
-            e._last = (key, row)
 
+class _SlabEcho:
+    """One echo's row of :class:`_SlabEchoes`."""
 
-def _grid_key(f: np.ndarray) -> tuple:
-    return (f.shape, float(f.flat[0]), float(f.flat[-1])) if f.size else (f.shape,)
+    def __init__(self, batch: _SlabEchoes, row: int):
+        self.batch, self.row = batch, row
+
+    def __call__(self, f_hz: np.ndarray) -> np.ndarray:
+        return self.batch(f_hz)[self.row]
 
 
 def slab_reflections(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene, path_loss_exponent: float = 2.0) -> list[Path]:
@@ -507,12 +499,11 @@ def slab_reflections(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene, path_loss
     if not ok.any():
         return []
     cos_i, te = _incidence(rx - q[ok], nrm[ks[ok]])
-    out = []
-    for k, qk, dk, c, w in zip(ks[ok].tolist(), q[ok], dist[ok].tolist(), cos_i.tolist(), te.tolist()):
-        sl = scene.slabs[k]
-        out.append(Path(dk / C_M_S, dk ** (-path_loss_exponent / 2), _SlabEcho(sl.material, sl.thickness, c, w),
-                        f"reflection:slab{k}", (qk,)))
-    return out
+    hit = ks[ok].tolist()
+    echoes = _SlabEchoes([(scene.slabs[k].material, scene.slabs[k].thickness, c, w)
+                          for k, c, w in zip(hit, cos_i.tolist(), te.tolist())])
+    return [Path(dk / C_M_S, dk ** (-path_loss_exponent / 2), _SlabEcho(echoes, row), f"reflection:slab{k}", (qk,))
+            for row, (k, qk, dk) in enumerate(zip(hit, q[ok], dist[ok].tolist()))]
 
 
 def path_response(f_hz: np.ndarray, points, scene: Scene) -> np.ndarray | None:

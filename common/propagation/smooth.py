@@ -7,14 +7,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["smooth_response", "step_for", "steps_for"]
-
-
-def step_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> int:
-    """The coarse step (bins of the uniform grid ``f``, at most ``step``) for responses that
-    ripple with slab echoes ``(delays_s, amplitudes)``
-    (:func:`common.propagation.materials.slab_echoes`): the smallest of :func:`steps_for`."""
-    return int(np.min(steps_for(f, echoes, step, tol), initial=step))
+__all__ = ["smooth_response", "steps_for"]
 
 
 def steps_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> np.ndarray:

@@ -192,7 +192,7 @@ def test_interpolated_slab_transmissions_resolve_the_slabs_internal_echo():
     # trip); on every 8th bin a metre of very dry ground at grazing incidence was 20 % off
     # (and 1 m of marble 7 %): the coarse step follows the echo
     from common.propagation.materials import ITU_P2040, slab_echoes, slab_transmission
-    from common.propagation.smooth import smooth_response, step_for
+    from common.propagation.smooth import smooth_response, steps_for
     f = np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9))
     band = (f >= 3.1e9) & (f <= 10.6e9)
     worst, fixed_worst = 0.0, 0.0
@@ -204,11 +204,11 @@ def test_interpolated_slab_transmissions_resolve_the_slabs_internal_echo():
                 if scale < 1e-6:                # under -120 dB (a metal sheet): nothing arrives
                     continue
                 fn = lambda g: slab_transmission(g, m, d, cos_incidence=c, te_weight=0.7)  # noqa: E731
-                approx = smooth_response(fn, f, step=step_for(f, slab_echoes(m, d, c)))
+                approx = smooth_response(fn, f, step=int(steps_for(f, slab_echoes(m, d, c))[0]))
                 worst = max(worst, np.abs(approx - exact)[band].max() / scale)
                 fixed_worst = max(fixed_worst, np.abs(smooth_response(fn, f) - exact)[band].max() / scale)
     assert worst < 5e-3
     assert fixed_worst > 0.1            # what the fixed step did
     # a lossy wall's echo is negligible, a brick wall's weak: the step stays coarse
-    assert step_for(f, slab_echoes("concrete", 0.2, 1.0)) == 8
-    assert step_for(f, slab_echoes("brick", 0.25, 1.0)) == 8
+    assert steps_for(f, slab_echoes("concrete", 0.2, 1.0))[0] == 8
+    assert steps_for(f, slab_echoes("brick", 0.25, 1.0))[0] == 8
