@@ -53,6 +53,7 @@ from common.edge.detector_file import load_detector, save_detector  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.edge.site_generator import SEARCH_PATTERNS, SWEEP_LANE_M, generate_site  # noqa: E402
 from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
+from common.estimation.params import EpochGeometry  # noqa: E402
 from common.propagation.scene import Scene, link_response  # noqa: E402
 
 HELD_OUT_BASE = 1000
@@ -147,18 +148,19 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             for i, ft in enumerate(res.features):
                 if ft is None:
                     continue
-                grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence))
+                grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence, ft.judged))
                 if links_dir is not None:
-                    kept.append((views[i].enu_m, where, cov, t, ft.confidence))
+                    kept.append((views[i].enu_m, where, cov, t, ft.confidence, ft.judged))
                 cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
                 if cls == "body":
                     for bid in shadowing_bodies(views[i].true_enu_m, out.truth_m, sc.scene):
                         revealing[bid] += 1
                 if cls == "slab":
                     cls = slab_class(views[i].true_enu_m, out.truth_m, sc.scene)
-                c = calls.setdefault(cls, [0, 0])
-                c[0] += int(ft.human)
+                c = calls.setdefault(cls, [0, 0, 0])
+                c[0] += int(ft.human and ft.judged)
                 c[1] += 1
+                c[2] += int(not ft.judged)
                 if keep_rows:
                     rows.append({"site": seed, "case": cls, "human": cls == "body",
                                  "features": [ft.excess_att_db, ft.phase_nl_rad,
@@ -184,21 +186,45 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             "raw_fraction_over_0_5_m": float((np.sum(fe > 0.5) + no_fix) / max(epochs, 1)),
             "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
             "victim_links": [revealing[b.id] for b in sc.scene.bodies],
-            "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1]}
+            "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1],
+                                                           "not_judged": v[2]}
                                                        for k, v in sorted(calls.items())},
             "rows": rows, "resets": resets, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
             "timing": sc.site_timing.describe()}
 
 
 def save_links(path: Path, kept: list[tuple], victim_links: list[int]) -> None:
-    """The fusion's input of a site (anchor, robot estimate, its covariance, time, p_human per
-    link; and per victim the links that its body shadows), so that a fusion can be run again on
-    it (``--refuse``) without the radio chain."""
+    """The fusion's input of a site (anchor, robot estimate, its covariance, time, p_human and
+    whether it was judged per link; and per victim the links that its body shadows), so that a
+    fusion can be run again on it (``--refuse``) without the radio chain."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    cols = list(zip(*kept)) if kept else [[], [], [], [], []]
+    cols = list(zip(*kept)) if kept else [[], [], [], [], [], []]
     np.savez_compressed(path, anchor_m=np.reshape(cols[0], (-1, 3)), robot_m=np.reshape(cols[1], (-1, 3)),
                         robot_cov_m2=np.reshape(cols[2], (-1, 3, 3)), t=np.asarray(cols[3], float),
-                        p_human=np.asarray(cols[4], float), victim_links=np.asarray(victim_links, int))
+                        p_human=np.asarray(cols[4], float), judged=np.asarray(cols[5], bool),
+                        victim_links=np.asarray(victim_links, int))
+
+
+def judged_from_plan(sc, anchors_m: np.ndarray, robots_m: np.ndarray) -> np.ndarray:
+    """For links saved before schema 4 (no ``judged``): the receiver's rule applied at the
+    saved robot positions (:mod:`common.estimation.judging`; it applies it at each link's
+    leave-one-out fix, within the fix's noise of these)."""
+    cfg = sc.radio.config()
+    params = sc.receiver_params()
+    plan = sc.scene.plan()
+    if not plan.slabs:
+        return np.ones(len(anchors_m), bool)
+    f = np.linspace(cfg.front_end.f_lo_hz, cfg.front_end.f_hi_hz, 64)
+    out = np.ones(len(anchors_m), bool)
+    for a in np.unique(np.round(anchors_m, 6), axis=0):
+        rows = np.flatnonzero(np.all(np.isclose(anchors_m, a, atol=1e-5), axis=1))
+        g = EpochGeometry(np.repeat(a[None], len(rows), axis=0), np.zeros(len(rows)), None, None, None,
+                          cfg.path_loss_exponent, plan)
+        _, loss = g.plan_link_view(f, robots_m[rows])
+        d = np.linalg.norm(robots_m[rows] - a, axis=1)
+        snr = params.budget_1m_db - 10 * cfg.path_loss_exponent * np.log10(np.maximum(d, 1e-3)) - loss
+        out[rows] = (loss <= 0) | (snr >= params.judge_min_snr_db)
+    return out
 
 
 def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tour",
@@ -211,8 +237,9 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
     d = np.load(path)
     grid = ShadowGrid((0, 0), sc.room.size_m[:2], fusion,
                       walls=sc.scene.plan().wall_rows() if plan == "known" else None)
-    for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
-        grid.add(LinkObservation(a, r, c, float(t), float(p)))
+    judged = d["judged"] if "judged" in d.files else judged_from_plan(sc, d["anchor_m"], d["robot_m"])
+    for a, r, c, t, p, j in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"], judged):
+        grid.add(LinkObservation(a, r, c, float(t), float(p), bool(j)))
     errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
     out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
            "false_victims": false, "links": int(d["t"].size)}
@@ -295,10 +322,14 @@ def summarize(runs: list[dict]) -> dict:
     calls: dict[str, list[int]] = {}
     for r in runs:
         for k, v in r["detector_calls"].items():
-            c = calls.setdefault(k, [0, 0])
+            c = calls.setdefault(k, [0, 0, 0])
             c[0] += v["declared_human"]
             c[1] += v["links"]
-    out["detector_calls"] = {k: {"declared_human": v[0], "links": v[1], "fraction": v[0] / max(v[1], 1)}
+            c[2] += v.get("not_judged", 0)
+    # "fraction": of the links of the class called a body (a link not judged is not); "of_judged":
+    # of those judged
+    out["detector_calls"] = {k: {"declared_human": v[0], "links": v[1], "not_judged": v[2],
+                                 "fraction": v[0] / max(v[1], 1), "of_judged": v[0] / max(v[1] - v[2], 1)}
                              for k, v in sorted(calls.items())}
     return out
 

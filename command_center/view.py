@@ -24,7 +24,7 @@ __all__ = ["SiteView", "LINK_CLASSES", "link_classes", "cov_2d"]
 #: the link classes of the legend: used in the fix and clear; called a body by the detector;
 #: left out of the fix (its range disagreed, or attenuated as through a wall); its anchor held
 #: out by the integrity checks
-LINK_CLASSES = ("clear", "body", "left_out", "integrity")
+LINK_CLASSES = ("clear", "body", "not_judged", "left_out", "integrity")
 TRACK_POINTS = 600
 TAIL_POINTS = 40
 
@@ -46,6 +46,9 @@ def link_classes(fix, detections: dict) -> dict[str, str]:
     why = dict(zip(fix.excluded, fix.excluded_why or ("inconsistent",) * len(fix.excluded)))
     for a, w in why.items():
         out[a] = "body" if w == "body" else "left_out"
+    for a, d in detections.items():
+        if a in out and d is not None and not d.judged:
+            out[a] = "not_judged"           # behind more of the plan's walls than the radio sees through
     for a in fix.held_out:
         out[a] = "integrity"
     return out

@@ -265,6 +265,9 @@ class LinkFeatures:
     confidence: float
     human: bool
     peak_ratio_db: float = 0.0
+    #: False where the plan's walls put the direct path under what the receiver can see
+    #: (common.estimation.judging): the call says nothing about a body
+    judged: bool = True
 
 
 def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectrum,

@@ -85,6 +85,9 @@ class LinkObservation:
     robot_cov_m2: np.ndarray
     t: float
     p_human: float
+    #: False: the receiver could not judge the link (its direct path under what it sees
+    #: behind the plan's walls): it adds nothing
+    judged: bool = True
 
 
 @dataclass(frozen=True)
@@ -269,7 +272,9 @@ class ShadowGrid:
         return out
 
     def add(self, obs: LinkObservation) -> None:
-        """Fold one link's evidence into the image."""
+        """Fold one link's evidence into the image (a link not judged adds nothing)."""
+        if not obs.judged:
+            return
         pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
         lg = float(np.log(pc / (1 - pc)))
         prints = []

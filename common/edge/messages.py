@@ -15,7 +15,7 @@ from common.edge.keys import check_id
 __all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "AnchorTruth", "Control",
            "IntegrityWarning", "WARNING_KINDS", "VictimOut", "RobotOut", "AnchorOut", "WarningOut"]
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -23,7 +23,7 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 
 class _Msg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-    v: Literal[3] = SCHEMA_VERSION
+    v: Literal[4] = SCHEMA_VERSION
 
 
 class Announce(_Msg):
@@ -125,8 +125,11 @@ class Detection(_Msg):
     phase_nl_rad: float
     excess_delay_m: float | None        # None: not observed (the fix had no link to spare)
     confidence: float = Field(ge=0, le=1)
-    human: bool
+    human: bool                       # called a body (only ever on a judged link)
     peak_ratio_db: float = 0.0        # added after schema 1 was published: optional
+    #: schema 4: False where the plan's walls and doors put the direct path under the link
+    #: budget's receivable threshold (the receiver sees a ray round them): no verdict
+    judged: bool = True
 
 
 class Truth(_Msg):

@@ -343,10 +343,12 @@ class Scenario(_M):
         return out
 
     def receiver_params(self) -> ReceiverParams:
-        """The shipped receiver with the acquisition grid of this site's timing."""
+        """The shipped receiver with the acquisition grid of this site's timing and its link
+        budget (which links behind the plan's walls can be judged)."""
         t = self._timing
         return replace(ReceiverParams(), acquisition_step_symbols=t.acquisition_step_symbols,
-                       acquisition_steps=t.acquisition_steps)
+                       acquisition_steps=t.acquisition_steps,
+                       budget_1m_db=float(self.radio.snr_1m_db + 10 * np.log10(self.radio.n_symbols)))
 
     def origin_(self) -> Origin:
         return Origin(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)

@@ -2,7 +2,10 @@
 
 A link is judged against where the other links put the robot (leave one out):
 its excess attenuation over free space at that range, its phase non-linearity,
-its lateness and its peak ratio go to the detector in one batch.  A link the
+its lateness and its peak ratio go to the detector in one batch.  A link whose
+direct path the plan's walls and doors put under the link budget's receivable
+threshold is marked not judged (``ReceiverParams.budget_1m_db``): the detector's
+call on it stays for the fix, but it says nothing about a body.  A link the
 detector calls a body, or one attenuated as through a wall, leaves the fix
 while enough links remain, and the links are judged again against the new fix.
 """
@@ -34,10 +37,12 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
                                 full)
     out = []
     ref_of = {i: refs.get(i, (full.position_m, full.bias_m)) for i in range(n)}
+    loss_db = np.zeros(n)
     if g.plan is not None:
         # what the plan's walls and doors do on each link, at that link's reference fix
         positions = np.array([ref_of[i][0] for i in range(n)])
-        planned = g.plan_link_responses(links.band_hz(), positions)
+        planned, loss_db = g.plan_link_view(links.band_hz(), positions)
+    judged = np.ones(n, bool)
     for i in range(n):
         st = links.stats[i]
         if st is None:
@@ -51,6 +56,10 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
         # first arrival the receiver saw, judged against free space there (and the
         # plan's walls: the solver's ranges have their delay taken off)
         d_hat, expected = g.expected_amplitude(i, position)
+        if params.budget_1m_db is not None and loss_db[i] > 0:
+            # the plan's direct path under the leading edge's reach: not judged
+            snr = params.budget_1m_db + 20 * np.log10(max(expected, 1e-30)) - loss_db[i]
+            judged[i] = snr >= params.judge_min_snr_db
         lateness = float(solver.rho[i] - d_hat - bias) if independent else float("nan")
         if lateness < -params.early_m:
             lateness = float("nan")      # the reference is off, not this link (ReceiverParams.early_m)
@@ -62,7 +71,7 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
         conf, human = classify_many(np.array([out[i] for i in rows]), detector)
         for j, i in enumerate(rows):
             att, phase, lateness, peak = out[i]
-            out[i] = LinkFeatures(att, phase, lateness, float(conf[j]), bool(human[j]), peak)
+            out[i] = LinkFeatures(att, phase, lateness, float(conf[j]), bool(human[j]), peak, bool(judged[i]))
     return full, out
 
 

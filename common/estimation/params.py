@@ -93,9 +93,19 @@ class ReceiverParams:
     #: With no good fix for this long, the robot forgets its clock tracking and its
     #: prior and acquires from scratch (s): whatever state a bad stretch left.
     reset_after_s: float = 1.0
+    #: The link budget: first-path ``E / N0`` of a clear 1 m link after a frame's
+    #: averaging (dB; the site's ``snr_1m_db`` plus ``10 log10(n_symbols)``), or None.
+    #: With it and a plan, a link whose direct path the plan's walls and doors put
+    #: under ``judge_min_snr_db`` (the budget's receivable threshold, the leading
+    #: edge's 5.5 noise sigmas) is *not judged*: what arrives first is a ray round the
+    #: walls, and a body on the direct path would change nothing the receiver sees.
+    budget_1m_db: float | None = None
+    judge_min_snr_db: float = 15.0
 
     def __post_init__(self):
         for name, value in vars(self).items():
+            if value is None and name == "budget_1m_db":
+                continue
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"ReceiverParams.{name}: must be a finite number >= 0, got {value!r}")
         if self.range_sigma_m <= 0 or self.acquisition_step_symbols <= 0:
@@ -178,8 +188,15 @@ class EpochGeometry:
         ``positions[i]`` (each link judged at its own reference fix); None where the
         link crosses nothing on the plan, or where it crosses a slab from some points
         within :attr:`PLAN_MARGIN_M` and not from others (an edge: unknown)."""
+        return self.plan_link_view(f_hz, positions)[0]
+
+    def plan_link_view(self, f_hz: np.ndarray, positions: np.ndarray) -> tuple[list, np.ndarray]:
+        """:meth:`plan_link_responses`, and per link the power the plan's walls and doors
+        take off its direct path (dB, the mean over ``f_hz``; 0 where it crosses nothing
+        for sure or grazes an edge, opaque slabs included)."""
+        loss = np.zeros(self.n)
         if self.plan is None:
-            return [None] * self.n
+            return [None] * self.n, loss
         p = np.asarray(positions, float).reshape(-1, 3)
         r = self.PLAN_MARGIN_M
         offsets = np.array([[0, 0, 0], [r, 0, 0], [-r, 0, 0], [0, r, 0], [0, -r, 0]], float)
@@ -194,7 +211,8 @@ class EpochGeometry:
             # a slab the plan says lets nothing through (a metal door: under -60 dB) says
             # nothing about what arrives instead (it went round): judged against free space
             out[i] = None if float(np.max(np.abs(h))) < self.PLAN_OPAQUE else h
-        return out
+            loss[i] = -10 * np.log10(max(float(np.mean(np.abs(h) ** 2)), 1e-30))
+        return out, loss
 
     @property
     def n(self) -> int:

@@ -27,7 +27,7 @@ import pytest
 from command_center.export import export
 from command_center.node import State
 from command_center.store import RunMismatch, Store
-from command_center.view import SiteView, export_data, link_classes
+from command_center.view import LINK_CLASSES, SiteView, export_data, link_classes
 from command_center.web import LiveHub, WebMap, load_users, parse_listen
 from tests.site.conftest import wait_for
 from common.edge.codec import encode
@@ -59,10 +59,10 @@ def _fix(epoch: int, enu=(1.0, 2.0, 0.1), **kw) -> Fix:
     return Fix(**base)
 
 
-def _det(epoch: int, aid: str, human: bool) -> Detection:
+def _det(epoch: int, aid: str, human: bool, judged: bool = True) -> Detection:
     return Detection(robot_id="R1", t=1.8e9 + epoch / 10, epoch=epoch, anchor_id=aid, anchor_enu_m=(0.1, 0.1, 2.9),
                      robot_enu_m=(1.0, 2.0, 0.1), robot_cov_m2=COV, excess_att_db=9.0, phase_nl_rad=0.2,
-                     excess_delay_m=0.0, confidence=0.9 if human else 0.1, human=human)
+                     excess_delay_m=0.0, confidence=0.9 if human else 0.1, human=human, judged=judged)
 
 
 class _Ep:
@@ -88,10 +88,13 @@ def _get(url: str, **kw):
 
 
 def test_link_classes_follow_the_legend():
-    f = _fix(1, anchors=("A1", "A2"), excluded=("A3", "A4"), excluded_why=("body", "inconsistent"),
+    f = _fix(1, anchors=("A1", "A2"), excluded=("A3", "A4", "A6"), excluded_why=("body", "inconsistent", "body"),
              held_out=("A5",), held_out_why=("moved",))
-    got = link_classes(f, {"A1": _det(1, "A1", True), "A2": _det(1, "A2", False)})
-    assert got == {"A1": "body", "A2": "clear", "A3": "body", "A4": "left_out", "A5": "integrity"}
+    got = link_classes(f, {"A1": _det(1, "A1", True), "A2": _det(1, "A2", False),
+                           "A6": _det(1, "A6", False, judged=False)})
+    assert got == {"A1": "body", "A2": "clear", "A3": "body", "A4": "left_out", "A5": "integrity",
+                   "A6": "not_judged"}
+    assert set(got.values()) <= set(LINK_CLASSES)
 
 
 def test_the_hub_keeps_the_newest_event_of_each_key():

@@ -27,3 +27,13 @@ def test_nan_delay_is_a_clear_error():
     raw["excess_delay_m"] = float("nan")
     with pytest.raises(DecodeError, match="excess_delay_m"):
         decode(msgpack.packb(raw), Detection)
+
+
+def test_a_link_not_judged_travels_as_such_and_schema_3_is_refused():
+    d = detection(judged=False)
+    assert decode(encode(d), Detection).judged is False
+    assert decode(encode(detection()), Detection).judged is True       # the default
+    raw = msgpack.unpackb(encode(detection()), raw=False)
+    raw["v"] = 3
+    with pytest.raises(DecodeError, match="schema"):
+        decode(msgpack.packb(raw), Detection)

@@ -139,6 +139,34 @@ def test_judging_scores_every_link_against_the_fix_of_the_others():
     assert feats[4] is None and all(f is not None for f in feats[:4])
 
 
+def test_a_link_whose_direct_path_the_plans_walls_put_under_the_budget_is_not_judged():
+    # 0.3 m of concrete on the plan between the robot and anchors 0 and 2: with a link
+    # budget that leaves their planned first path under the receivable threshold they are
+    # not judged; the clear links are; with no budget (or no plan) every link is
+    from common.propagation.scene import Scene, Slab
+    wall = Slab(material="concrete", p0=(1.0, 0.0), p1=(1.0, 6.0), height=3.0, thickness=0.3)
+    geo = EpochGeometry(ANCHORS, np.zeros(5), None, H, BOUNDS, plan=Scene(slabs=(wall,)))
+    f = np.linspace(3.5e9, 10e9, 64)
+    _, loss = geo.plan_link_view(f, np.repeat(ROBOT[None], 5, axis=0))
+    assert np.all(loss[[0, 2]] > 20) and np.all(loss[[1, 3, 4]] == 0)
+    rho = exact_rho()
+    links = dataclasses.replace(measurements(rho, clear_stats(geo), geo),
+                                transfers=tuple((f, np.ones(f.size, complex)) for _ in range(5)))
+    d = np.linalg.norm(ANCHORS - ROBOT, axis=1)
+    # a budget that puts the crossing links 3 dB under the threshold and the others well over
+    edge_db = PARAMS.judge_min_snr_db + 20 * np.log10(d[[0, 2]]).max() + loss[[0, 2]].min()
+    for budget, want in ((edge_db - 3.0, [False, True, False, True, True]),
+                         (edge_db + 3.0, [True] * 5), (None, [True] * 5)):
+        params = dataclasses.replace(PARAMS, budget_1m_db=budget)
+        solver = Solver(geo, rho, params)
+        _, feats = judge_links(solver, links, np.ones(5, bool), solver.solve(np.ones(5, bool)), DETECTOR)
+        assert [ft.judged for ft in feats] == want, budget
+    no_plan = geometry()
+    solver = Solver(no_plan, rho, dataclasses.replace(PARAMS, budget_1m_db=edge_db - 3.0))
+    _, feats = judge_links(solver, links, np.ones(5, bool), solver.solve(np.ones(5, bool)), DETECTOR)
+    assert all(ft.judged for ft in feats)
+
+
 def test_settling_drops_a_link_through_a_body_and_keeps_the_clear_ones():
     geo = geometry()
     rho = exact_rho()
