@@ -54,7 +54,7 @@ from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.edge.site_generator import SEARCH_PATTERNS, SWEEP_LANE_M, generate_site  # noqa: E402
 from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
 from common.estimation.params import EpochGeometry  # noqa: E402
-from common.propagation.scene import Scene, link_response  # noqa: E402
+from common.propagation.scene import Scene, link_response, segment_crossings  # noqa: E402
 
 HELD_OUT_BASE = 1000
 
@@ -205,17 +205,18 @@ def save_links(path: Path, kept: list[tuple], victim_links: list[int]) -> None:
                         victim_links=np.asarray(victim_links, int))
 
 
-def judged_from_plan(sc, anchors_m: np.ndarray, robots_m: np.ndarray) -> np.ndarray:
-    """For links saved before schema 4 (no ``judged``): the receiver's rule applied at the
-    saved robot positions (:mod:`common.estimation.judging`; it applies it at each link's
-    leave-one-out fix, within the fix's noise of these)."""
+def planned_snr_db(sc, anchors_m: np.ndarray, robots_m: np.ndarray) -> np.ndarray:
+    """Per saved link, the first-path ``E / N0`` (dB) the site's plan and link budget predict at
+    the saved robot position (inf where it crosses nothing on the plan): the receiver's rule
+    (:mod:`common.estimation.judging`) judges a link over ``judge_min_snr_db``; it applies it at
+    each link's leave-one-out fix, within the fix's noise of these positions."""
     cfg = sc.radio.config()
     params = sc.receiver_params()
     plan = sc.scene.plan()
+    out = np.full(len(anchors_m), np.inf)
     if not plan.slabs:
-        return np.ones(len(anchors_m), bool)
+        return out
     f = np.linspace(cfg.front_end.f_lo_hz, cfg.front_end.f_hi_hz, 64)
-    out = np.ones(len(anchors_m), bool)
     for a in np.unique(np.round(anchors_m, 6), axis=0):
         rows = np.flatnonzero(np.all(np.isclose(anchors_m, a, atol=1e-5), axis=1))
         g = EpochGeometry(np.repeat(a[None], len(rows), axis=0), np.zeros(len(rows)), None, None, None,
@@ -223,12 +224,41 @@ def judged_from_plan(sc, anchors_m: np.ndarray, robots_m: np.ndarray) -> np.ndar
         _, loss = g.plan_link_view(f, robots_m[rows])
         d = np.linalg.norm(robots_m[rows] - a, axis=1)
         snr = params.budget_1m_db - 10 * cfg.path_loss_exponent * np.log10(np.maximum(d, 1e-3)) - loss
-        out[rows] = (loss <= 0) | (snr >= params.judge_min_snr_db)
+        out[rows] = np.where(loss > 0, snr, np.inf)
     return out
 
 
+#: the planned first-path E/N0 bins (dB) of ``--refuse``'s table of calls
+SNR_BINS_DB = (-np.inf, 0, 10, 15, 20, 25, 30, 40, 50, np.inf)
+
+
+def calls_by_planned_snr(sc, d, snr: np.ndarray) -> list[dict]:
+    """Share of the saved links called a body per planned E/N0 bin, over the links through the
+    plan's walls with no body within 0.8 m of them and no rubble on them (what the call
+    should be: clear)."""
+    a, r = d["anchor_m"], d["robot_m"]
+    quiet = np.isfinite(snr)
+    for b in sc.scene.bodies:
+        quiet &= _segment_point_distance(a[:, :2], r[:, :2], np.asarray(b.position)) >= 0.8
+    rubble = Scene(slabs=tuple(s for s in sc.scene.slabs if s.kind == "rubble"))
+    if rubble.slabs:
+        quiet &= ~np.array([bool(h) for h in segment_crossings(a, r, rubble)])
+    out = []
+    for lo, hi in zip(SNR_BINS_DB[:-1], SNR_BINS_DB[1:]):
+        m = quiet & (snr >= lo) & (snr < hi)
+        out.append({"snr_db": [lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None],
+                    "links": int(m.sum()), "called_body": int((d["p_human"][m] > 0.5).sum())})
+    return out
+
+
+def _segment_point_distance(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> np.ndarray:
+    u = a - b
+    s = np.clip(((q - b) * u).sum(axis=1) / np.maximum((u ** 2).sum(axis=1), 1e-12), 0, 1)
+    return np.hypot(*(b + s[:, None] * u - q).T)
+
+
 def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tour",
-           fusion: FusionParams = FusionParams()) -> dict:
+           fusion: FusionParams = FusionParams(), judge_all: bool = False) -> dict:
     """The victims of the fusion ``fusion`` on a site's saved links (``links_<seed>.npz``), with
     the site's plan known to it (``plan``: "known" or "none"; the links were saved with
     whichever plan the robots had)."""
@@ -237,12 +267,17 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
     d = np.load(path)
     grid = ShadowGrid((0, 0), sc.room.size_m[:2], fusion,
                       walls=sc.scene.plan().wall_rows() if plan == "known" else None)
-    judged = d["judged"] if "judged" in d.files else judged_from_plan(sc, d["anchor_m"], d["robot_m"])
+    snr = planned_snr_db(sc, d["anchor_m"], d["robot_m"])
+    if judge_all or plan != "known":      # as before schema 4, or as a robot with no plan judges
+        judged = np.ones(d["t"].size, bool)
+    else:
+        judged = d["judged"] if "judged" in d.files else snr >= sc.receiver_params().judge_min_snr_db
     for a, r, c, t, p, j in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"], judged):
         grid.add(LinkObservation(a, r, c, float(t), float(p), bool(j)))
     errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
     out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
-           "false_victims": false, "links": int(d["t"].size)}
+           "false_victims": false, "links": int(d["t"].size), "not_judged": int((~judged).sum()),
+           "calls_by_planned_snr": calls_by_planned_snr(sc, d, snr)}
     if "victim_links" in d.files:
         out["victim_links"] = d["victim_links"].tolist()
     return out
@@ -356,6 +391,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fit-pfa", type=float, default=0.002, help="false-alarm rate of the fitted detector's offset")
     ap.add_argument("--links-out", type=Path, metavar="DIR",
                     help="save each site's fusion input (links_<seed>.npz) for --refuse")
+    ap.add_argument("--judge-all", action="store_true",
+                    help="with --refuse: every link judged, as before schema 4 (no link budget rule)")
     ap.add_argument("--refuse", type=Path, metavar="DIR",
                     help="run only the fusion again on the links saved by --links-out in DIR")
     ap.add_argument("--fusion", type=json.loads, default={}, metavar="JSON",
@@ -384,9 +421,14 @@ def main(argv=None) -> int:
             fusion = FusionParams(**args.fusion)
         except (TypeError, ValueError) as e:
             ap.error(f"--fusion: {e}")
-        runs = [refuse(q, args.gps, args.plan, args.search, fusion) for q in files]
-        out = {"refused": str(args.refuse), "fusion": args.fusion, "seeds": [r["seed"] for r in runs], "sites": runs,
-               "summary": victims_summary(runs)}
+        runs = [refuse(q, args.gps, args.plan, args.search, fusion, args.judge_all) for q in files]
+        table = [{**b, "called_body": sum(r["calls_by_planned_snr"][k]["called_body"] for r in runs),
+                  "links": sum(r["calls_by_planned_snr"][k]["links"] for r in runs)}
+                 for k, b in enumerate(runs[0]["calls_by_planned_snr"])]
+        out = {"refused": str(args.refuse), "fusion": args.fusion, "judge_all": args.judge_all,
+               "seeds": [r["seed"] for r in runs], "sites": runs,
+               "summary": {**victims_summary(runs), "not_judged": sum(r["not_judged"] for r in runs),
+                           "links": sum(r["links"] for r in runs), "calls_by_planned_snr": table}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))
         v = out["summary"]["pooled"]

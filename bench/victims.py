@@ -174,12 +174,12 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams, fusion: Fusi
         for i, ft in enumerate(res.features):
             if ft is not None:
                 observations.append(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t,
-                                                    ft.confidence))
+                                                    ft.confidence, ft.judged))
                 t_add = time.perf_counter()
                 grid.add(observations[-1])
                 add_s += time.perf_counter() - t_add
                 c = calls[link_truth(views[i].enu_m, out.truth_m, sc.scene)]
-                c[0] += int(ft.human)
+                c[0] += int(ft.human and ft.judged)
                 c[1] += 1
         if e + 1 == one_loop:
             after_one = match(grid.victims(), truth)

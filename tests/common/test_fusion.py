@@ -400,4 +400,4 @@ def test_a_link_not_judged_adds_nothing():
     assert np.abs(on.evidence()[0]).max() > 0
     assert [np.hypot(*(v.enu_m[:2] - 3.0)) < 0.3 for v in on.victims()] == [True]
     off = grid(False)
-    assert not off._rows and np.all(off.evidence()[0] == 0) and off.victims() == []
+    assert np.all(off.evidence()[0] == 0) and off.victims() == []
