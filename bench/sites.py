@@ -148,7 +148,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             for i, ft in enumerate(res.features):
                 if ft is None:
                     continue
-                grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence, ft.judged))
+                grid.add(LinkObservation(views[i].enu_m, where, cov, t, ft.confidence))
                 if links_dir is not None:
                     kept.append((views[i].enu_m, where, cov, t, ft.confidence, ft.judged))
                 cls = link_truth(views[i].true_enu_m, out.truth_m, sc.scene)
@@ -258,7 +258,7 @@ def _segment_point_distance(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> np.n
 
 
 def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tour",
-           fusion: FusionParams = FusionParams(), judge_all: bool = False) -> dict:
+           fusion: FusionParams = FusionParams()) -> dict:
     """The victims of the fusion ``fusion`` on a site's saved links (``links_<seed>.npz``), with
     the site's plan known to it (``plan``: "known" or "none"; the links were saved with
     whichever plan the robots had)."""
@@ -267,13 +267,15 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
     d = np.load(path)
     grid = ShadowGrid((0, 0), sc.room.size_m[:2], fusion,
                       walls=sc.scene.plan().wall_rows() if plan == "known" else None)
+    # which links the receiver judged (links saved before schema 4: its rule at the saved
+    # positions); the fusion weighs every link's call against its group's (docs/detection.md)
     snr = planned_snr_db(sc, d["anchor_m"], d["robot_m"])
-    if judge_all or plan != "known":      # as before schema 4, or as a robot with no plan judges
+    if plan != "known":                   # a robot with no plan judges every link
         judged = np.ones(d["t"].size, bool)
     else:
         judged = d["judged"] if "judged" in d.files else snr >= sc.receiver_params().judge_min_snr_db
-    for a, r, c, t, p, j in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"], judged):
-        grid.add(LinkObservation(a, r, c, float(t), float(p), bool(j)))
+    for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
+        grid.add(LinkObservation(a, r, c, float(t), float(p)))
     errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
     out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
            "false_victims": false, "links": int(d["t"].size), "not_judged": int((~judged).sum()),
@@ -391,8 +393,6 @@ def main(argv=None) -> int:
     ap.add_argument("--fit-pfa", type=float, default=0.002, help="false-alarm rate of the fitted detector's offset")
     ap.add_argument("--links-out", type=Path, metavar="DIR",
                     help="save each site's fusion input (links_<seed>.npz) for --refuse")
-    ap.add_argument("--judge-all", action="store_true",
-                    help="with --refuse: every link judged, as before schema 4 (no link budget rule)")
     ap.add_argument("--refuse", type=Path, metavar="DIR",
                     help="run only the fusion again on the links saved by --links-out in DIR")
     ap.add_argument("--fusion", type=json.loads, default={}, metavar="JSON",
@@ -421,11 +421,11 @@ def main(argv=None) -> int:
             fusion = FusionParams(**args.fusion)
         except (TypeError, ValueError) as e:
             ap.error(f"--fusion: {e}")
-        runs = [refuse(q, args.gps, args.plan, args.search, fusion, args.judge_all) for q in files]
+        runs = [refuse(q, args.gps, args.plan, args.search, fusion) for q in files]
         table = [{**b, "called_body": sum(r["calls_by_planned_snr"][k]["called_body"] for r in runs),
                   "links": sum(r["calls_by_planned_snr"][k]["links"] for r in runs)}
                  for k, b in enumerate(runs[0]["calls_by_planned_snr"])]
-        out = {"refused": str(args.refuse), "fusion": args.fusion, "judge_all": args.judge_all,
+        out = {"refused": str(args.refuse), "fusion": args.fusion,
                "seeds": [r["seed"] for r in runs], "sites": runs,
                "summary": {**victims_summary(runs), "not_judged": sum(r["not_judged"] for r in runs),
                            "links": sum(r["links"] for r in runs), "calls_by_planned_snr": table}}

@@ -174,7 +174,7 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams, fusion: Fusi
         for i, ft in enumerate(res.features):
             if ft is not None:
                 observations.append(LinkObservation(views[i].enu_m, res.fix.position_m, res.fix.cov_m2, t,
-                                                    ft.confidence, ft.judged))
+                                                    ft.confidence))
                 t_add = time.perf_counter()
                 grid.add(observations[-1])
                 add_s += time.perf_counter() - t_add

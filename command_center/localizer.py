@@ -54,7 +54,7 @@ def _read_new(db: sqlite3.Connection, grid: ShadowGrid, last_rowid: int) -> int:
             log.warning("detection row %d unreadable: %s", rowid, exc.reason)
             continue
         grid.add(LinkObservation(np.asarray(d.anchor_enu_m), np.asarray(d.robot_enu_m),
-                                 np.asarray(d.robot_cov_m2), d.t, d.confidence, d.judged))
+                                 np.asarray(d.robot_cov_m2), d.t, d.confidence))
     return last_rowid
 
 

@@ -85,9 +85,6 @@ class LinkObservation:
     robot_cov_m2: np.ndarray
     t: float
     p_human: float
-    #: False: the receiver could not judge the link (its direct path under what it sees
-    #: behind the plan's walls): it adds nothing
-    judged: bool = True
 
 
 @dataclass(frozen=True)
@@ -219,7 +216,6 @@ class ShadowGrid:
         self._rows: list[tuple[tuple, float, float, float]] = []
         self._anchor_of: list[int] = []          # per row, which anchor (by position) sent it
         self._anchors: dict[tuple, int] = {}
-        self._judged: list[bool] = []            # per row: whether the receiver judged it
         self._group_of: list[int] = []           # per row: its anchor and the plan's walls it crosses
         self._groups: dict[tuple, int] = {}
 
@@ -273,11 +269,7 @@ class ShadowGrid:
         return out
 
     def add(self, obs: LinkObservation) -> None:
-        """Fold one link's evidence into the image.  A link not judged adds nothing to the
-        images; with ``"anchor_rate"`` its call still counts in its group's rate (what the
-        group's walls make the detector say)."""
-        if not obs.judged and self.params.evidence != "anchor_rate":
-            return
+        """Fold one link's evidence into the image."""
         pc = float(np.clip(obs.p_human, 1 - self.params.p_clip, self.params.p_clip))
         lg = float(np.log(pc / (1 - pc)))
         prints = []
@@ -287,7 +279,6 @@ class ShadowGrid:
             prints.append((nz, flat[nz]))
         if prints[0][0].size:         # the tallest column: a link that misses it misses them all
             self._rows.append((tuple(prints), 2 * pc - 1, float(obs.t), lg))
-            self._judged.append(bool(obs.judged))
             key = tuple(np.round(np.asarray(obs.anchor_m, float), 2))
             self._anchor_of.append(self._anchors.setdefault(key, len(self._anchors)))
             if self.params.evidence == "anchor_rate":       # only that evidence reads the groups
@@ -348,8 +339,7 @@ class ShadowGrid:
     def _weights(self, lg: np.ndarray) -> np.ndarray:
         """What each link adds to the cells it passes: its log-odds ``lg`` (``evidence="logit"``)
         or its likelihood ratio (``"anchor_rate"``, :meth:`_rate_weights`)."""
-        w = lg if self.params.evidence == "logit" else self._rate_weights()
-        return np.where(self._judged, w, 0.0)
+        return lg if self.params.evidence == "logit" else self._rate_weights()
 
     def _rate_weights(self) -> np.ndarray:
         """Per link, ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 - Pb))`` if clear
@@ -400,7 +390,7 @@ class ShadowGrid:
         Ws = [sy[0] for sy in systems]
         lw, t = self._weights(systems[0][2]), systems[0][3]       # what each link adds
         passes = [(W > p.claim_weight).tocsc() for W in Ws]
-        blocked = (systems[0][1] > 0) & np.asarray(self._judged)     # called a body (p > 0.5)
+        blocked = systems[0][1] > 0                    # called a body (p > 0.5)
         active = np.ones(lw.size, bool)
         cells = self._cells.reshape(-1, 2)
         allowed = np.ones((len(Ws), len(cells)), bool)        # per posture
@@ -493,7 +483,7 @@ class ShadowGrid:
         W, y, lg, t = self._system()
         passes = (W > p.claim_weight).tocsc()                   # which links pass over which cell
         active = np.ones(y.size, bool)
-        blocked = (y > 0) & np.asarray(self._judged)
+        blocked = y > 0
         cells = self._cells.reshape(-1, 2)
         strong = W.T @ self._weights(lg) > p.peak_threshold     # the back-projected evidence
         found = []

@@ -384,20 +384,3 @@ def test_the_lying_extent_option_finds_a_lying_body_at_its_centre_once():
             split += len(plain.victims()) > 1
     assert split >= 6
 
-
-def test_a_link_not_judged_adds_nothing():
-    # the links of a victim's site, marked not judged (behind more of the plan's walls than
-    # the radio sees through), make no evidence and no victim
-    def grid(judged):
-        g = ShadowGrid((0, 0), (6, 6), FusionParams())
-        for t, p in enumerate(lawnmower()):
-            robot = np.array([*p, 0.1])
-            for a in ANCHORS:
-                hit = seg_dist_to_column(a, robot, np.array([3.0, 3.0])) < 0.22
-                g.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), 0.97 if hit else 0.03, judged))
-        return g
-    on = grid(True)
-    assert np.abs(on.evidence()[0]).max() > 0
-    assert [np.hypot(*(v.enu_m[:2] - 3.0)) < 0.3 for v in on.victims()] == [True]
-    off = grid(False)
-    assert np.all(off.evidence()[0] == 0) and off.victims() == []
