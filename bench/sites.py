@@ -19,7 +19,11 @@ fix error figures are the tracked estimate's over every epoch (``raw_*``: the
 UWB fixes alone, over the epochs that had one).  Reported per site, pooled, and by category (anchors
 outside / inside, concrete / none, standing / sitting / lying victims): fix
 error median, p95 and the fraction over 0.5 m; victims found within 0.3 and
-0.5 m, false victims per site; the detector's calls per link class.  Per victim
+0.5 m, false victims per site; the detector's calls per link class (and how many of
+its links the receiver did not judge: the plan put their direct path under the link
+budget).  ``--refuse`` also counts the links not judged and the calls on the links
+through the plan's walls with no body or rubble near them, by their planned first-path
+E/N0 (``calls_by_planned_snr``).  Per victim
 also the links that reached the fusion and that its body alone shadows by 3 dB or
 more (``victim_links``), and the figures over the "observable" victims, those with
 at least the fusion's ``min_detections`` of them.
@@ -251,6 +255,23 @@ def calls_by_planned_snr(sc, d, snr: np.ndarray) -> list[dict]:
     return out
 
 
+def off_report_cause(sc, q: np.ndarray, anchors_m: np.ndarray) -> str:
+    """What is near a reported victim more than 0.5 m from every true one (a diagnosis, first
+    match wins): "beside_victim" (a victim within 1 m: found, but 0.5-1 m off, or a second
+    report of it), "rubble" (within 0.6 m of a rubble slab), "anchor" (within 1 m of an
+    anchor), "wall" (within 0.6 m of a wall or door of the plan), else "open"."""
+    def near(kind_ok, reach):
+        return any(_segment_point_distance(np.array([s.p0]), np.array([s.p1]), q)[0] < reach
+                   for s in sc.scene.slabs if kind_ok(s.kind))
+    if any(np.hypot(*(q - np.asarray(b.position))) < 1.0 for b in sc.scene.bodies):
+        return "beside_victim"
+    if near(lambda k: k == "rubble", 0.6):
+        return "rubble"
+    if np.any(np.hypot(*(np.unique(anchors_m[:, :2], axis=0) - q).T) < 1.0):
+        return "anchor"
+    return "wall" if near(lambda k: k != "rubble", 0.6) else "open"
+
+
 def _segment_point_distance(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> np.ndarray:
     u = a - b
     s = np.clip(((q - b) * u).sum(axis=1) / np.maximum((u ** 2).sum(axis=1), 1e-12), 0, 1)
@@ -276,10 +297,14 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
         judged = d["judged"] if "judged" in d.files else snr >= sc.receiver_params().judge_min_snr_db
     for a, r, c, t, p in zip(d["anchor_m"], d["robot_m"], d["robot_cov_m2"], d["t"], d["p_human"]):
         grid.add(LinkObservation(a, r, c, float(t), float(p)))
-    errs, false = match(grid.victims(), [np.asarray(b.position) for b in sc.scene.bodies])
+    victims = grid.victims()
+    errs, false = match(victims, [np.asarray(b.position) for b in sc.scene.bodies])
     out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
            "false_victims": false, "links": int(d["t"].size), "not_judged": int((~judged).sum()),
-           "calls_by_planned_snr": calls_by_planned_snr(sc, d, snr)}
+           "calls_by_planned_snr": calls_by_planned_snr(sc, d, snr),
+           "off_reports": [off_report_cause(sc, v.enu_m[:2], d["anchor_m"]) for v in victims
+                           if not any(np.hypot(*(v.enu_m[:2] - np.asarray(b.position))) <= 0.5
+                                      for b in sc.scene.bodies)]}
     if "victim_links" in d.files:
         out["victim_links"] = d["victim_links"].tolist()
     return out
@@ -428,6 +453,8 @@ def main(argv=None) -> int:
         out = {"refused": str(args.refuse), "fusion": args.fusion,
                "seeds": [r["seed"] for r in runs], "sites": runs,
                "summary": {**victims_summary(runs), "not_judged": sum(r["not_judged"] for r in runs),
+                           "off_reports": {c: sum(r["off_reports"].count(c) for r in runs)
+                                           for c in ("beside_victim", "rubble", "anchor", "wall", "open")},
                            "links": sum(r["links"] for r in runs), "calls_by_planned_snr": table}}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))
