@@ -31,3 +31,18 @@ def test_observable_victims_are_those_with_enough_revealing_links():
     assert ob["min_links"] == 8 and ob["victims"] == 2 and ob["fraction_of_victims"] == 0.5
     assert ob["found_within_0_3_m"] == 0.5 and ob["found_within_0_5_m"] == 1.0
     assert s["observable_lying"]["victims"] == 0 and s["observable_standing"]["fraction_of_victims"] == 0.5
+
+
+def test_a_report_off_every_victim_is_named_by_what_is_near_it():
+    from types import SimpleNamespace
+    from bench.sites import off_report_cause
+    from common.propagation.scene import Slab
+    scene = Scene(bodies=(Body(id="V1", position=(2.0, 2.0), posture="sitting"),),
+                  slabs=(Slab(kind="rubble", material="concrete", p0=(6.0, 1.0), p1=(6.0, 3.0), thickness=0.15),
+                         Slab(material="brick", p0=(0.0, 8.0), p1=(9.0, 8.0), thickness=0.2)))
+    sc = SimpleNamespace(scene=scene)
+    anchors = np.array([[12.0, 12.0, 0.5], [12.0, 12.0, 0.5], [-1.0, 4.0, 1.5]])
+    cases = {(2.7, 2.0): "beside_victim", (6.4, 2.5): "rubble", (11.5, 11.6): "anchor", (4.0, 7.6): "wall",
+             (9.5, 4.0): "open"}
+    for q, want in cases.items():
+        assert off_report_cause(sc, np.array(q), anchors) == want, q
