@@ -99,7 +99,8 @@ class RadioSpec(_M):
     diffuse_to_direct_db: float = Field(-3.0, ge=-40, le=10, description="diffuse energy over the direct "
                                         "path's (dB)")
     snr_1m_db: float = Field(50.0, ge=-10, le=120, description="link budget: Es/N0 per symbol of a clear "
-                             "direct path at 1 m (dB)")
+                             "direct path at 1 m (dB); with the plan known, the robot also reads from it "
+                             "which links behind the plan's walls it can judge (docs/detection.md)")
     estimator: str = Field("dt_leading_edge", description="ToA estimator: a registered name (dirty_template, "
                            "dirty_template_da, dt_leading_edge, dt_leading_edge_ml, matched_filter) or "
                            "package.module:factory")
