@@ -57,6 +57,7 @@ from common.edge.detector_file import load_detector, save_detector  # noqa: E402
 from common.edge.pulse_library import load_pulse_set  # noqa: E402
 from common.edge.site_generator import SEARCH_PATTERNS, SWEEP_LANE_M, generate_site  # noqa: E402
 from common.emulation.robot_model import AnchorView, CoefficientPulse  # noqa: E402
+from common.estimation.budget import first_path_snr_db  # noqa: E402
 from common.estimation.params import EpochGeometry  # noqa: E402
 from common.propagation.scene import Scene, link_response, segment_crossings  # noqa: E402
 
@@ -162,7 +163,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
                 if cls == "slab":
                     cls = slab_class(views[i].true_enu_m, out.truth_m, sc.scene)
                 c = calls.setdefault(cls, [0, 0, 0])
-                c[0] += int(ft.human and ft.judged)
+                c[0] += int(ft.reported_human)
                 c[1] += 1
                 c[2] += int(not ft.judged)
                 if keep_rows:
@@ -226,8 +227,8 @@ def planned_snr_db(sc, anchors_m: np.ndarray, robots_m: np.ndarray) -> np.ndarra
         g = EpochGeometry(np.repeat(a[None], len(rows), axis=0), np.zeros(len(rows)), None, None, None,
                           cfg.path_loss_exponent, plan)
         _, loss = g.plan_link_view(f, robots_m[rows])
-        d = np.linalg.norm(robots_m[rows] - a, axis=1)
-        snr = params.budget_1m_db - 10 * cfg.path_loss_exponent * np.log10(np.maximum(d, 1e-3)) - loss
+        d = np.maximum(np.linalg.norm(robots_m[rows] - a, axis=1), 1e-3)
+        snr = first_path_snr_db(params.budget_1m_db, d ** (-cfg.path_loss_exponent / 2), loss)
         out[rows] = np.where(loss > 0, snr, np.inf)
     return out
 

@@ -179,7 +179,7 @@ def run_once(sc, seed: int, loops: float, detector: DetectorParams, fusion: Fusi
                 grid.add(observations[-1])
                 add_s += time.perf_counter() - t_add
                 c = calls[link_truth(views[i].enu_m, out.truth_m, sc.scene)]
-                c[0] += int(ft.human and ft.judged)
+                c[0] += int(ft.reported_human)
                 c[1] += 1
         if e + 1 == one_loop:
             after_one = match(grid.victims(), truth)

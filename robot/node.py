@@ -267,7 +267,7 @@ class RobotNode:
                             excess_att_db=ft.excess_att_db, phase_nl_rad=ft.phase_nl_rad,
                             excess_delay_m=None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
                             peak_ratio_db=ft.peak_ratio_db, confidence=ft.confidence,
-                            human=ft.human and ft.judged, judged=ft.judged)
+                            human=ft.reported_human, judged=ft.judged)
             records.append(("detection", encode(det)))
         # the fix last, with the number of detections before it: the command center stores
         # an epoch's fix and detections in one transaction, once the fix is in

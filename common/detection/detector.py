@@ -269,6 +269,12 @@ class LinkFeatures:
     #: (common.estimation.judging): the call says nothing about a body
     judged: bool = True
 
+    @property
+    def reported_human(self) -> bool:
+        """The body call as published: the detector's, on a judged link only (``human``
+        itself still decides whether the link leaves the fix)."""
+        return self.human and self.judged
+
 
 def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectrum,
                       params: DetectorParams) -> tuple[np.ndarray, np.ndarray]:

@@ -24,7 +24,7 @@ from common.propagation.channel import C_M_S, IEEE_802_15_4A, Room
 from common.estimation.integrity import SiteVolume
 from common.propagation.timing import SiteTiming, auto_period_s, site_timing
 from common.estimation.bounds import effective_bandwidth_hz
-from common.estimation.budget import PathBudget, path_budget
+from common.estimation.budget import PathBudget, frame_budget_db, path_budget
 from common.edge.geodesy import Origin, wgs84_to_enu
 from common.edge.keys import check_id
 from common.propagation.radio import RadioConfig
@@ -349,7 +349,7 @@ class Scenario(_M):
         t = self._timing
         return replace(ReceiverParams(), acquisition_step_symbols=t.acquisition_step_symbols,
                        acquisition_steps=t.acquisition_steps,
-                       budget_1m_db=float(self.radio.snr_1m_db + 10 * np.log10(self.radio.n_symbols)))
+                       budget_1m_db=float(frame_budget_db(self.radio.snr_1m_db, self.radio.n_symbols)))
 
     def origin_(self) -> Origin:
         return Origin(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)

@@ -24,7 +24,23 @@ from common.estimation.bounds import peb_m
 from common.estimation.position import GeometryError
 from common.propagation.scene import Scene, crossings_response, segment_crossings
 
-__all__ = ["PathBudget", "link_snr_db", "path_budget"]
+__all__ = ["PathBudget", "RECEIVABLE_SNR_DB", "frame_budget_db", "first_path_snr_db", "link_snr_db", "path_budget"]
+
+#: the first-path ``E / N0`` (dB) at which a link is receivable: the leading-edge detector asks
+#: 5.5 noise sigmas of its matched filter
+RECEIVABLE_SNR_DB = 15.0
+
+
+def frame_budget_db(snr_1m_db: float, n_symbols: int) -> float:
+    """First-path ``E / N0`` (dB) of a clear 1 m link after a frame's averaging: ``Es / N0`` of
+    one symbol times the symbols averaged."""
+    return snr_1m_db + 10 * np.log10(n_symbols)
+
+
+def first_path_snr_db(budget_1m_db, amplitude, loss_db):
+    """First-path ``E / N0`` (dB) of a link whose free-space amplitude is ``amplitude`` (the
+    anchor's gain times ``d ** (-n / 2)``) and whose direct path walls take ``loss_db`` off."""
+    return budget_1m_db + 20 * np.log10(np.maximum(amplitude, 1e-30)) - loss_db
 
 
 @dataclass(frozen=True)
@@ -53,7 +69,7 @@ def link_snr_db(anchors_m: np.ndarray, points_m: np.ndarray, scene: Scene, snr_1
     a = np.asarray(anchors_m, float).reshape(-1, 3)
     p = np.asarray(points_m, float).reshape(-1, 3)
     d = np.linalg.norm(p[:, None, :] - a[None, :, :], axis=2)
-    snr = snr_1m_db + 10 * np.log10(n_symbols) - 10 * path_loss_exponent * np.log10(np.maximum(d, 1e-3))
+    snr = frame_budget_db(snr_1m_db, n_symbols) - 10 * path_loss_exponent * np.log10(np.maximum(d, 1e-3))
     walls = Scene(slabs=scene.slabs)
     if walls.slabs:
         aa = np.repeat(a[None, :, :], len(p), axis=0).reshape(-1, 3)
@@ -68,7 +84,7 @@ def link_snr_db(anchors_m: np.ndarray, points_m: np.ndarray, scene: Scene, snr_1
 
 
 def path_budget(anchors_m: np.ndarray, points_m: np.ndarray, scene: Scene, snr_1m_db: float, n_symbols: int,
-                f_hz: np.ndarray, beta_hz: float, known_height: bool, min_snr_db: float = 15.0,
+                f_hz: np.ndarray, beta_hz: float, known_height: bool, min_snr_db: float = RECEIVABLE_SNR_DB,
                 spare: int = 1) -> PathBudget:
     """The budget of a path (see the module's text)."""
     a = np.asarray(anchors_m, float).reshape(-1, 3)

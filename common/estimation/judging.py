@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.detection.detector import DetectorParams, LinkFeatures, classify_many, excess_attenuation_db
+from common.estimation.budget import first_path_snr_db
 from common.estimation.fixing import Solver, rms_residual
 from common.estimation.links import LinkMeasurements
 from common.estimation.position import Fix
@@ -58,8 +59,7 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
         d_hat, expected = g.expected_amplitude(i, position)
         if params.budget_1m_db is not None and loss_db[i] > 0:
             # the plan's direct path under the leading edge's reach: not judged
-            snr = params.budget_1m_db + 20 * np.log10(max(expected, 1e-30)) - loss_db[i]
-            judged[i] = snr >= params.judge_min_snr_db
+            judged[i] = first_path_snr_db(params.budget_1m_db, expected, loss_db[i]) >= params.judge_min_snr_db
         lateness = float(solver.rho[i] - d_hat - bias) if independent else float("nan")
         if lateness < -params.early_m:
             lateness = float("nan")      # the reference is off, not this link (ReceiverParams.early_m)

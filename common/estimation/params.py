@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from common.estimation.budget import RECEIVABLE_SNR_DB
 from common.propagation.scene import crossings_responses, segment_crossings
 
 __all__ = ["ReceiverParams", "EpochGeometry", "Prior", "check_prior"]
@@ -100,7 +101,7 @@ class ReceiverParams:
     #: edge's 5.5 noise sigmas) is *not judged*: what arrives first is a ray round the
     #: walls, and a body on the direct path would change nothing the receiver sees.
     budget_1m_db: float | None = None
-    judge_min_snr_db: float = 15.0
+    judge_min_snr_db: float = RECEIVABLE_SNR_DB
 
     def __post_init__(self):
         for name, value in vars(self).items():
