@@ -190,6 +190,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             "raw_fix_error_median_m": float(np.median(fe)), "raw_fix_error_p95_m": float(np.percentile(fe, 95)),
             "raw_fraction_over_0_5_m": float((np.sum(fe > 0.5) + no_fix) / max(epochs, 1)),
             "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
+            "victim_places": [v["where"] for v in g.labels["victims"]],
             "victim_links": [revealing[b.id] for b in sc.scene.bodies],
             "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1],
                                                            "not_judged": v[2]}
@@ -285,7 +286,8 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
     the site's plan known to it (``plan``: "known" or "none"; the links were saved with
     whichever plan the robots had)."""
     seed = int(path.stem.split("_")[-1])
-    sc = generate_site(seed, gps=gps, search=search).scenario
+    g = generate_site(seed, gps=gps, search=search)
+    sc = g.scenario
     d = np.load(path)
     grid = ShadowGrid((0, 0), sc.room.size_m[:2], fusion,
                       walls=sc.scene.plan().wall_rows() if plan == "known" else None)
@@ -301,7 +303,7 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
     victims = grid.victims()
     errs, false = match(victims, [np.asarray(b.position) for b in sc.scene.bodies])
     out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
-           "false_victims": false, "links": int(d["t"].size), "not_judged": int((~judged).sum()),
+           "victim_places": [v["where"] for v in g.labels["victims"]], "false_victims": false, "links": int(d["t"].size), "not_judged": int((~judged).sum()),
            "calls_by_planned_snr": calls_by_planned_snr(sc, d, snr),
            "off_reports": [off_report_cause(sc, v.enu_m[:2], d["anchor_m"]) for v in victims
                            if not any(np.hypot(*(v.enu_m[:2] - np.asarray(b.position))) <= 0.5
@@ -345,6 +347,12 @@ def victims_summary(runs: list[dict]) -> dict:
     out = {"pooled": pool(victims(runs), runs)}
     for posture in ("standing", "sitting", "lying"):
         out[f"victims_{posture}"] = pool(victims(runs, lambda p, n, q=posture: p == q), [])
+    if all("victim_places" in r for r in runs):
+        # where the generator put them: in the open, behind a wall or door, against one, by
+        # rubble, beside another victim
+        placed = [(e, w) for r in runs for e, w in zip(r["victim_errors_m"], r["victim_places"])]
+        out["victims_by_place"] = {w: pool([e for e, x in placed if x == w], [])
+                                   for w in sorted({x for _, x in placed})}
     if all("victim_links" in r for r in runs):
         need = FusionParams().min_detections
         seen = victims(runs, lambda p, n: n >= need)

@@ -17,7 +17,8 @@ them.  What a site holds:
   in most sites, inside at mixed heights in the others; each announces its
   position with the error of its GPS receiver (RTK 2 cm, or standalone 2-5 m);
 * 1 to 4 victims, standing, sitting or lying, in the open, behind a partition
-  or a door, among the rubble, sometimes two close together;
+  or a door or against one (a wall's inner face too: half of those drawn behind a
+  wall), among the rubble, sometimes two close together;
 * 1 to 3 robots whose closed paths visit every room through the doorways,
   out and back, at a speed that makes one loop 300-1500 epochs.
 
@@ -34,6 +35,7 @@ import numpy as np
 
 from common.edge.geodesy import Origin, enu_to_wgs84
 from common.edge.scenario import Scenario, parse_scenario
+from common.propagation.body import POSTURES
 from common.propagation.materials import slab_reflection
 from common.propagation.scene import Scene, paths_crossings
 
@@ -239,12 +241,15 @@ def _draw_rubble(rng, plan: _Plan, keep: list) -> list[dict]:
     return rubble
 
 
-def _draw_victims(rng, plan: _Plan, keep: list, rubble: list[dict], outside: bool) -> tuple[list, list]:
-    """Victims: standing, sitting or lying, in the open, behind a partition, by rubble, in pairs."""
+def _draw_victims(rng, plan: _Plan, keep: list, rubble: list[dict], outside: bool,
+                  against: np.random.Generator | None = None) -> tuple[list, list]:
+    """Victims: standing, sitting or lying, in the open, behind a partition or against a wall
+    (with ``against``, the stream that draws those), by rubble, in pairs."""
     bodies, kinds = [], []
     n_vict = int(rng.integers(1, 5))
     for v in range(n_vict):
         posture = str(rng.choice(["standing", "sitting", "lying"]))
+        wall_heading = None
         where = str(rng.choice(["open", "behind", "rubble", "pair"])) if v else str(rng.choice(["open", "behind", "rubble"]))
         p = None
         if where == "rubble" and rubble:
@@ -262,6 +267,12 @@ def _draw_victims(rng, plan: _Plan, keep: list, rubble: list[dict], outside: boo
                 nrm = np.array([-(b - a)[1], (b - a)[0]])
                 nrm /= np.linalg.norm(nrm)
                 p = a + (b - a) * t + nrm * rng.choice([-1, 1]) * rng.uniform(0.5, 0.9)
+                if against is not None and against.random() < AGAINST_SHARE:
+                    # against a wall or door (exterior walls' inner faces included), drawn from a
+                    # stream of its own so that the rest of the site is drawn as before
+                    placed = _against_wall(against, plan, posture)
+                    if placed is not None:
+                        where, p, wall_heading = "against", placed[0], placed[1]
         elif where == "pair" and bodies:
             p = np.array(bodies[-1]["position"]) + rng.normal(0, 1, 2) / np.sqrt(2) * 0.9
         if p is None or plan.room_of(p) is None:
@@ -270,15 +281,50 @@ def _draw_victims(rng, plan: _Plan, keep: list, rubble: list[dict], outside: boo
         if p is None or plan.room_of(p) is None:
             continue
         room = plan.rooms[plan.room_of(p)]
-        p = np.array([np.clip(p[0], room[0] + 0.45, room[2] - 0.45), np.clip(p[1], room[1] + 0.45, room[3] - 0.45)])
+        if where != "against":              # clear of the room's walls (an against victim touches one)
+            p = np.array([np.clip(p[0], room[0] + 0.45, room[2] - 0.45), np.clip(p[1], room[1] + 0.45, room[3] - 0.45)])
         if any(np.hypot(*(p - q)) < r + 0.3 for q, r in keep[: len(plan.doorways)]):
             continue
+        heading = round(float(rng.uniform(0, 180)), 1)
         bodies.append({"id": f"V{len(bodies) + 1}", "position": [round(float(x), 3) for x in p],
-                       "posture": posture, "heading_deg": round(float(rng.uniform(0, 180)), 1)})
+                       "posture": posture, "heading_deg": wall_heading if where == "against" else heading})
         kinds.append(where)
         keep.append((p, 0.9 if posture == "lying" else 0.5))
 
     return bodies, kinds
+
+
+#: the share of the victims drawn "behind" a wall who lie, sit or stand against one instead
+AGAINST_SHARE = 0.5
+
+
+def _against_wall(rng, plan: _Plan, posture: str) -> tuple[np.ndarray, float] | None:
+    """A body against a wall or door of the plan, inside the building: its centre half its
+    depth from the face (standing and sitting: facing away from the wall; lying: along it)
+    and 3-15 cm more, and its heading (deg).  None if the drawn spot is outside every room."""
+    s = plan.slabs[int(rng.integers(len(plan.slabs)))]
+    a, b = np.array(s["p0"], float), np.array(s["p1"], float)
+    u = (b - a) / np.linalg.norm(b - a)
+    nrm = np.array([-u[1], u[0]])
+    length, width, _ = POSTURES[posture]
+    lying = posture == "lying"
+    off = s["thickness"] / 2 + (width if lying else length) / 2 + rng.uniform(0.03, 0.15)
+    centre = a + (b - a) * rng.uniform(0.2, 0.8)
+    for side in rng.permutation([-1.0, 1.0]):
+        p = centre + nrm * side * off
+        k = plan.room_of(p)
+        if k is None:
+            continue
+        room = plan.rooms[k]
+        # clear of the room's other walls (a lying body by its half length)
+        m = max(0.45, length / 2 + 0.1) if lying else 0.45
+        along = np.clip(p, [room[0] + m, room[1] + m], [room[2] - m, room[3] - m])
+        q = p.copy()
+        axis = 0 if abs(u[0]) > abs(u[1]) else 1                 # the coordinate along the wall
+        q[axis] = along[axis]
+        vec = u if lying else nrm
+        return q, round(float(np.degrees(np.arctan2(vec[1], vec[0])) % 180.0), 1)
+    return None
 
 
 def _draw_anchors(rng, centre, w: float, h: float, site_wh, ring: float, outside: bool, gps: str) -> list:
@@ -349,7 +395,7 @@ def _draw(site: int, draw: int, anchors_outside: bool | None, gps: str, search: 
     keep: list[tuple[np.ndarray, float]] = [(np.array(d), 0.6) for d in plan.doorways]
 
     rubble = _draw_rubble(rng, plan, keep)
-    bodies, kinds = _draw_victims(rng, plan, keep, rubble, outside)
+    bodies, kinds = _draw_victims(rng, plan, keep, rubble, outside, np.random.default_rng([site, draw, 1]))
     cx, cy = bx0 + w / 2, by0 + h / 2
     anchors = _draw_anchors(rng, (cx, cy), w, h, (site_w, site_h), ring, outside, gps)
     n_anchors = len(anchors)

@@ -127,3 +127,38 @@ def test_sweeping_robots_cover_every_room_and_keep_the_site_and_its_rules():
     assert np.mean(covered["sweep"]) > np.mean(covered["tour"]) + 0.15, covered
     with pytest.raises(ValueError, match="search must be one of"):
         generate_site(1, search="spiral")
+
+
+def _box_corners(body):
+    c, along, across, _ = body.box()
+    return np.array([c[:2] + sa * along + sc * across for sa in (-1, 1) for sc in (-1, 1)])
+
+
+def _distance_to_wall_line(p, slab):
+    a, b = np.asarray(slab.p0, float), np.asarray(slab.p1, float)
+    t = np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    return float(np.hypot(*(p - a - t * (b - a))))
+
+
+def test_victims_against_a_wall_touch_its_face_and_no_wall_passes_through_them():
+    seen = 0
+    for seed in range(1000, 1012):
+        g = generate_site(seed)
+        sc = g.scenario
+        plan = [s for s in sc.scene.slabs if s.kind != "rubble"]
+        for b, lab in zip(sc.scene.bodies, g.labels["victims"]):
+            if lab["where"] != "against":
+                continue
+            seen += 1
+            p = np.asarray(b.position, float)
+            corners = _box_corners(b)
+            # the face of some wall or door within 3-15 cm of the body's box
+            gaps = [min(_distance_to_wall_line(q, s) for q in corners) - s.thickness / 2 for s in plan]
+            assert 0.02 <= min(gaps) <= 0.16, (seed, b.id, min(gaps))
+            # no wall, door or rubble slab passes through the body's box (its outline and centre)
+            ring = np.vstack([corners[[0, 1, 3, 2, 0]], p])
+            for s in sc.scene.slabs:
+                assert min(_distance_to_wall_line(q, s) for q in ring) > s.thickness / 2 - 1e-9, (seed, b.id, s.kind)
+            hits = paths_crossings([np.c_[corners[[0, 1, 3, 2, 0]], np.full(5, 0.1)]], Scene(slabs=sc.scene.slabs))[0]
+            assert hits == [], (seed, b.id, [h[0].kind for h in hits])
+    assert seen >= 3          # seeds 1000-1011 hold some (the share is AGAINST_SHARE of "behind")
