@@ -145,6 +145,14 @@ class FusionParams:
     #: ``"anchor_rate"``, the likelihood ratio of a body on the link against the rate at which
     #: the links of its anchor through the same walls and doors of the plan are called blocked
     evidence: str = "anchor_rate"
+    #: ``"place_rate"`` (an option): as ``"anchor_rate"``, but at each place the rate of a
+    #: group is counted without its links that pass within ``place_m`` of that place (blocks
+    #: of ``place_block_m``), where at least ``place_min_share`` of the group's links (and
+    #: ``base_links``) are left: a victim does not set the rate it is judged against, and at an
+    #: anchor's own place (where all of its links pass) the group's rate stands
+    place_m: float = 0.5
+    place_block_m: float = 0.5
+    place_min_share: float = 0.5
     #: the detector's rate of blocked calls on links a body shadows (measured on training sites)
     body_detection: float = 0.79
     #: ``"anchor_rate"``: that rate is shrunk by this many links toward the anchor's share, and
@@ -165,8 +173,11 @@ class FusionParams:
             raise ValueError("body_heights_m needs one or more heights > 0")
         if len(self.body_lengths_m) < len(self.body_heights_m) or min(self.body_lengths_m) <= 0:
             raise ValueError("body_lengths_m needs a length > 0 per body height")
-        if self.evidence not in ("logit", "anchor_rate"):
-            raise ValueError(f"unknown fusion evidence {self.evidence!r}; choose 'logit' or 'anchor_rate'")
+        if self.evidence not in ("logit", "anchor_rate", "place_rate"):
+            raise ValueError(f"unknown fusion evidence {self.evidence!r}; choose 'logit', 'anchor_rate' "
+                             "or 'place_rate'")
+        if not (self.place_m >= 0 and self.place_block_m > 0 and 0 <= self.place_min_share <= 1):
+            raise ValueError("place_rate needs place_m >= 0, place_block_m > 0, 0 <= place_min_share <= 1")
         if not 0 < self.base_blocked < self.body_detection < 1:
             raise ValueError("fusion needs 0 < base_blocked < body_detection < 1")
 
@@ -176,7 +187,7 @@ class FusionParams:
         ``dataclasses.replace(params, evidence=...)`` never carries the other one's)."""
         if self.threshold is not None:
             return self.threshold
-        return 5.0 if self.evidence == "anchor_rate" else 10.0
+        return 10.0 if self.evidence == "logit" else 5.0
 
 
 @dataclass
@@ -281,7 +292,7 @@ class ShadowGrid:
             self._rows.append((tuple(prints), 2 * pc - 1, float(obs.t), lg))
             key = tuple(np.round(np.asarray(obs.anchor_m, float), 2))
             self._anchor_of.append(self._anchors.setdefault(key, len(self._anchors)))
-            if self.params.evidence == "anchor_rate":       # only that evidence reads the groups
+            if self.params.evidence != "logit":       # only the rates read the groups
                 crossed = _crossed_walls(np.asarray(obs.anchor_m, float)[:2], np.asarray(obs.robot_m, float)[:2],
                                          self.walls)
                 self._group_of.append(self._groups.setdefault((self._anchor_of[-1], crossed.tobytes()),
@@ -295,9 +306,13 @@ class ShadowGrid:
         ``max_cells`` a side; and its cell size (m)."""
         img = np.zeros(self.shape)
         if self._rows:
-            w = self._weights(np.array([r[3] for r in self._rows]))
-            imgs = [np.asarray(self._system(k)[0].T @ w).reshape(self.shape)
-                    for k in range(len(self.params.body_heights_m))]
+            Ws = [self._system(k)[0] for k in range(len(self.params.body_heights_m))]
+            if self.params.evidence == "place_rate":
+                ones = np.ones(len(self._rows))
+                imgs = [np.asarray(Wp.T @ ones).reshape(self.shape) for Wp in self._weighted(Ws)]
+            else:
+                w = self._weights(np.array([r[3] for r in self._rows]))
+                imgs = [np.asarray(W.T @ w).reshape(self.shape) for W in Ws]
             img = _largest(np.stack(imgs))
         k = max(1, int(np.ceil(max(self.shape) / max_cells)))
         if k > 1:
@@ -340,6 +355,71 @@ class ShadowGrid:
         """What each link adds to the cells it passes: its log-odds ``lg`` (``evidence="logit"``)
         or its likelihood ratio (``"anchor_rate"``, :meth:`_rate_weights`)."""
         return lg if self.params.evidence == "logit" else self._rate_weights()
+
+    def _weighted(self, Ws: list) -> list:
+        """``"place_rate"``: per posture, the footprint matrix with each entry times what its link
+        adds at that cell, its likelihood ratio against its group's rate at that place
+        (:meth:`_place_rates`)."""
+        p = self.params
+        rates, block_of = self._place_rates(Ws[0])
+        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
+        group = np.asarray(self._group_of)
+        pd = p.body_detection
+        out = []
+        for W in Ws:
+            row = np.repeat(np.arange(W.shape[0]), np.diff(W.indptr))
+            pb = rates[group[row], block_of[W.indices]]
+            q = pc[row]
+            w = np.log((q * pd + (1 - q) * (1 - pd)) / (q * pb + (1 - q) * (1 - pb)))
+            out.append(csr_matrix((W.data * w, W.indices, W.indptr), shape=W.shape))
+        return out
+
+    def _place_rates(self, W: csr_matrix) -> tuple[np.ndarray, np.ndarray]:
+        """Per group and floor block, the rate its links are called blocked at, counted without
+        the group's links that pass within ``place_m`` of the block (the tallest posture's
+        footprint ``W``), where enough are left (``place_min_share`` of the group, and
+        ``base_links``); else the group's own rate (:meth:`_rate_weights`).  And each cell's
+        block."""
+        p = self.params
+        nbx = int(np.ceil((self.hi_m[0] - self.lo_m[0]) / p.place_block_m))
+        nby = int(np.ceil((self.hi_m[1] - self.lo_m[1]) / p.place_block_m))
+        ij = np.floor((self._cells.reshape(-1, 2) - self.lo_m) / p.place_block_m).astype(int)
+        block_of = np.clip(ij[:, 0], 0, nbx - 1) * nby + np.clip(ij[:, 1], 0, nby - 1)
+        n_blocks = nbx * nby
+        row = np.repeat(np.arange(W.shape[0]), np.diff(W.indptr)).astype(np.int64)
+        pairs = np.unique(row * n_blocks + block_of[W.indices])
+        link, blk = pairs // n_blocks, pairs % n_blocks
+        reach = int(np.ceil(p.place_m / p.place_block_m - 1e-9))
+        bx, by = blk // nby, blk % nby
+        grown = []
+        for dx in range(-reach, reach + 1):
+            for dy in range(-reach, reach + 1):
+                ok = (bx + dx >= 0) & (bx + dx < nbx) & (by + dy >= 0) & (by + dy < nby)
+                grown.append(link[ok] * n_blocks + (bx[ok] + dx) * nby + by[ok] + dy)
+        pairs = np.unique(np.concatenate(grown))
+        link, blk = pairs // n_blocks, pairs % n_blocks
+        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
+        called = (pc > 0.5).astype(float)
+        group = np.asarray(self._group_of)
+        n_g = len(self._groups)
+        near_n = np.bincount(group[link] * n_blocks + blk, minlength=n_g * n_blocks).reshape(n_g, n_blocks)
+        near_b = np.bincount(group[link] * n_blocks + blk, weights=called[link],
+                             minlength=n_g * n_blocks).reshape(n_g, n_blocks)
+        tot_n = np.bincount(group, minlength=n_g).astype(float)
+        tot_b = np.bincount(group, weights=called, minlength=n_g)
+        # the prior each group's rate is shrunk toward: its anchor's share (as _rate_weights)
+        anchor = np.asarray(self._anchor_of)
+        n_a = np.bincount(anchor, minlength=len(self._anchors))
+        pa = ((np.bincount(anchor, weights=called, minlength=len(self._anchors)) + p.base_blocked * p.base_links)
+              / (n_a + p.base_links))
+        g_anchor = np.zeros(n_g, int)
+        g_anchor[group] = anchor
+        prior = pa[g_anchor][:, None]
+        rest_n, rest_b = tot_n[:, None] - near_n, tot_b[:, None] - near_b
+        own = (tot_b[:, None] + prior * p.base_links) / (tot_n[:, None] + p.base_links)
+        left = (rest_b + prior * p.base_links) / (rest_n + p.base_links)
+        use = (rest_n >= p.place_min_share * tot_n[:, None]) & (rest_n >= p.base_links)
+        return np.minimum(np.where(use, left, own), p.body_detection), block_of
 
     def _rate_weights(self) -> np.ndarray:
         """Per link, ``log(Pd / Pb)`` if called blocked, ``log((1 - Pd) / (1 - Pb))`` if clear
@@ -388,17 +468,29 @@ class ShadowGrid:
         p = self.params
         systems = [self._system(k) for k in range(len(p.body_heights_m))]
         Ws = [sy[0] for sy in systems]
-        lw, t = self._weights(systems[0][2]), systems[0][3]       # what each link adds
+        lg, t = systems[0][2], systems[0][3]
+        if p.evidence == "place_rate":
+            # what each link adds to each cell it passes depends on the place: per posture the
+            # weighted footprints, summed over the active links
+            WTs = [Wp.T.tocsr() for Wp in self._weighted(Ws)]
+
+            def images(active):
+                return np.stack([WT @ active.astype(float) for WT in WTs])
+        else:
+            lw = self._weights(lg)                    # what each link adds
+
+            def images(active):
+                return np.stack([W.T @ np.where(active, lw, 0.0) for W in Ws])
         passes = [(W > p.claim_weight).tocsc() for W in Ws]
         blocked = systems[0][1] > 0                    # called a body (p > 0.5)
-        active = np.ones(lw.size, bool)
+        active = np.ones(t.size, bool)
         cells = self._cells.reshape(-1, 2)
         allowed = np.ones((len(Ws), len(cells)), bool)        # per posture
         found: list[Victim] = []
         for _ in range(p.max_peaks):
             if (blocked & active).sum() < p.min_detections:
                 break
-            imgs = np.stack([W.T @ np.where(active, lw, 0.0) for W in Ws])
+            imgs = images(active)
             h, k = np.unravel_index(int(np.argmax(np.where(allowed, imgs, -np.inf))), imgs.shape)
             img, peak = imgs[h], float(imgs[h, k])
             if not allowed[h, k] or peak <= p.peak_threshold:

@@ -384,3 +384,45 @@ def test_the_lying_extent_option_finds_a_lying_body_at_its_centre_once():
             split += len(plain.victims()) > 1
     assert split >= 6
 
+
+
+def test_the_place_rate_option_judges_a_victim_against_its_anchors_other_links():
+    # a victim blocks a good part of the links the south-west anchor has called blocked: the
+    # anchor's rate is raised by them, and the victim's own links are judged against it; the
+    # place rate counts the anchor's rate without the links that pass near the victim, and
+    # keeps the anchor's own rate at the anchor (where all of its links pass)
+    site = np.array([[-1.5, -1.5, 0.5], [7.5, -1.5, 0.5], [-1.5, 7.5, 0.5], [7.5, 7.5, 0.5]])
+    victim = np.array([2.2, 2.8])
+    rng = np.random.default_rng(11)
+
+    def grid(params):
+        g = ShadowGrid((-2, -2), (8, 8), params)
+        for t, p in enumerate(lawnmower()):
+            robot = np.array([*p, 0.1])
+            for a in site:
+                prob = 0.97 if seg_dist_to_column(a, robot, victim) < 0.22 else 0.03
+                g.add(LinkObservation(a, robot, np.eye(3) * 1e-6, float(t), float(np.clip(prob + rng.normal(0, 0.01), 0, 1))))
+        return g
+
+    g = grid(FusionParams(evidence="place_rate"))
+    W = g._system(0)[0]
+    rates, block_of = g._place_rates(W)
+    sw = g._group_of[0]                                   # the first link is the south-west anchor's
+    mine = np.asarray(g._group_of) == sw
+    share = float(np.mean((np.array([r[1] for r in g._rows])[mine] + 1) / 2 > 0.5))
+    assert 0.08 < share < 0.6                            # the victim blocks a good part of its links
+    cell = np.floor((victim - g.lo_m) / g.params.cell_m).astype(int)
+    at_victim = rates[sw, block_of[cell[0] * g.shape[1] + cell[1]]]
+    assert at_victim < 0.5 * share                       # counted without the victim's links
+    cell = np.clip(np.floor((site[0, :2] - g.lo_m) / g.params.cell_m).astype(int), 0, np.array(g.shape) - 1)
+    at_anchor = rates[sw, block_of[cell[0] * g.shape[1] + cell[1]]]
+    assert abs(at_anchor - share) < 0.1                  # the anchor's own rate where all pass
+    img, step = g.evidence()
+    k = np.clip(np.floor((site[0, :2] - g.lo_m) / step).astype(int), 0, np.array(img.shape) - 1)
+    assert img[k[0], k[1]] <= 0                          # nothing gathers at the anchor
+    found = g.victims()
+    assert found and np.hypot(*(found[0].enu_m[:2] - victim)) < 0.3
+    base = grid(FusionParams(evidence="anchor_rate"))
+    b_img, _ = base.evidence()
+    v = np.floor((victim - g.lo_m) / step).astype(int)
+    assert img[v[0], v[1]] > b_img[v[0], v[1]]         # the victim's evidence is the stronger
