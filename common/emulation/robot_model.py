@@ -27,7 +27,7 @@ from common.emulation.frontend import simulate_epoch
 from common.estimation.fixing import rms_residual
 from common.estimation.params import EpochGeometry, ReceiverParams
 from common.estimation.receiver import EpochResult, process_epoch
-from common.estimation.tracking import Track
+from common.estimation.tracking import Track, clock_line
 from common.propagation.radio import RadioConfig, anchor_symbols, build_link, n0_for_snr, toa_context
 from common.propagation.scene import Scene
 from common.estimation.toa import get_estimator
@@ -178,6 +178,7 @@ class RobotEmulator:
         self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
         self.clock_refused = 0      # good fixes kept out of the clock tracking (its bias jumped)
         self.refused_since: float | None = None     # first refused fix since the last that fed the clock
+        self.refused_hist: list[tuple[float, float]] = []   # (t, bias_s) of those refused fixes
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
         self.odometry = Odometry(np.random.default_rng(rng.integers(1 << 62)))
@@ -192,14 +193,28 @@ class RobotEmulator:
         return np.r_[path_position(self.path, t_s, self.speed, self.loop), self.height]
 
     def bias_estimate(self, t_s: float) -> float:
-        """Clock bias (s) extrapolated from the last fixes (0 before the first)."""
+        """Clock bias (s) extrapolated from the fixes that fed the tracking
+        (:func:`common.estimation.tracking.clock_line`); 0 before the first."""
         if not self.bias_hist:
             return 0.0
-        if len(self.bias_hist) == 1:
-            return self.bias_hist[-1][1]
-        (t0, b0), (t1, b1) = self.bias_hist[-2], self.bias_hist[-1]
-        rate = (b1 - b0) / (t1 - t0) if t1 > t0 else 0.0
-        return b1 + rate * (t_s - t1)
+        return clock_line(self.bias_hist, t_s)
+
+    def _feed_clock(self, t_s: float, bias_s: float) -> None:
+        """Add a fix's bias to the tracking, on the symbol period's wrap of the prediction
+        (a window a whole period off reads the same frame timing)."""
+        self.bias_hist = self._unwrapped(self.bias_hist, t_s, bias_s)
+
+    def _unwrapped(self, hist: list, t_s: float, bias_s: float) -> list:
+        """``hist`` with ``(t_s, bias_s)`` appended, the bias moved by whole symbol periods to
+        the tracking's prediction, and only the last ``clock_points``, those older than
+        ``clock_window_s`` dropped but the last two kept."""
+        p = self.params
+        if self.bias_hist:
+            period = self.cfg.symbol_period_s
+            b_hat = self.bias_estimate(t_s)
+            bias_s = b_hat + (bias_s - b_hat) - period * np.round((bias_s - b_hat) / period)
+        out = (hist + [(t_s, bias_s)])[-p.clock_points:]
+        return [h for k, h in enumerate(out) if t_s - h[0] <= p.clock_window_s or k >= len(out) - 2]
 
     def prior(self, t_s: float) -> tuple[np.ndarray, float] | None:
         """Where the robot can be at ``t_s``, from its last good fix (None without a recent one):
@@ -372,12 +387,19 @@ class RobotEmulator:
         """
         p = self.params
         if self.last_good_t is not None and t_s - self.last_good_t > p.reset_after_s:
-            # the tracked solution has stopped explaining the links: start again cold
-            self.bias_hist, self.last_fix, self.last_good_t, self.refused_since = [], None, None, None
+            # the tracked solution has stopped explaining the links: start again cold, but
+            # with the capture where the clock is expected (the oscillator does not forget its
+            # time: after a minute of drift the bias is microseconds from where it started,
+            # far outside the acquisition's search)
+            here = [(t_s, self.bias_estimate(t_s))] if self.bias_hist else []
+            self.bias_hist, self.last_fix, self.last_good_t, self.refused_since = here, None, None, None
+            self.refused_hist = []
             self.resets += 1
         elif self.refused_since is not None and t_s - self.refused_since > p.reset_after_s:
-            # consistent fixes whose bias the tracking refused for that long: it learns afresh
-            self.bias_hist, self.refused_since = [], None
+            # consistent fixes whose bias the tracking refused for that long: it learns afresh,
+            # from them
+            self.bias_hist, self.refused_since = self.refused_hist[-2:], None
+            self.refused_hist = []
             self.resets += 1
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
@@ -401,11 +423,12 @@ class RobotEmulator:
             res = best
         if self._good(res, t_s):
             if self.feeds_clock(res, t_s):
-                self.bias_hist = (self.bias_hist + [(t_s, res.fix.bias_m / C_M_S)])[-2:]
-                self.refused_since = None
+                self._feed_clock(t_s, res.fix.bias_m / C_M_S)
+                self.refused_since, self.refused_hist = None, []
             elif int(np.sum(res.used)) > need and rms_residual(res.fix) <= p.fde_rms_m:
                 self.clock_refused += 1
                 self.refused_since = t_s if self.refused_since is None else self.refused_since
+                self.refused_hist = self._unwrapped(self.refused_hist, t_s, res.fix.bias_m / C_M_S)
             self.last_fix = (t_s, res.fix.position_m.copy())
             self.last_good_t = t_s
             self.misses = 0

@@ -75,6 +75,11 @@ class ReceiverParams:
     #: The oscillator's largest drift (dimensionless): the bound while one fix has fed the
     #: tracking and its rate is not known yet (2 ppm: a temperature-compensated crystal).
     clock_max_drift: float = 2e-6
+    #: The clock tracking keeps the biases of this many fixes that fed it, within
+    #: ``clock_window_s`` of the latest, and extrapolates the robust line through them
+    #: (:func:`common.estimation.tracking.clock_line`).
+    clock_points: int = 10
+    clock_window_s: float = 2.0
     #: The capture opens this long before the predicted first arrival (s).
     guard_s: float = 3e-9
     #: Acquisition: a capture with no good fix is retried with the window moved by
@@ -109,6 +114,8 @@ class ReceiverParams:
                 continue
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"ReceiverParams.{name}: must be a finite number >= 0, got {value!r}")
+        if self.clock_points < 2 or not self.clock_window_s > 0:
+            raise ValueError("ReceiverParams: clock_points must be >= 2 and clock_window_s > 0")
         if self.range_sigma_m <= 0 or self.acquisition_step_symbols <= 0:
             raise ValueError("ReceiverParams: range_sigma_m and acquisition_step_symbols must be > 0")
 

@@ -35,7 +35,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["TrackParams", "Track"]
+__all__ = ["TrackParams", "Track", "clock_line"]
+
+
+def clock_line(history, t_s: float) -> float:
+    """The receiver clock's bias (s) at ``t_s`` from its tracked history ``[(t, bias), ...]``
+    (oldest first): the last value with one point; with more, the robust line through them
+    (Theil-Sen: the median of the pairwise slopes, and the median of the points moved along
+    it to the latest time), extrapolated.  One wrong bias among them (a fix that left out the
+    wrong link) moves neither, where the line through the last two points takes its rate
+    from it and the window drifts off the pulses by that error every epoch."""
+    if not history:
+        raise ValueError("clock_line needs at least one (t, bias) point")
+    ts = np.array([h[0] for h in history], float)
+    bs = np.array([h[1] for h in history], float)
+    if ts.size == 1:
+        return float(bs[0])
+    i, j = np.triu_indices(ts.size, 1)
+    dt = ts[j] - ts[i]
+    ok = dt > 0
+    if not ok.any():
+        return float(np.median(bs))
+    slope = float(np.median((bs[j] - bs[i])[ok] / dt[ok]))
+    at_last = float(np.median(bs + slope * (ts[-1] - ts)))
+    return at_last + slope * (t_s - ts[-1])
 
 
 @dataclass(frozen=True)

@@ -337,3 +337,70 @@ def test_a_robot_left_in_a_wrong_state_finds_its_fix_again_within_two_seconds():
             recovered = t - t0
             break
     assert recovered is not None and recovered <= 2.0, recovered
+
+
+def test_the_clock_line_through_the_fixes_is_robust_to_one_wrong_bias():
+    from common.estimation.tracking import clock_line
+    ts = np.arange(10) * 0.1
+    bs = 5e-9 + 56e-9 * ts
+    assert clock_line(list(zip(ts, bs)), 1.5) == pytest.approx(5e-9 + 56e-9 * 1.5, abs=1e-15)
+    assert clock_line([(0.3, 7e-9)], 9.0) == 7e-9
+    wrong = bs.copy()
+    wrong[-2] -= 2.5e-9                     # a fix that left out the wrong link: 0.75 m of bias off
+    assert clock_line(list(zip(ts, wrong)), 1.5) == pytest.approx(5e-9 + 56e-9 * 1.5, abs=1e-14)
+    # the line through the last two points would take its rate from it: 25 ns off in 1 s
+    last_two = wrong[-1] + (wrong[-1] - wrong[-2]) / 0.1 * (1.5 - ts[-1])
+    assert abs(last_two - (5e-9 + 56e-9 * 1.5)) > 10e-9
+    with pytest.raises(ValueError):
+        clock_line([], 0.0)
+
+
+def _drifting_robot(seed: int):
+    from common.edge.scenario import default_scenario
+    sc = default_scenario()
+    emu = sc.emulator(sc.robots[0], np.random.default_rng(seed), DETECTOR)
+    emu.clock = (4e-9, 5.6e-8)               # 56 ns a second: 0.8 symbol periods of 70 ns a second
+    return emu, _views(sc)
+
+
+def _bias_error_s(emu, t):
+    return emu.clock[0] + emu.clock[1] * t - emu.bias_estimate(t)
+
+
+def test_one_wrong_bias_in_the_clock_tracking_does_not_lose_the_capture():
+    from common.estimation.fixing import rms_residual
+    emu, views = _drifting_robot(5)
+    for k in range(30):
+        emu.epoch(k / 10, views, False)
+    assert len(emu.bias_hist) >= 5 and abs(_bias_error_s(emu, 3.0)) < 0.05e-9
+    t_last, b_last = emu.bias_hist[-1]
+    emu.bias_hist[-1] = (t_last, b_last - 2.5e-9)       # a fix that fed the clock 0.75 m off
+    good = 0
+    for k in range(30, 60):
+        out = emu.epoch(k / 10, views, False)
+        fix = out.result.fix
+        good += fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05
+    assert good >= 28 and emu.resets == 0
+    assert abs(_bias_error_s(emu, 6.0)) < 0.2e-9
+
+
+def test_after_a_long_gap_the_robot_reacquires_where_its_drifting_clock_has_gone():
+    # three seconds of tracking, then 17 s without an epoch (a robot that stopped listening):
+    # its clock has drifted by a microsecond, fifteen symbol periods, far outside the
+    # acquisition's search around zero; the reset keeps the capture where the clock is expected
+    from common.estimation.fixing import rms_residual
+    emu, views = _drifting_robot(6)
+    for k in range(30):
+        emu.epoch(k / 10, views, False)
+    t0 = 20.0
+    assert emu.clock[0] + emu.clock[1] * t0 > 1.0e-6
+    recovered = None
+    for k in range(30):
+        t = t0 + k / 10
+        out = emu.epoch(t, views, False)
+        fix = out.result.fix
+        if fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05:
+            recovered = t - t0
+            break
+    assert emu.resets == 1
+    assert recovered is not None and recovered <= 2.0, recovered
