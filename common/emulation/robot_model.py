@@ -179,6 +179,7 @@ class RobotEmulator:
         self.clock_refused = 0      # good fixes kept out of the clock tracking (its bias jumped)
         self.refused_since: float | None = None     # first refused fix since the last that fed the clock
         self.refused_hist: list[tuple[float, float]] = []   # (t, bias_s) of those refused fixes
+        self.window_hist: list[tuple[float, float]] = []    # (t, bias_s) of the last two good fixes
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
         self.odometry = Odometry(np.random.default_rng(rng.integers(1 << 62)))
@@ -195,9 +196,16 @@ class RobotEmulator:
     def bias_estimate(self, t_s: float) -> float:
         """Clock bias (s) extrapolated from the fixes that fed the tracking
         (:func:`common.estimation.tracking.clock_line`); 0 before the first."""
-        if not self.bias_hist:
-            return 0.0
-        return clock_line(self.bias_hist, t_s)
+        if self.bias_hist:
+            return clock_line(self.bias_hist, t_s)
+        if self.window_hist:
+            # no checked fix has fed the tracking yet (every fix without a link to spare):
+            # the window follows the good fixes all the same (a wrong one is off by metres, a
+            # few nanoseconds; a window left at zero is off by the drift, a symbol period within
+            # seconds, and then every link of a capture misaligned by a symbol reads attenuated
+            # while its ranges, modulo the period, still fit)
+            return clock_line(self.window_hist, t_s)
+        return 0.0
 
     def _feed_clock(self, t_s: float, bias_s: float) -> None:
         """Add a fix's bias to the tracking, on the symbol period's wrap of the prediction
@@ -209,7 +217,7 @@ class RobotEmulator:
         the tracking's prediction, and only the last ``clock_points``, those older than
         ``clock_window_s`` dropped but the last two kept."""
         p = self.params
-        if self.bias_hist:
+        if self.bias_hist or self.window_hist:
             period = self.cfg.symbol_period_s
             b_hat = self.bias_estimate(t_s)
             bias_s = b_hat + (bias_s - b_hat) - period * np.round((bias_s - b_hat) / period)
@@ -391,9 +399,9 @@ class RobotEmulator:
             # with the capture where the clock is expected (the oscillator does not forget its
             # time: after a minute of drift the bias is microseconds from where it started,
             # far outside the acquisition's search)
-            here = [(t_s, self.bias_estimate(t_s))] if self.bias_hist else []
+            here = [(t_s, self.bias_estimate(t_s))] if self.bias_hist or self.window_hist else []
             self.bias_hist, self.last_fix, self.last_good_t, self.refused_since = here, None, None, None
-            self.refused_hist = []
+            self.refused_hist, self.window_hist = [], []
             self.resets += 1
         elif self.refused_since is not None and t_s - self.refused_since > p.reset_after_s:
             # consistent fixes whose bias the tracking refused for that long: it learns afresh,
@@ -422,6 +430,7 @@ class RobotEmulator:
                     break
             res = best
         if self._good(res, t_s):
+            self.window_hist = self._unwrapped(self.window_hist, t_s, res.fix.bias_m / C_M_S)[-2:]
             if self.feeds_clock(res, t_s):
                 self._feed_clock(t_s, res.fix.bias_m / C_M_S)
                 self.refused_since, self.refused_hist = None, []

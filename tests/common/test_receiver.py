@@ -404,3 +404,18 @@ def test_after_a_long_gap_the_robot_reacquires_where_its_drifting_clock_has_gone
             break
     assert emu.resets == 1
     assert recovered is not None and recovered <= 2.0, recovered
+
+
+def test_fixes_with_no_link_to_spare_keep_the_capture_on_a_drifting_clock():
+    # three anchors for a fix at known height: no fix has a link to spare, so none feeds the
+    # clock tracking; the capture window follows the good fixes all the same, or a clock
+    # drifting 56 ns a second leaves it a symbol period (70 ns) behind within 1.3 s
+    from common.estimation.fixing import rms_residual
+    emu, views = _drifting_robot(7)
+    good = []
+    for k in range(60):
+        out = emu.epoch(k / 10, views[:3], False)
+        fix = out.result.fix
+        good.append(fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05)
+    assert not emu.bias_hist                          # the tracking was never fed
+    assert sum(good[20:]) >= 38 and abs(_bias_error_s(emu, 6.0)) < 2e-9
