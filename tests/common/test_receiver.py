@@ -318,7 +318,6 @@ def test_a_robot_left_in_a_wrong_state_finds_its_fix_again_within_two_seconds():
     # whatever a bad stretch left (a clock estimate 27 ns off tracked with a wrong rate,
     # a prior 2 m away), the robot acquires afresh: good fixes again within 2 s
     from common.edge.scenario import default_scenario
-    from common.estimation.fixing import rms_residual
     sc = default_scenario()
     views = _views(sc)
     emu = sc.emulator(sc.robots[0], np.random.default_rng(4), DETECTOR)
@@ -328,14 +327,7 @@ def test_a_robot_left_in_a_wrong_state_finds_its_fix_again_within_two_seconds():
     t0 = 1.0
     emu.bias_hist = [(0.8, emu.bias_hist[-1][1] + 27e-9), (0.9, emu.bias_hist[-1][1] + 29e-9)]
     emu.last_fix = (0.9, emu.last_fix[1] + np.array([2.0, 0.0, 0.0]))
-    recovered = None
-    for k in range(40):
-        t = t0 + k / 10
-        out = emu.epoch(t, views, False)
-        fix = out.result.fix
-        if fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05:
-            recovered = t - t0
-            break
+    recovered = _seconds_to_a_good_fix(emu, views, t0, 40)
     assert recovered is not None and recovered <= 2.0, recovered
 
 
@@ -367,19 +359,29 @@ def _bias_error_s(emu, t):
     return emu.clock[0] + emu.clock[1] * t - emu.bias_estimate(t)
 
 
-def test_one_wrong_bias_in_the_clock_tracking_does_not_lose_the_capture():
+def _right(out) -> bool:
+    """The epoch's fix fits its links and lies within 5 cm of the truth."""
     from common.estimation.fixing import rms_residual
+    fix = out.result.fix
+    return fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05
+
+
+def _seconds_to_a_good_fix(emu, views, t0: float, epochs: int):
+    """Seconds from ``t0`` to the first right fix, epochs 0.1 s apart (None: none within)."""
+    for k in range(epochs):
+        if _right(emu.epoch(t0 + k / 10, views, False)):
+            return k / 10
+    return None
+
+
+def test_one_wrong_bias_in_the_clock_tracking_does_not_lose_the_capture():
     emu, views = _drifting_robot(5)
     for k in range(30):
         emu.epoch(k / 10, views, False)
     assert len(emu.bias_hist) >= 5 and abs(_bias_error_s(emu, 3.0)) < 0.05e-9
     t_last, b_last = emu.bias_hist[-1]
     emu.bias_hist[-1] = (t_last, b_last - 2.5e-9)       # a fix that fed the clock 0.75 m off
-    good = 0
-    for k in range(30, 60):
-        out = emu.epoch(k / 10, views, False)
-        fix = out.result.fix
-        good += fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05
+    good = sum(_right(emu.epoch(k / 10, views, False)) for k in range(30, 60))
     assert good >= 28 and emu.resets == 0
     assert abs(_bias_error_s(emu, 6.0)) < 0.2e-9
 
@@ -388,20 +390,12 @@ def test_after_a_long_gap_the_robot_reacquires_where_its_drifting_clock_has_gone
     # three seconds of tracking, then 17 s without an epoch (a robot that stopped listening):
     # its clock has drifted by a microsecond, fifteen symbol periods, far outside the
     # acquisition's search around zero; the reset keeps the capture where the clock is expected
-    from common.estimation.fixing import rms_residual
     emu, views = _drifting_robot(6)
     for k in range(30):
         emu.epoch(k / 10, views, False)
     t0 = 20.0
     assert emu.clock[0] + emu.clock[1] * t0 > 1.0e-6
-    recovered = None
-    for k in range(30):
-        t = t0 + k / 10
-        out = emu.epoch(t, views, False)
-        fix = out.result.fix
-        if fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05:
-            recovered = t - t0
-            break
+    recovered = _seconds_to_a_good_fix(emu, views, t0, 30)
     assert emu.resets == 1
     assert recovered is not None and recovered <= 2.0, recovered
 
@@ -410,12 +404,7 @@ def test_fixes_with_no_link_to_spare_keep_the_capture_on_a_drifting_clock():
     # three anchors for a fix at known height: no fix has a link to spare, so none feeds the
     # clock tracking; the capture window follows the good fixes all the same, or a clock
     # drifting 56 ns a second leaves it a symbol period (70 ns) behind within 1.3 s
-    from common.estimation.fixing import rms_residual
     emu, views = _drifting_robot(7)
-    good = []
-    for k in range(60):
-        out = emu.epoch(k / 10, views[:3], False)
-        fix = out.result.fix
-        good.append(fix is not None and rms_residual(fix) < 0.05 and np.linalg.norm(fix.position_m - out.truth_m) < 0.05)
+    good = [_right(emu.epoch(k / 10, views[:3], False)) for k in range(60)]
     assert not emu.bias_hist                          # the tracking was never fed
     assert sum(good[20:]) >= 38 and abs(_bias_error_s(emu, 6.0)) < 2e-9
