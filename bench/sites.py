@@ -303,7 +303,8 @@ def refuse(path: Path, gps: str = "rtk", plan: str = "known", search: str = "tou
     victims = grid.victims()
     errs, false = match(victims, [np.asarray(b.position) for b in sc.scene.bodies])
     out = {"seed": seed, "victim_errors_m": errs, "victim_postures": [b.posture for b in sc.scene.bodies],
-           "victim_places": [v["where"] for v in g.labels["victims"]], "false_victims": false, "links": int(d["t"].size), "not_judged": int((~judged).sum()),
+           "victim_places": [v["where"] for v in g.labels["victims"]], "false_victims": false,
+           "links": int(d["t"].size), "not_judged": int((~judged).sum()),
            "calls_by_planned_snr": calls_by_planned_snr(sc, d, snr),
            "off_reports": [off_report_cause(sc, v.enu_m[:2], d["anchor_m"]) for v in victims
                            if not any(np.hypot(*(v.enu_m[:2] - np.asarray(b.position))) <= 0.5

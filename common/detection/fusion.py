@@ -360,17 +360,13 @@ class ShadowGrid:
         """``"place_rate"``: per posture, the footprint matrix with each entry times what its link
         adds at that cell, its likelihood ratio against its group's rate at that place
         (:meth:`_place_rates`)."""
-        p = self.params
         rates, block_of = self._place_rates(Ws[0])
-        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
+        pc, _ = self._calls()
         group = np.asarray(self._group_of)
-        pd = p.body_detection
         out = []
         for W in Ws:
             row = np.repeat(np.arange(W.shape[0]), np.diff(W.indptr))
-            pb = rates[group[row], block_of[W.indices]]
-            q = pc[row]
-            w = np.log((q * pd + (1 - q) * (1 - pd)) / (q * pb + (1 - q) * (1 - pb)))
+            w = _rate_ratio(pc[row], self.params.body_detection, rates[group[row], block_of[W.indices]])
             out.append(csr_matrix((W.data * w, W.indices, W.indptr), shape=W.shape))
         return out
 
@@ -398,8 +394,7 @@ class ShadowGrid:
                 grown.append(link[ok] * n_blocks + (bx[ok] + dx) * nby + by[ok] + dy)
         pairs = np.unique(np.concatenate(grown))
         link, blk = pairs // n_blocks, pairs % n_blocks
-        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
-        called = (pc > 0.5).astype(float)
+        _, called = self._calls()
         group = np.asarray(self._group_of)
         n_g = len(self._groups)
         near_n = np.bincount(group[link] * n_blocks + blk, minlength=n_g * n_blocks).reshape(n_g, n_blocks)
@@ -408,13 +403,9 @@ class ShadowGrid:
         tot_n = np.bincount(group, minlength=n_g).astype(float)
         tot_b = np.bincount(group, weights=called, minlength=n_g)
         # the prior each group's rate is shrunk toward: its anchor's share (as _rate_weights)
-        anchor = np.asarray(self._anchor_of)
-        n_a = np.bincount(anchor, minlength=len(self._anchors))
-        pa = ((np.bincount(anchor, weights=called, minlength=len(self._anchors)) + p.base_blocked * p.base_links)
-              / (n_a + p.base_links))
         g_anchor = np.zeros(n_g, int)
-        g_anchor[group] = anchor
-        prior = pa[g_anchor][:, None]
+        g_anchor[group] = np.asarray(self._anchor_of)
+        prior = self._anchor_shares(called)[g_anchor][:, None]
         rest_n, rest_b = tot_n[:, None] - near_n, tot_b[:, None] - near_b
         own = (tot_b[:, None] + prior * p.base_links) / (tot_n[:, None] + p.base_links)
         left = (rest_b + prior * p.base_links) / (rest_n + p.base_links)
@@ -430,19 +421,38 @@ class ShadowGrid:
         anchor's share from ``Pd`` (without a plan; with one, of each group's share), never
         above zero."""
         p = self.params
-        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
-        called = (pc > 0.5).astype(float)
-        anchor = np.asarray(self._anchor_of)
-        n_a = np.bincount(anchor, minlength=len(self._anchors))
-        pb = ((np.bincount(anchor, weights=called, minlength=len(self._anchors)) + p.base_blocked * p.base_links)
-              / (n_a + p.base_links))[anchor]
+        pc, called = self._calls()
+        pb = self._anchor_shares(called)[np.asarray(self._anchor_of)]
         group = np.asarray(self._group_of)
         n_g = np.bincount(group, minlength=len(self._groups))[group]
         pb = (np.bincount(group, weights=called, minlength=len(self._groups))[group] + pb * p.base_links) / (
             n_g + p.base_links)
-        pd = p.body_detection
-        pb = np.minimum(pb, pd)
-        return np.log((pc * pd + (1 - pc) * (1 - pd)) / (pc * pb + (1 - pc) * (1 - pb)))
+        return _rate_ratio(pc, p.body_detection, np.minimum(pb, p.body_detection))
+
+    def _calls(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per link, the detector's probability of a body, and 1.0 where it is called blocked."""
+        pc = (np.array([r[1] for r in self._rows]) + 1) / 2
+        return pc, (pc > 0.5).astype(float)
+
+    def _anchor_shares(self, called: np.ndarray) -> np.ndarray:
+        """Per anchor, its share of blocked calls shrunk by ``base_links`` toward ``base_blocked``
+        (the prior every group's rate of that anchor is shrunk toward)."""
+        p = self.params
+        anchor = np.asarray(self._anchor_of)
+        n_a = np.bincount(anchor, minlength=len(self._anchors))
+        return ((np.bincount(anchor, weights=called, minlength=len(self._anchors)) + p.base_blocked * p.base_links)
+                / (n_a + p.base_links))
+
+    def _images_of_active(self, Ws: list, lg: np.ndarray):
+        """``active -> images`` (posture x cells): the evidence of the active links, for the
+        pursuit (``Ws``: the postures' footprints, ``lg``: the links' log-odds)."""
+        if self.params.evidence == "place_rate":
+            # what each link adds to each cell it passes depends on the place: per posture the
+            # weighted footprints, summed over the active links
+            WTs = [Wp.T.tocsr() for Wp in self._weighted(Ws)]
+            return lambda active: np.stack([WT @ active.astype(float) for WT in WTs])
+        lw = self._weights(lg)                    # what each link adds
+        return lambda active: np.stack([W.T @ np.where(active, lw, 0.0) for W in Ws])
 
     def _claims(self, passes, cells: np.ndarray, eligible: np.ndarray) -> np.ndarray:
         """The eligible links that pass over any of ``cells`` (flat indices)."""
@@ -468,19 +478,8 @@ class ShadowGrid:
         p = self.params
         systems = [self._system(k) for k in range(len(p.body_heights_m))]
         Ws = [sy[0] for sy in systems]
-        lg, t = systems[0][2], systems[0][3]
-        if p.evidence == "place_rate":
-            # what each link adds to each cell it passes depends on the place: per posture the
-            # weighted footprints, summed over the active links
-            WTs = [Wp.T.tocsr() for Wp in self._weighted(Ws)]
-
-            def images(active):
-                return np.stack([WT @ active.astype(float) for WT in WTs])
-        else:
-            lw = self._weights(lg)                    # what each link adds
-
-            def images(active):
-                return np.stack([W.T @ np.where(active, lw, 0.0) for W in Ws])
+        t = systems[0][3]
+        images = self._images_of_active(Ws, systems[0][2])
         passes = [(W > p.claim_weight).tocsc() for W in Ws]
         blocked = systems[0][1] > 0                    # called a body (p > 0.5)
         active = np.ones(t.size, bool)
@@ -673,6 +672,12 @@ def _crossed_walls(a: np.ndarray, b: np.ndarray, walls: np.ndarray | None) -> np
                        - (u[..., 1] - o[..., 1]) * (q[..., 0] - o[..., 0]))
 
     return (side(p0, p1, a) * side(p0, p1, b) < 0) & (side(a, b, p0) * side(a, b, p1) < 0)
+
+
+def _rate_ratio(pc: np.ndarray, pd: float, pb: np.ndarray) -> np.ndarray:
+    """A link's likelihood ratio of a body (detection rate ``pd``) against the background rate
+    ``pb`` of blocked calls, its call mixed by its probability ``pc``."""
+    return np.log((pc * pd + (1 - pc) * (1 - pd)) / (pc * pb + (1 - pc) * (1 - pb)))
 
 
 def _largest(imgs: np.ndarray) -> np.ndarray:

@@ -207,20 +207,17 @@ class RobotEmulator:
             return clock_line(self.window_hist, t_s)
         return 0.0
 
-    def _feed_clock(self, t_s: float, bias_s: float) -> None:
-        """Add a fix's bias to the tracking, on the symbol period's wrap of the prediction
-        (a window a whole period off reads the same frame timing)."""
-        self.bias_hist = self._unwrapped(self.bias_hist, t_s, bias_s)
-
     def _unwrapped(self, hist: list, t_s: float, bias_s: float) -> list:
         """``hist`` with ``(t_s, bias_s)`` appended, the bias moved by whole symbol periods to
-        the tracking's prediction, and only the last ``clock_points``, those older than
-        ``clock_window_s`` dropped but the last two kept."""
+        the tracking's prediction (a window a whole period off reads the same frame timing),
+        and only the last ``clock_points``, those older than ``clock_window_s`` dropped but the
+        last two kept."""
         p = self.params
         if self.bias_hist or self.window_hist:
             period = self.cfg.symbol_period_s
             b_hat = self.bias_estimate(t_s)
-            bias_s = b_hat + (bias_s - b_hat) - period * np.round((bias_s - b_hat) / period)
+            d = bias_s - b_hat
+            bias_s = b_hat + d - period * np.round(d / period)
         out = (hist + [(t_s, bias_s)])[-p.clock_points:]
         return [h for k, h in enumerate(out) if t_s - h[0] <= p.clock_window_s or k >= len(out) - 2]
 
@@ -381,8 +378,9 @@ class RobotEmulator:
         transmit time; the clock drifts by well under a picosecond between slots.
 
         A good fix (it fits its links and has one to spare) feeds the clock tracking
-        and the prior; after ``params.reset_after_s`` without one, both are
-        forgotten and the robot acquires from scratch.
+        and the prior; after ``params.reset_after_s`` without one, the clock's rate
+        and the prior are forgotten and the robot acquires afresh around the bias the
+        clock is expected at (:meth:`_reset_if_lost`).
 
         Acquisition: until two fixes give the clock's rate, or after two missed
         epochs (``params.reacquire_after_misses``), a capture that yields no good
@@ -394,55 +392,12 @@ class RobotEmulator:
         on recovery; offline runs leave it unbounded).
         """
         p = self.params
-        if self.last_good_t is not None and t_s - self.last_good_t > p.reset_after_s:
-            # the tracked solution has stopped explaining the links: start again cold, but
-            # with the capture where the clock is expected (the oscillator does not forget its
-            # time: after a minute of drift the bias is microseconds from where it started,
-            # far outside the acquisition's search)
-            here = [(t_s, self.bias_estimate(t_s))] if self.bias_hist or self.window_hist else []
-            self.bias_hist, self.last_fix, self.last_good_t, self.refused_since = here, None, None, None
-            self.refused_hist, self.window_hist = [], []
-            self.resets += 1
-        elif self.refused_since is not None and t_s - self.refused_since > p.reset_after_s:
-            # consistent fixes whose bias the tracking refused for that long: it learns afresh,
-            # from them
-            self.bias_hist, self.refused_since = self.refused_hist[-2:], None
-            self.refused_hist = []
-            self.resets += 1
+        self._reset_if_lost(t_s)
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
-        need = self.links_needed
         if not self._good(res, t_s) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
-            # every window of the grid (one symbol period's worth) until one gives a good
-            # fix with a link to spare; else the best of them: most links, then the
-            # links that agree best (a wrapped window fits three links as well as the
-            # right one, but never all of them)
-            step = self.cfg.symbol_period_s * p.acquisition_step_symbols
-            best = res
-            for k in sorted(range(-p.acquisition_steps, p.acquisition_steps + 1), key=abs)[1:]:
-                if out_of_time is not None and out_of_time():
-                    self.budget_stops += 1
-                    break
-                trial = self._receive(t_s, anchors, simultaneous, b_hat + k * step)
-                if self._rank(trial, t_s) > self._rank(best, t_s):
-                    best = trial
-                if self._good(trial, t_s) and int(np.sum(trial.used)) > need:
-                    break
-            res = best
-        if self._good(res, t_s):
-            self.window_hist = self._unwrapped(self.window_hist, t_s, res.fix.bias_m / C_M_S)[-2:]
-            if self.feeds_clock(res, t_s):
-                self._feed_clock(t_s, res.fix.bias_m / C_M_S)
-                self.refused_since, self.refused_hist = None, []
-            elif int(np.sum(res.used)) > need and rms_residual(res.fix) <= p.fde_rms_m:
-                self.clock_refused += 1
-                self.refused_since = t_s if self.refused_since is None else self.refused_since
-                self.refused_hist = self._unwrapped(self.refused_hist, t_s, res.fix.bias_m / C_M_S)
-            self.last_fix = (t_s, res.fix.position_m.copy())
-            self.last_good_t = t_s
-            self.misses = 0
-        else:
-            self.misses += 1
+            res = self._acquire(t_s, anchors, simultaneous, b_hat, res, out_of_time)
+        self._learn(res, t_s)
         truth = self.true_position(t_s)
         self.track.predict(self.odometry.read(truth))
         usable = res.fix is not None and rms_residual(res.fix) < p.good_fix_rms_m
@@ -454,3 +409,60 @@ class RobotEmulator:
             cov = np.zeros((3, 3))
             cov[:2, :2] = self.track.P
         return EpochOutput(res, truth, tuple(a.anchor_id for a in anchors), track, cov, event)
+
+    def _reset_if_lost(self, t_s: float) -> None:
+        """Forget what a bad stretch left: after ``reset_after_s`` without a good fix, the clock's
+        rate, the prior and the refused fixes (the capture stays where the clock is expected:
+        the oscillator does not forget its time, and after a minute of drift the bias is
+        microseconds from where it started, far outside the acquisition's search); after as
+        long of consistent fixes the tracking refused, the tracking, which learns afresh from
+        those fixes."""
+        p = self.params
+        if self.last_good_t is not None and t_s - self.last_good_t > p.reset_after_s:
+            here = [(t_s, self.bias_estimate(t_s))] if self.bias_hist or self.window_hist else []
+            self.bias_hist, self.last_fix, self.last_good_t, self.refused_since = here, None, None, None
+            self.refused_hist, self.window_hist = [], []
+            self.resets += 1
+        elif self.refused_since is not None and t_s - self.refused_since > p.reset_after_s:
+            self.bias_hist, self.refused_since = self.refused_hist[-2:], None
+            self.refused_hist = []
+            self.resets += 1
+
+    def _acquire(self, t_s, anchors, simultaneous, b_hat, res, out_of_time) -> EpochResult:
+        """Every window of the grid (one symbol period's worth) around ``b_hat`` until one gives
+        a good fix with a link to spare; else the best of them and ``res``: most links, then the
+        links that agree best (a wrapped window fits three links as well as the right one, but
+        never all of them)."""
+        p = self.params
+        step = self.cfg.symbol_period_s * p.acquisition_step_symbols
+        best = res
+        for k in sorted(range(-p.acquisition_steps, p.acquisition_steps + 1), key=abs)[1:]:
+            if out_of_time is not None and out_of_time():
+                self.budget_stops += 1
+                break
+            trial = self._receive(t_s, anchors, simultaneous, b_hat + k * step)
+            if self._rank(trial, t_s) > self._rank(best, t_s):
+                best = trial
+            if self._good(trial, t_s) and int(np.sum(trial.used)) > self.links_needed:
+                break
+        return best
+
+    def _learn(self, res: EpochResult, t_s: float) -> None:
+        """What the epoch's result teaches: a good fix moves the capture window, feeds the clock
+        tracking if it may (or is counted as refused), and becomes the prior; else a miss."""
+        p = self.params
+        if not self._good(res, t_s):
+            self.misses += 1
+            return
+        bias_s = res.fix.bias_m / C_M_S
+        self.window_hist = self._unwrapped(self.window_hist, t_s, bias_s)[-2:]
+        if self.feeds_clock(res, t_s):
+            self.bias_hist = self._unwrapped(self.bias_hist, t_s, bias_s)
+            self.refused_since, self.refused_hist = None, []
+        elif int(np.sum(res.used)) > self.links_needed and rms_residual(res.fix) <= p.fde_rms_m:
+            self.clock_refused += 1
+            self.refused_since = t_s if self.refused_since is None else self.refused_since
+            self.refused_hist = self._unwrapped(self.refused_hist, t_s, bias_s)
+        self.last_fix = (t_s, res.fix.position_m.copy())
+        self.last_good_t = t_s
+        self.misses = 0
