@@ -129,7 +129,8 @@ def test_a_site_over_three_hosts_survives_a_cut_link(tmp_path):
             # fixes stored again, the 20 s fetched from the robot's journal
             assert wait_for(lambda: stored() > during + 150, 40), hosts.log("cc")
             recovery = time.monotonic() - t_heal
-            assert "fetched" in hosts.log("cc")
+            # the fetch stores page by page and logs once its last page is in
+            assert wait_for(lambda: "fetched" in hosts.log("cc"), 30), hosts.log("cc")
             j = Journal(jpath)
             try:
                 rows = j.all()
