@@ -121,7 +121,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
     truth = [np.asarray(b.position) for b in sc.scene.bodies]
     # the command center knows the plan the robots know
     grid = ShadowGrid((0, 0), sc.room.size_m[:2], walls=None if robot_plan is None else robot_plan.wall_rows())
-    fix_err, track_err, epochs, no_fix, resets = [], [], 0, 0, 0
+    fix_err, track_err, epochs, no_fix, resets, realigned = [], [], 0, 0, 0, 0
     calls: dict[str, list[int]] = {}
     track_counts: dict[str, int] = {}
     kept: list[tuple] = []                   # the fusion's input, for --links-out
@@ -172,6 +172,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
                                               None if np.isnan(ft.excess_delay_m) else ft.excess_delay_m,
                                               ft.peak_ratio_db]})
         resets += emu.resets
+        realigned += emu.realigned
         for k_, v_ in emu.track.counts.items():
             track_counts[k_] = track_counts.get(k_, 0) + v_
     victims = grid.victims()
@@ -195,7 +196,7 @@ def run_site(seed: int, gps: str, max_epochs: int | None, plan: str = "known",
             "false_victims": false, "detector_calls": {k: {"declared_human": v[0], "links": v[1],
                                                            "not_judged": v[2]}
                                                        for k, v in sorted(calls.items())},
-            "rows": rows, "resets": resets, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
+            "rows": rows, "resets": resets, "realigned": realigned, "track": track_counts, "wall_time_s": time.perf_counter() - t0,
             "timing": sc.site_timing.describe()}
 
 
@@ -383,7 +384,9 @@ def summarize(runs: list[dict]) -> dict:
                 "victims": len(errs),
                 "found_within_0_3_m": float(np.mean(np.asarray(errs) <= 0.3)) if errs else None,
                 "found_within_0_5_m": float(np.mean(np.asarray(errs) <= 0.5)) if errs else None,
-                "false_victims_per_site": float(np.mean([r["false_victims"] for r in rs]))}
+                "false_victims_per_site": float(np.mean([r["false_victims"] for r in rs])),
+                "resets": int(sum(r["resets"] for r in rs)),
+                "realigned": int(sum(r.get("realigned", 0) for r in rs))}
 
     out = {"pooled": pool(runs),
            "anchors_outside": pool([r for r in runs if r["labels"]["anchors_outside"]]),
@@ -503,7 +506,8 @@ def main(argv=None) -> int:
     print(f"{n} sites in {out['wall_time_s']:.0f} s: fix error median of sites {p['fix_error_median_of_sites_m'] * 100:.1f} cm, "
           f"worst site p95 {p['fix_error_p95_worst_site_m']:.2f} m, {p['fraction_over_0_5_m']:.1%} of epochs over 0.5 m; "
           f"victims within 0.3 m {p['found_within_0_3_m']:.0%}, within 0.5 m {p['found_within_0_5_m']:.0%}, "
-          f"{p['false_victims_per_site']:.1f} false victims per site; wrote {args.json}")
+          f"{p['false_victims_per_site']:.1f} false victims per site; {p['resets']} resets, {p['realigned']} captures "
+          f"opened again on their code's period; wrote {args.json}")
     ob = out["summary"]["observable"]
     print(f"  observable victims (>= {ob['min_links']} links their body shadows): {ob['fraction_of_victims']:.0%} of "
           f"{p['victims']}; of them found within 0.3 m {ob['found_within_0_3_m'] or 0:.0%}, within 0.5 m "

@@ -177,6 +177,7 @@ class RobotEmulator:
         self.last_good_t: float | None = None
         self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
         self.clock_refused = 0      # good fixes kept out of the clock tracking (its bias jumped)
+        self.realigned = 0          # captures opened again whole symbol periods earlier (code slip)
         self.refused_since: float | None = None     # first refused fix since the last that fed the clock
         self.refused_hist: list[tuple[float, float]] = []   # (t, bias_s) of those refused fixes
         self.window_hist: list[tuple[float, float]] = []    # (t, bias_s) of the last two good fixes
@@ -366,8 +367,30 @@ class RobotEmulator:
         return abs(d) <= p.clock_jump_m + rate * max(t_s - self.bias_hist[-1][0], 0.0)
 
     def _rank(self, res: EpochResult, t_s: float) -> tuple:
-        """How much an acquisition trial's result is worth: good, links used, agreement."""
-        return (self._good(res, t_s), int(np.sum(res.used)) if res.fix is not None else -1, -res.all_links_rms_m)
+        """How much an acquisition trial's result is worth: good and aligned with the training
+        code, links used, agreement."""
+        return (self._good(res, t_s) and not self.slip_of(res),
+                int(np.sum(res.used)) if res.fix is not None else -1, -res.all_links_rms_m)
+
+    @staticmethod
+    def slip_of(res: EpochResult) -> int:
+        """The whole symbol periods the capture of ``res`` was opened late by, as more than half
+        of its links' training codes read it (:attr:`EpochResult.slips`); else 0."""
+        read = [k for k in res.slips if k]
+        if not read:
+            return 0
+        k = max(set(read), key=read.count)
+        return k if 2 * read.count(k) > len(res.slips) else 0
+
+    def _realign(self, k: int) -> float:
+        """The capture was opened ``k`` symbol periods late: the clock tracking (and the
+        window's and the refused fixes' histories) had the bias on the wrong period (ranges
+        modulo the period cannot tell).  Move them all ``k`` periods back; returns the move (s)."""
+        d = k * self.cfg.symbol_period_s
+        self.bias_hist, self.window_hist, self.refused_hist = (
+            [(t, b - d) for t, b in h] for h in (self.bias_hist, self.window_hist, self.refused_hist))
+        self.realigned += 1
+        return d
 
     def epoch(self, t_s: float, anchors: list[AnchorView], simultaneous: bool,
               out_of_time: Callable[[], bool] | None = None) -> EpochOutput:
@@ -395,6 +418,10 @@ class RobotEmulator:
         self._reset_if_lost(t_s)
         b_hat = self.bias_estimate(t_s)
         res = self._receive(t_s, anchors, simultaneous, b_hat)
+        k = self.slip_of(res)
+        if k:
+            b_hat -= self._realign(k)
+            res = self._receive(t_s, anchors, simultaneous, b_hat)
         if not self._good(res, t_s) and (len(self.bias_hist) < 2 or self.misses >= p.reacquire_after_misses):
             res = self._acquire(t_s, anchors, simultaneous, b_hat, res, out_of_time)
         self._learn(res, t_s)

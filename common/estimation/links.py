@@ -16,8 +16,8 @@ import numpy as np
 
 from common.detection.detector import (DetectorParams, linear_phase_fit, peak_ratio_db, spectrum_stats,
                                       transfer_function)
-from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, context_response, envelope,
-                                   matched_filter)
+from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, code_slip, context_response,
+                                   envelope, matched_filter)
 from common.propagation.channel import C_M_S
 from common.propagation.radio import RadioConfig, RxSpectrum
 
@@ -40,6 +40,9 @@ class LinkMeasurements:
     stats: tuple[LinkStats | None, ...]
     #: per link, its direct-path transfer function ``(f_hz, h)`` (None where it had none)
     transfers: tuple = ()
+    #: per link, the whole symbol periods its training code says the capture was opened
+    #: late by (:func:`common.estimation.toa.code_slip`; 0 where aligned or unreadable)
+    slips: tuple[int, ...] = ()
 
     def band_hz(self) -> np.ndarray:
         """The frequencies the links' transfer functions share (the detector's band), or a
@@ -66,8 +69,9 @@ class LinkMeasurements:
 
 
 def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], estimator: ToaEstimator,
-                  cfg: RadioConfig, detector: DetectorParams) -> LinkMeasurements:
-    """ToA and transfer-function statistics of every link (one frame and context per anchor)."""
+                  cfg: RadioConfig, detector: DetectorParams, slip_margin_db: float = 6.0) -> LinkMeasurements:
+    """ToA, transfer-function statistics and code alignment of every link (one frame and
+    context per anchor); ``slip_margin_db``: :func:`common.estimation.toa.code_slip`'s margin."""
     responses = []
     for fr, ctx in zip(frames, contexts):
         try:
@@ -95,7 +99,9 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         except ValueError:
             stats.append(None)
             transfers.append(None)
-    return LinkMeasurements(toas, tuple(stats), tuple(transfers))
+    slips = tuple(0 if r is None or not np.isfinite(toa) else code_slip(fr, ctx, float(toa), slip_margin_db)
+                  for fr, ctx, r, toa in zip(frames, contexts, responses, toas))
+    return LinkMeasurements(toas, tuple(stats), tuple(transfers), slips)
 
 
 def linear_delay_m(f_hz: np.ndarray, h: np.ndarray) -> float:

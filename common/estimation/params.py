@@ -82,6 +82,10 @@ class ReceiverParams:
     clock_window_s: float = 2.0
     #: The capture opens this long before the predicted first arrival (s).
     guard_s: float = 3e-9
+    #: A link's training code reads the capture opened whole symbol periods late when the
+    #: ISI model of that shift leaves this much less of the first arrival's energy
+    #: unexplained than the aligned model (dB; :func:`common.estimation.toa.code_slip`).
+    slip_margin_db: float = 6.0
     #: Acquisition: a capture with no good fix is retried with the window moved by
     #: ``acquisition_step_symbols`` of a symbol period, up to this many steps each way.
     acquisition_steps: int = 8

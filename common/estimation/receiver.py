@@ -66,6 +66,10 @@ class EpochResult:
     #: it (m): near zero for the links in the fix, the link's error for those left out
     #: (what the anchor integrity checks read); empty without a fix
     range_residuals_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: per link, the whole symbol periods its training code says the capture was opened late
+    #: by (:attr:`LinkMeasurements.slips`): a capture most of whose links read a slip gives
+    #: ranges right modulo the period and every link attenuated, and is opened again
+    slips: tuple[int, ...] = ()
 
 
 def planned_ranges(geometry: EpochGeometry, links: LinkMeasurements, params: ReceiverParams,
@@ -137,13 +141,13 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     """
     prior = check_prior(prior)
     n = len(frames)
-    links = measure_links(frames, contexts, estimator, cfg, detector)
+    links = measure_links(frames, contexts, estimator, cfg, detector, params.slip_margin_db)
     solver = Solver(geometry, planned_ranges(geometry, links, params, prior), params)
     first = first_fix(solver, links, prior)
     agree = first.all_links_rms_m
     if first.fix is None:
         return EpochResult(None, links.toas_s, [None] * n, first.used, first.error,
-                           EpochTrace(links, first, (), False) if trace else None, agree)
+                           EpochTrace(links, first, (), False) if trace else None, agree, slips=links.slips)
     out = settle(solver, links, first.used, first.fix, detector)
     if geometry.plan is not None:
         # the plan's delays where the answer is, not where the epoch started from
@@ -171,7 +175,9 @@ def process_epoch(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             # rather than one metres outside that the command center would refuse
             return EpochResult(None, links.toas_s, [None] * n, np.zeros(n, bool),
                                f"the fix left the site ({np.round(p, 1).tolist()} m)",
-                               EpochTrace(links, first, rounds, rechoice) if trace else None, agree)
+                               EpochTrace(links, first, rounds, rechoice) if trace else None, agree,
+                               slips=links.slips)
     resid = solver.rho - np.linalg.norm(geometry.anchors_m - out.fix.position_m, axis=1) - out.fix.bias_m
     return EpochResult(out.fix, links.toas_s, out.features, out.used, None,
-                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree, why, resid)
+                       EpochTrace(links, first, rounds, rechoice) if trace else None, agree, why, resid,
+                       links.slips)

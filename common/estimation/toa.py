@@ -37,6 +37,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Sequence
 
 import numpy as np
 
@@ -250,6 +251,72 @@ def _ls_rows(n_rows: int, n_blocks: int, codes: tuple[bytes, ...]):
     wn = w * (np.linalg.norm(Sp[0]) / np.linalg.norm(w))
     wn.setflags(write=False)
     return sp0, wn
+
+
+def _shifted(symbols: np.ndarray, k: int) -> np.ndarray:
+    """The training sequence as a frame opened ``k`` symbol periods late reads it (``k < 0``:
+    early): symbol ``m`` of the frame is symbol ``m + k`` of the sequence, zero outside it."""
+    s = np.asarray(symbols, float)
+    out = np.zeros(s.size)
+    m = np.arange(s.size) + k
+    ok = (m >= 0) & (m < s.size)
+    out[ok] = s[m[ok]]
+    return out
+
+
+def code_slip_residuals(frame: np.ndarray, ctx: "ToaContext", toa_s: float,
+                        slips: Sequence[int] = (0, 1, 2), span: tuple[int, int] = (-8, 56)) -> np.ndarray:
+    """For each ``k`` of ``slips``, the fraction of the frame's energy around the link's first
+    arrival (``span`` samples of it, in every symbol block) that the ISI model leaves
+    unexplained if the frame was opened ``k`` whole symbol periods late.
+
+    A capture opened a period late reads the link's ranges right modulo the period, but the
+    block that holds the first arrival then carries the *next* training symbol: the aligned
+    model cannot explain it (a fraction near 1, and the symbol response it estimates reads
+    the link tens of dB attenuated), the model of the right shift leaves only noise.  A body
+    or a wall attenuates every block alike and moves no fraction.  (A capture opened early
+    holds no first arrival in its response, and gives no fix to mistake.)  Every anchor's
+    sequence, its co-channel ones too, moves together."""
+    r = np.asarray(frame)
+    ns = ctx.samples_per_symbol
+    extra = ctx.template.size if ctx.upsample == 1 else -(-ctx.template.size // ctx.upsample) + 1
+    n_rows = (r.size - extra) // ns
+    i0 = int(np.floor(toa_s * ctx.frame_fs_hz))
+    cols = np.arange(max(i0 + span[0], 0), min(i0 + span[1], ns + extra))
+    if cols.size == 0:
+        return np.ones(len(slips))
+    R = r[np.arange(n_rows)[:, None] * ns + cols[None, :]]
+    total = float(np.sum(np.abs(R) ** 2))
+    if total <= 0:
+        return np.ones(len(slips))
+    out = np.empty(len(slips))
+    for i, k in enumerate(slips):
+        Q = _ls_basis(n_rows, ctx.params.get("isi_blocks", 4),
+                      tuple(_shifted(c, k).tobytes() for c in (ctx.symbols, *ctx.co_channel)))
+        out[i] = max(total - float(np.sum(np.abs(Q.T @ R) ** 2)), 0.0) / total
+    return out
+
+
+def code_slip(frame: np.ndarray, ctx: "ToaContext", toa_s: float, margin_db: float) -> int:
+    """The whole symbol periods (0, 1 or 2) the frame was opened late by, read from its
+    training code (:func:`code_slip_residuals`): the shift whose model leaves ``margin_db``
+    less unexplained than the aligned one, else 0."""
+    res = code_slip_residuals(frame, ctx, toa_s)
+    k = int(np.argmin(res))
+    if k == 0 or res[k] * 10 ** (margin_db / 10) > res[0]:
+        return 0
+    return k
+
+
+@lru_cache(maxsize=256)
+def _ls_basis(n_rows: int, n_blocks: int, codes: tuple[bytes, ...]) -> np.ndarray:
+    """An orthonormal basis (real, read-only) of the symbol matrix's columns for the training
+    codes ``codes``: the ISI model's span (:func:`symbol_response`)."""
+    S = np.hstack([_symbol_matrix(np.frombuffer(c, float), n_rows, n_blocks) for c in codes])
+    Q, rr = np.linalg.qr(S)
+    Q = Q[:, np.abs(np.diag(rr)) > 1e-9 * max(1.0, float(np.max(np.abs(np.diag(rr)))))]
+    Q.setflags(write=False)
+    return Q
 
 
 def context_response(frame: np.ndarray, ctx: "ToaContext"):

@@ -408,3 +408,57 @@ def test_fixes_with_no_link_to_spare_keep_the_capture_on_a_drifting_clock():
     good = [_right(emu.epoch(k / 10, views[:3], False)) for k in range(60)]
     assert not emu.bias_hist                          # the tracking was never fed
     assert sum(good[20:]) >= 38 and abs(_bias_error_s(emu, 6.0)) < 2e-9
+
+
+def _tracked_then_a_period_off(seed: int, params=None):
+    """A robot tracked for 2 s on a still clock, then its clock tracking moved one symbol
+    period late (what a wrong unwrapping leaves: ranges modulo the period cannot tell)."""
+    from dataclasses import replace
+    emu, views = _drifting_robot(seed)
+    emu.clock = (4e-9, 0.0)
+    if params is not None:
+        emu.params = replace(emu.params, **params)
+    for k in range(20):
+        emu.epoch(k / 10, views, False)
+    period = emu.cfg.symbol_period_s
+    emu.bias_hist = [(t, b + period) for t, b in emu.bias_hist]
+    emu.window_hist = [(t, b + period) for t, b in emu.window_hist]
+    return emu, views
+
+
+def test_the_training_code_reads_a_capture_opened_a_symbol_late():
+    from common.estimation.toa import code_slip, code_slip_residuals
+    emu, views = _tracked_then_a_period_off(5)
+    _, ctxs = emu._contexts(views, False)
+    period = emu.cfg.symbol_period_s
+    for late in (0, 1, 2):
+        b_hat = emu.bias_estimate(2.0) - period + late * period
+        frames = emu._capture(2.0, views, False, b_hat)
+        res = emu._estimate(frames, views, False, b_hat, 2.0)
+        assert emu.slip_of(res) == late, (late, res.slips)
+        if late == 2:
+            continue            # two periods late some ToAs land on a later ray: the majority reads it
+        assert res.slips == (late,) * len(views), (late, res.slips)
+        for fr, ctx, toa in zip(frames, ctxs, res.toa_s):
+            r = code_slip_residuals(fr, ctx, float(toa))
+            assert r[late] < 0.02 and min(np.delete(r, late)) > 0.04, (late, r)
+            assert code_slip(fr, ctx, float(toa), 6.0) == late
+    # noise alone fits no shift better than another
+    noise = np.array([1, 1j]) @ np.random.default_rng(3).standard_normal((2, frames[0].size))
+    assert code_slip(noise, ctxs[0], float(res.toa_s[0]), 6.0) == 0
+
+
+def test_a_capture_a_symbol_late_is_opened_again_on_the_right_period():
+    # the tracking a whole period late: every link's range fits modulo the period, but its
+    # despreading pairs each block with the next training symbol and reads it attenuated
+    emu, views = _tracked_then_a_period_off(5)
+    outs = [emu.epoch(2.0 + k / 10, views, False) for k in range(10)]
+    assert emu.realigned == 1 and emu.resets == 0
+    assert all(_right(o) for o in outs)
+    assert all(f is not None and not f.human for o in outs for f in o.result.features)
+    assert abs(_bias_error_s(emu, 3.0)) < 0.2e-9
+    # without the check (a margin no residual can meet) the same capture reads bodies
+    emu, views = _tracked_then_a_period_off(5, {"slip_margin_db": 1000.0})
+    outs = [emu.epoch(2.0 + k / 10, views, False) for k in range(10)]
+    assert emu.realigned == 0
+    assert abs(_bias_error_s(emu, 3.0)) > 50e-9
