@@ -85,6 +85,12 @@ def children_of(port: int) -> dict[str, int]:
             name = "command_center"
         else:
             continue
+        if name.startswith("robot") and name in procs:
+            # a robot's front-end process is a fork of it, with its command line: the child of the two
+            a, b = procs[name], int(pid)
+            parent, child = (a, b) if _ppid(b) == a else (b, a)
+            procs[name], procs[name + " front end"] = parent, child
+            continue
         procs[name] = int(pid)
     # the command center's localization worker (a spawned child without the port on its command line)
     if "command_center" in procs:
@@ -92,6 +98,13 @@ def children_of(port: int) -> dict[str, int]:
         for i, k in enumerate(kids):
             procs[f"command_center child {i + 1}"] = k
     return procs
+
+
+def _ppid(pid: int) -> int | None:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def descendants(pid: int) -> list[int]:
@@ -124,10 +137,11 @@ def run_one(n: int, duration: float, port: int, secure: bool = False) -> dict:
             **run_site(scenario_text(n), duration, port, secure)}
 
 
-def run_site(text: str, duration: float, port: int, secure: bool = False) -> dict:
+def run_site(text: str, duration: float, port: int, secure: bool = False, front_end: str = "process") -> dict:
     """Run the site of scenario ``text`` through ``deploy/run_site.py`` and measure a
     window of ``duration`` s after every robot has started fixing; with ``secure``, in
-    the secured profile (TLS, users, access control; ``run_site.py --secure``)."""
+    the secured profile (TLS, users, access control; ``run_site.py --secure``);
+    ``front_end``: the robots' ``--front-end``."""
     robots = [r.id for r in parse_scenario(text).robots]
     with tempfile.TemporaryDirectory() as td:
         scen = Path(td) / "site.toml"
@@ -135,7 +149,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False) -> dic
         db = Path(td) / "cc.sqlite"
         cmd = [sys.executable, str(ROOT / "deploy/run_site.py"), str(scen), "--duration", str(duration + 90),
                "--listen", f"tcp/127.0.0.1:{port}", "--db", str(db), "--logdir", str(Path(td) / "logs"),
-               *(["--secure", str(Path(td) / "secure")] if secure else [])]
+               "--front-end", front_end, *(["--secure", str(Path(td) / "secure")] if secure else [])]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=td)
         # start-up and acquisition: the window opens once the robot fixes (16 anchor
         # processes take several seconds to come up on two cores)
@@ -170,6 +184,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False) -> dic
     lat = np.array([(s - t) / 1e6 for _, _, t, s in rows if s and t])
     cpu = {k: (c1[k] - c0[k]) / wall for k in c0}
     robot_cpu = cpu.get("robot " + robots[0], cpu.get("robot", float("nan")))
+    front_cpu = cpu.get("robot " + robots[0] + " front end")
     return {"robots": robots, "fixes": int(len(rows)), "epochs_spanned": int(span),
             "fix_rate_hz": float(len(rows) / (span / 10.0)) if span else 0.0,
             "fix_fraction": float(len(rows) / span) if span else 0.0, "per_robot": per_robot,
@@ -178,6 +193,8 @@ def run_site(text: str, duration: float, port: int, secure: bool = False) -> dic
             "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
             "latency_ms_p90": float(np.percentile(lat, 90)) if lat.size else None,
             "cpu_fraction_per_process": cpu, "robot_cpu_fraction": robot_cpu,
+            # the robot's emulated radio (robot --front-end process), None when inline
+            "front_end_cpu_fraction": front_cpu, "front_end": front_end,
             # keeping up: nearly every epoch fixed, and fixed within one epoch period
             # (a robot that falls behind still fixes every epoch, later and later)
             "robot_keeps_up": bool(span and len(rows) / span > 0.95 and lat.size and np.median(lat) < 100.0),

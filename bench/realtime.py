@@ -4,6 +4,7 @@ and whether whole sites keep up at 10 Hz.
     python bench/realtime.py --json out/realtime.json [--quick] [--anchors 4 8 16 32]
                              [--repeat 15] [--site-duration 30] [--no-sites]
                              [--generated 1 4 7 10] [--generated-epochs 60] [--profile]
+                             [--front-end process|inline|both]
 
 Measured in one run, so that the ratios hold on any machine of the kind:
 
@@ -26,7 +27,9 @@ Measured in one run, so that the ratios hold on any machine of the kind:
 - sites through ``deploy/run_site.py`` (unless ``--no-sites``): the 16-anchor room
   and ``bench/scenarios/eight_anchors_three_robots.toml``, each for
   ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
-  robot, latency from transmission to stored fix, robot CPU and peak memory.
+  robot, latency from transmission to stored fix, robot CPU and peak memory (the
+  robot's front-end process, ``robot --front-end process``, counted on its own line);
+  ``--front-end both`` runs each site again with the front end inline, for an A/B.
 
 Targets (the real-time issue): a 16-anchor epoch in at most 6 yardsticks and a
 4-anchor one in at most 2; the 16-anchor site with at least 99.5 % of epochs fixed
@@ -159,6 +162,9 @@ def main(argv=None) -> int:
     ap.add_argument("--generated-epochs", type=int, help="epochs timed per generated site (default 60, quick 20)")
     ap.add_argument("--profile", action="store_true",
                     help="profile the timed epochs (per anchor count and the generated sites'; top entries)")
+    ap.add_argument("--front-end", choices=("process", "inline", "both"), default="process",
+                    help="the robots' front end in the site runs (robot --front-end); both: each site run "
+                         "with the process front end, then inline (named <site>_inline), for an A/B in one run")
     ap.add_argument("--port", type=int, default=17800)
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
@@ -222,13 +228,17 @@ def main(argv=None) -> int:
 
     if not args.no_sites:
         runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
-        for i, (name, text) in enumerate(runs.items()):
-            print(f"running the site {name} for {duration:g} s ...", file=sys.stderr)
-            r = run_site(text, duration, args.port + i)
-            out["sites"][name] = r
+        modes = ["process", "inline"] if args.front_end == "both" else [args.front_end]
+        plan = [(name, text, mode) for name, text in runs.items() for mode in modes]
+        for i, (name, text, mode) in enumerate(plan):
+            label = name if mode == modes[0] else f"{name}_{mode}"
+            print(f"running the site {label} (front end {mode}) for {duration:g} s ...", file=sys.stderr)
+            r = run_site(text, duration, args.port + i, front_end=mode)
+            out["sites"][label] = r
             fr = {rid: round(v["fix_fraction"], 4) for rid, v in r["per_robot"].items()}
-            print(f"site {name}: fix fraction {fr}, latency median {r['latency_ms_median']} ms, "
-                  f"robot peak RSS {r['robot_peak_rss_mb']} MB, robot CPU {r['robot_cpu_fraction']:.2f}")
+            fe = "" if r["front_end_cpu_fraction"] is None else f", its front end {r['front_end_cpu_fraction']:.2f}"
+            print(f"site {label}: fix fraction {fr}, latency median {r['latency_ms_median']} ms, "
+                  f"robot peak RSS {r['robot_peak_rss_mb']} MB, robot CPU {r['robot_cpu_fraction']:.2f}{fe}")
         s16 = out["sites"]["16_anchors"]
         checks["site_16_fix_fraction"] = s16["fix_fraction"] >= TARGETS["site_16_fix_fraction_min"]
         checks["site_16_latency"] = (s16["latency_ms_median"] or np.inf) < TARGETS["site_16_latency_ms_median_max"]

@@ -108,7 +108,7 @@ class Child:
 
 def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
                   detector_model: Path | None = None, secure: Path | None = None, run_id: str | None = None,
-                  web: str | None = None) -> list[tuple[str, list[str]]]:
+                  web: str | None = None, front_end: str | None = None) -> list[tuple[str, list[str]]]:
     py = [sys.executable, "-m"]
     scen = ["--scenario", str(scenario_path)] if scenario_path else []
     det = ["--detector-model", str(detector_model)] if detector_model else []
@@ -130,6 +130,7 @@ def node_commands(sc, scenario_path: Path | None, endpoint: str, db: Path,
                                              *via(f"anchor-{a.id}")]))
     for r in sc.robots:
         out.append((f"robot-{r.id}", py + ["robot", *scen, "--id", r.id, "--publish-truth", *det,
+                                           *(["--front-end", front_end] if front_end else []),
                                            "--journal", str(journal_path(db, r.id)), *via(f"robot-{r.id}")]))
     return out
 
@@ -239,6 +240,9 @@ def run(argv) -> int:
     ap.add_argument("--detector-model", type=Path,
                     help="detector model JSON for every robot (bench/detection.py --write-model; "
                          "default: the shipped one)")
+    ap.add_argument("--front-end", choices=("process", "inline"), default="process",
+                    help="where each robot's emulated radio synthesizes its captures: a process of its own "
+                         "beside the receiver (default) or inline (robot --front-end)")
     ap.add_argument("--secure", type=Path, metavar="DIR",
                     help="the secured profile: TLS, a user and password per node and Zenoh access control, "
                          "from the profile in DIR (made there on first use, for --listen's port over TLS; "
@@ -320,7 +324,7 @@ def run(argv) -> int:
         shown_url = None
     children = [Child(n, c, args.logdir) for n, c in node_commands(sc, scenario_path, args.listen, args.db,
                                                                     args.detector_model, args.secure, run_id,
-                                                                    web_url)]
+                                                                    web_url, args.front_end)]
     fixes: dict[str, list] = {r.id: [] for r in sc.robots}
     truths: dict[tuple[str, int], list] = {}
     errors: dict[str, list] = {r.id: [] for r in sc.robots}

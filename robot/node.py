@@ -37,6 +37,7 @@ from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
 from common.estimation.integrity import AnchorIntegrity
 from common.edge.runs import data_dir
+from robot.front_end import FrontEndProcess
 from robot.journal import Journal
 from robot.schedule import EpochScheduler
 
@@ -57,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the robot's record of what it published (SQLite; it survives a restart and answers "
                         "the history queryable); default: <data dir>/journals/<site>-robot-<id>.journal.sqlite "
                         "(the data dir: $UWB_DATA_DIR, else ~/.local/state/uwb-rescue)")
+    p.add_argument("--front-end", choices=("process", "inline"), default="process",
+                   help="where the emulated radio front end synthesizes the captures: a process of its "
+                        "own beside the receiver, as the hardware records while the processor works "
+                        "(default), or inline in the robot's process")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_args(p)
     return p
@@ -336,8 +341,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.detector_model:
         log.info("detector model %s: %d classes, offset %.4g", args.detector_model, len(detector.classes),
                  detector.offset)
-    site = sc.site_id
     emu = sc.emulator(spec, np.random.default_rng(args.seed), detector)
+    # forked before any session or file is opened: the worker holds a copy of the emulator only
+    front = FrontEndProcess(emu, log) if args.front_end == "process" else None
+    emu.front_end = front
+    try:
+        return _run(args, sc, spec, emu, log, front)
+    finally:
+        if front is not None:
+            front.close()
+
+
+def _run(args, sc, spec, emu, log, front) -> int:
+    site = sc.site_id
     jpath = args.journal or data_dir() / "journals" / f"{site}-robot-{spec.id}.journal.sqlite"
     try:
         jpath.parent.mkdir(parents=True, exist_ok=True)
@@ -363,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
         for rep in session.get(keys.announce(site), timeout=2.0):
             if rep.ok is not None:
                 inbox.callback("announce")(rep.ok)
-        log.info("up on site %s, %s mode; path of %d points", site, sc.timing.mode, len(spec.path))
+        log.info("up on site %s, %s mode; path of %d points; front end %s", site, sc.timing.mode, len(spec.path),
+                 f"in process {front.pid}" if front is not None else "inline")
         last_report = time.monotonic()
         while not stop.is_set():
             # every message (membership included) is read before the next epoch starts

@@ -183,6 +183,10 @@ class RobotEmulator:
         self.window_hist: list[tuple[float, float]] = []    # (t, bias_s) of the last two good fixes
         self.noise = NoiseBank(rng, cfg.front_end)
         self._prepared: tuple | None = None
+        #: where the captures are synthesized: None, here; else an object with ``submit(key,
+        #: args)``, ``result(key)`` and ``capture(key, args)`` for ``_capture(*args)`` (the
+        #: robot node's front-end process, :class:`robot.front_end.FrontEndProcess`)
+        self.front_end = None
         self.odometry = Odometry(np.random.default_rng(rng.integers(1 << 62)))
         self.track = Track()
 
@@ -285,11 +289,15 @@ class RobotEmulator:
 
     def _receive(self, t_s, anchors, simultaneous, b_hat) -> EpochResult:
         key = self._capture_key(t_s, anchors, simultaneous, b_hat)
+        frames = None
         if self._prepared is not None and self._prepared[0] == key:
             frames = self._prepared[1]
-        else:
-            frames = self._capture(t_s, anchors, simultaneous, b_hat)
+            if frames is None and self.front_end is not None:      # asked of the front end ahead
+                frames = self.front_end.result(key)
         self._prepared = None
+        if frames is None:
+            args = (t_s, anchors, simultaneous, b_hat)
+            frames = self.front_end.capture(key, args) if self.front_end is not None else self._capture(*args)
         return self._estimate(frames, anchors, simultaneous, b_hat, t_s)
 
     @staticmethod
@@ -305,11 +313,17 @@ class RobotEmulator:
         synthesizing them should not count as processing latency.  The robot node
         calls this in its idle time for the epoch it expects next; :meth:`epoch`
         uses the capture if the epoch, the anchors and the capture window match,
-        and synthesizes afresh otherwise.
+        and synthesizes afresh otherwise.  With a ``front_end`` the capture is only asked
+        for here and made beside the receiver.
         """
         b_hat = self.bias_estimate(t_s)
-        self._prepared = (self._capture_key(t_s, anchors, simultaneous, b_hat),
-                          self._capture(t_s, anchors, simultaneous, b_hat))
+        key = self._capture_key(t_s, anchors, simultaneous, b_hat)
+        if self.front_end is not None:
+            # the front end synthesizes it beside the receiver; :meth:`_receive` waits for it
+            self.front_end.submit(key, (t_s, anchors, simultaneous, b_hat))
+            self._prepared = (key, None)
+        else:
+            self._prepared = (key, self._capture(t_s, anchors, simultaneous, b_hat))
 
     def _good(self, res: EpochResult, t_s: float | None = None) -> bool:
         """A fix the robot may track with: it fits its links, and either it has a link
