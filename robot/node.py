@@ -237,6 +237,8 @@ class RobotNode:
         t_proc = time.perf_counter()
         deadline = self.schedule.work_deadline_ns(epoch)
         out = self.emu.epoch(t_s, views, self.simultaneous, out_of_time=lambda: gps_now_ns() > deadline)
+        if self.emu.front_end is not None:
+            self.prepare_next()         # the front-end process makes it while this epoch is published
         res = out.result
         if res.fix is None:
             self.warn(self.integrity.observe(now_s, ids, np.full(len(ids), np.nan), np.zeros(len(ids), bool),
@@ -299,8 +301,10 @@ class RobotNode:
         self.n_fix += 1
 
     def prepare_next(self) -> None:
-        """Idle: synthesize the next epoch's capture now (emulator time, not receiver latency)."""
-        if self.t_start_ns is None or self.schedule.pending:
+        """Synthesize the next epoch's capture now (emulator time, not receiver latency): in
+        idle time with the front end inline; with the front-end process it is only asked
+        for, so also right after each epoch and while other epochs are pending."""
+        if self.t_start_ns is None or (self.schedule.pending and self.emu.front_end is None):
             return
         # the epoch after the last one processed; one whose start has passed and whose
         # transmissions are still in flight comes first
@@ -316,7 +320,9 @@ class RobotNode:
         return (f"{self.n_fix} fixes, {self.n_nofix} epochs without a fix, {c.dropped_late} dropped late, "
                 f"{c.dropped_superseded} superseded, {c.too_few_anchors} with too few anchors, "
                 f"{self.emu.budget_stops} acquisition searches cut at their deadline, "
-                f"{self.emu.clock_refused} fixes kept out of the clock tracking; anchors in use "
+                f"{self.emu.clock_refused} fixes kept out of the clock tracking, {self.emu.realigned} captures "
+                f"opened again on their code's period, captures prepared ahead used {self.emu.prepared_used} "
+                f"missed {self.emu.prepared_missed}; anchors in use "
                 f"{self.table.usable(gps_now_ns() / 1e9)}, held out {self.table.held_out(gps_now_ns() / 1e9)}")
 
 

@@ -178,6 +178,8 @@ class RobotEmulator:
         self.budget_stops = 0       # acquisition searches cut short by ``out_of_time``
         self.clock_refused = 0      # good fixes kept out of the clock tracking (its bias jumped)
         self.realigned = 0          # captures opened again whole symbol periods earlier (code slip)
+        self.prepared_used = 0      # captures prepared ahead (:meth:`prepare`) that the epoch used
+        self.prepared_missed = 0    # ... that it could not (other anchors or window): made afresh
         self.refused_since: float | None = None     # first refused fix since the last that fed the clock
         self.refused_hist: list[tuple[float, float]] = []   # (t, bias_s) of those refused fixes
         self.window_hist: list[tuple[float, float]] = []    # (t, bias_s) of the last two good fixes
@@ -294,6 +296,9 @@ class RobotEmulator:
             frames = self._prepared[1]
             if frames is None and self.front_end is not None:      # asked of the front end ahead
                 frames = self.front_end.result(key)
+        if self._prepared is not None:
+            self.prepared_used += frames is not None
+            self.prepared_missed += frames is None
         self._prepared = None
         if frames is None:
             args = (t_s, anchors, simultaneous, b_hat)
