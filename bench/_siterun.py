@@ -137,7 +137,7 @@ def run_one(n: int, duration: float, port: int, secure: bool = False) -> dict:
             **run_site(scenario_text(n), duration, port, secure)}
 
 
-def run_site(text: str, duration: float, port: int, secure: bool = False, front_end: str = "process") -> dict:
+def run_site(text: str, duration: float, port: int, secure: bool = False, front_end: str = "inline") -> dict:
     """Run the site of scenario ``text`` through ``deploy/run_site.py`` and measure a
     window of ``duration`` s after every robot has started fixing; with ``secure``, in
     the secured profile (TLS, users, access control; ``run_site.py --secure``);

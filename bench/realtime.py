@@ -29,7 +29,7 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
   robot, latency from transmission to stored fix, robot CPU and peak memory (the
   robot's front-end process, ``robot --front-end process``, counted on its own line);
-  ``--front-end both`` runs each site again with the front end inline, for an A/B.
+  ``--front-end both`` runs each site again with the front-end process, for an A/B.
 
 Targets (the real-time issue): a 16-anchor epoch in at most 6 yardsticks and a
 4-anchor one in at most 2; the 16-anchor site with at least 99.5 % of epochs fixed
@@ -162,9 +162,9 @@ def main(argv=None) -> int:
     ap.add_argument("--generated-epochs", type=int, help="epochs timed per generated site (default 60, quick 20)")
     ap.add_argument("--profile", action="store_true",
                     help="profile the timed epochs (per anchor count and the generated sites'; top entries)")
-    ap.add_argument("--front-end", choices=("process", "inline", "both"), default="process",
+    ap.add_argument("--front-end", choices=("inline", "process", "both"), default="inline",
                     help="the robots' front end in the site runs (robot --front-end); both: each site run "
-                         "with the process front end, then inline (named <site>_inline), for an A/B in one run")
+                         "inline, then with the front-end process (named <site>_process), for an A/B in one run")
     ap.add_argument("--port", type=int, default=17800)
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
@@ -228,7 +228,7 @@ def main(argv=None) -> int:
 
     if not args.no_sites:
         runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
-        modes = ["process", "inline"] if args.front_end == "both" else [args.front_end]
+        modes = ["inline", "process"] if args.front_end == "both" else [args.front_end]
         plan = [(name, text, mode) for name, text in runs.items() for mode in modes]
         for i, (name, text, mode) in enumerate(plan):
             label = name if mode == modes[0] else f"{name}_{mode}"

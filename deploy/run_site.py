@@ -240,9 +240,9 @@ def run(argv) -> int:
     ap.add_argument("--detector-model", type=Path,
                     help="detector model JSON for every robot (bench/detection.py --write-model; "
                          "default: the shipped one)")
-    ap.add_argument("--front-end", choices=("process", "inline"), default="process",
-                    help="where each robot's emulated radio synthesizes its captures: a process of its own "
-                         "beside the receiver (default) or inline (robot --front-end)")
+    ap.add_argument("--front-end", choices=("inline", "process"), default="inline",
+                    help="where each robot's emulated radio synthesizes its captures: inline in the robot's "
+                         "process (default) or in a process of its own beside it (robot --front-end)")
     ap.add_argument("--secure", type=Path, metavar="DIR",
                     help="the secured profile: TLS, a user and password per node and Zenoh access control, "
                          "from the profile in DIR (made there on first use, for --listen's port over TLS; "

@@ -58,10 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the robot's record of what it published (SQLite; it survives a restart and answers "
                         "the history queryable); default: <data dir>/journals/<site>-robot-<id>.journal.sqlite "
                         "(the data dir: $UWB_DATA_DIR, else ~/.local/state/uwb-rescue)")
-    p.add_argument("--front-end", choices=("process", "inline"), default="process",
-                   help="where the emulated radio front end synthesizes the captures: a process of its "
-                        "own beside the receiver, as the hardware records while the processor works "
-                        "(default), or inline in the robot's process")
+    p.add_argument("--front-end", choices=("inline", "process"), default="inline",
+                   help="where the emulated radio front end synthesizes the captures: inline in the "
+                        "robot's process, in its idle time (default), or in a process of its own beside "
+                        "the receiver, as the hardware records while the processor works (takes the "
+                        "synthesis off the receiver's core: for machines with cores to spare)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_args(p)
     return p

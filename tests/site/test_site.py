@@ -191,20 +191,29 @@ def test_bad_detector_model_is_a_clear_error(tmp_path):
 
 def test_default_site_finds_both_victims(tmp_path):
     # the robots score with a detector model loaded from a file (the shipped one, written
-    # out): the --detector-model path from the launcher to every robot is the one used
+    # out): the --detector-model path from the launcher to every robot is the one used;
+    # and they synthesize their captures in front-end processes of their own
     from common.edge.detector_file import default_detector, save_detector
     save_detector(default_detector(), tmp_path / "model.json")
     port = free_port()
     r = subprocess.run([sys.executable, str(ROOT / "deploy/run_site.py"), "--duration", "80",
                         "--listen", f"tcp/127.0.0.1:{port}", "--db", str(tmp_path / "cc.sqlite"),
-                        "--logdir", str(tmp_path / "logs"), "--detector-model", str(tmp_path / "model.json")],
+                        "--logdir", str(tmp_path / "logs"), "--detector-model", str(tmp_path / "model.json"),
+                        "--front-end", "process"],
                        capture_output=True, text=True, timeout=200, cwd=str(tmp_path))
     assert r.returncode == 0, r.stderr
     final = json.loads([ln for ln in r.stdout.splitlines() if ln.startswith('{"final"')][-1])["final"]
     assert "fixes/s" in r.stdout
     for spec in SC.robots:
-        assert f"detector model {tmp_path / 'model.json'}" in (tmp_path / "logs" / f"robot-{spec.id}.log").read_text()
-    # no node outlived the launcher
+        log = (tmp_path / "logs" / f"robot-{spec.id}.log").read_text()
+        assert f"detector model {tmp_path / 'model.json'}" in log
+        assert "front end in process" in log and "front-end process is gone" not in log
+        # the next capture is asked for right after each epoch: nearly every epoch finds it ready
+        # (asked in idle time only, about half did on a 16-anchor site)
+        last = re.findall(r"(\d+) fixes, .*captures prepared ahead used (\d+) missed (\d+)", log)[-1]
+        fixes, used, missed = (int(x) for x in last)
+        assert fixes > 100 and used >= 0.8 * fixes and missed <= 0.1 * used, last
+    # no node outlived the launcher (nor a robot's front-end process: it has its command line)
     ps = subprocess.run(["pgrep", "-f", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True)
     assert ps.stdout.strip() == ""
     # the victims themselves: the target, both within 0.3 m and no false victim
