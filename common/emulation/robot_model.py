@@ -424,6 +424,10 @@ class RobotEmulator:
         and the prior are forgotten and the robot acquires afresh around the bias the
         clock is expected at (:meth:`_reset_if_lost`).
 
+        A capture that more than half of its links' training codes read as opened whole
+        symbol periods late (:meth:`slip_of`) moves the clock tracking by those periods
+        and is opened again (:meth:`_realign`).
+
         Acquisition: until two fixes give the clock's rate, or after two missed
         epochs (``params.reacquire_after_misses``), a capture that yields no good
         fix is retried with the window moved by ``params.acquisition_step_symbols``
