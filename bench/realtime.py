@@ -4,7 +4,7 @@ and whether whole sites keep up at 10 Hz.
     python bench/realtime.py --json out/realtime.json [--quick] [--anchors 4 8 16 32]
                              [--repeat 15] [--site-duration 30] [--no-sites]
                              [--generated 1 4 7 10] [--generated-epochs 60] [--profile]
-                             [--front-end process|inline|both]
+                             [--front-end inline|process|both] [--site-repeat 1]
 
 Measured in one run, so that the ratios hold on any machine of the kind:
 
@@ -29,7 +29,9 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   ``--site-duration`` s after every robot fixes: fraction of epochs fixed per
   robot, latency from transmission to stored fix, robot CPU and peak memory (the
   robot's front-end process, ``robot --front-end process``, counted on its own line);
-  ``--front-end both`` runs each site again with the front-end process, for an A/B.
+  ``--front-end both`` runs each site again with the front-end process, for an A/B;
+  ``--site-repeat N`` runs each N times, interleaved, and checks the targets on the
+  medians (each run's figures under ``runs``).
 
 Targets (the real-time issue): a 16-anchor epoch in at most 6 yardsticks and a
 4-anchor one in at most 2; the 16-anchor site with at least 99.5 % of epochs fixed
@@ -149,6 +151,23 @@ def top_entries(prof: cProfile.Profile, epochs: int, n: int = 30) -> list[dict]:
     return sorted(rows, key=lambda r: -r["cumulative_ms"])[:n]
 
 
+def site_medians(runs: list[dict]) -> dict:
+    """What the targets are checked on: the median over a site's runs of its first robot's
+    fix fraction and latency median, each robot's fix fraction, and the largest peak memory of
+    any robot process (the runs' own figures listed beside them)."""
+    def med(xs):
+        xs = [x for x in xs if x is not None]
+        return float(np.median(xs)) if xs else None
+    robots = runs[0]["per_robot"].keys()
+    return {"fix_fraction": med([r["fix_fraction"] for r in runs]),
+            "fix_fraction_runs": [r["fix_fraction"] for r in runs],
+            "latency_ms_median": med([r["latency_ms_median"] for r in runs]),
+            "latency_ms_median_runs": [r["latency_ms_median"] for r in runs],
+            "per_robot_fix_fraction": {k: med([r["per_robot"][k]["fix_fraction"] for r in runs]) for k in robots},
+            "robot_cpu_fraction": med([r["robot_cpu_fraction"] for r in runs]),
+            "robot_peak_rss_mb_max": max(v for r in runs for v in r["robot_peak_rss_mb"].values())}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, required=True)
@@ -165,6 +184,8 @@ def main(argv=None) -> int:
     ap.add_argument("--front-end", choices=("inline", "process", "both"), default="inline",
                     help="the robots' front end in the site runs (robot --front-end); both: each site run "
                          "inline, then with the front-end process (named <site>_process), for an A/B in one run")
+    ap.add_argument("--site-repeat", type=int, default=1,
+                    help="runs of each site (interleaved); the targets are checked on the medians")
     ap.add_argument("--port", type=int, default=17800)
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
@@ -174,8 +195,8 @@ def main(argv=None) -> int:
     if any(seed < 0 for seed in args.generated):
         ap.error("--generated: site seeds are >= 0")
     duration = args.site_duration or (10.0 if args.quick else 30.0)
-    if repeat < 1 or duration <= 0 or gen_epochs < 1:
-        ap.error("--repeat, --site-duration and --generated-epochs must be positive")
+    if repeat < 1 or duration <= 0 or gen_epochs < 1 or args.site_repeat < 1:
+        ap.error("--repeat, --site-duration, --generated-epochs and --site-repeat must be positive")
 
     y0 = yardstick_s()
     bar = Bar(repeat * len(args.anchors) + gen_epochs * len(args.generated))
@@ -229,23 +250,33 @@ def main(argv=None) -> int:
     if not args.no_sites:
         runs = {"16_anchors": scenario_text(16), "8_anchors_3_robots": MULTI_ROBOT_SCENARIO.read_text()}
         modes = ["inline", "process"] if args.front_end == "both" else [args.front_end]
-        plan = [(name, text, mode) for name, text in runs.items() for mode in modes]
-        for i, (name, text, mode) in enumerate(plan):
+        # repeats interleaved (every site and mode once, then again): the machine's load drifts
+        plan = [(rep, name, text, mode) for rep in range(args.site_repeat)
+                for name, text in runs.items() for mode in modes]
+        for i, (rep, name, text, mode) in enumerate(plan):
             label = name if mode == modes[0] else f"{name}_{mode}"
-            print(f"running the site {label} (front end {mode}) for {duration:g} s ...", file=sys.stderr)
+            print(f"running the site {label} (front end {mode}, run {rep + 1} of {args.site_repeat}) "
+                  f"for {duration:g} s ...", file=sys.stderr)
             r = run_site(text, duration, args.port + i, front_end=mode)
-            out["sites"][label] = r
+            out["sites"].setdefault(label, {"runs": []})["runs"].append(r)
             fr = {rid: round(v["fix_fraction"], 4) for rid, v in r["per_robot"].items()}
             fe = "" if r["front_end_cpu_fraction"] is None else f", its front end {r['front_end_cpu_fraction']:.2f}"
             print(f"site {label}: fix fraction {fr}, latency median {r['latency_ms_median']} ms, "
                   f"robot peak RSS {r['robot_peak_rss_mb']} MB, robot CPU {r['robot_cpu_fraction']:.2f}{fe}")
+        for label, site in out["sites"].items():
+            site.update(site_medians(site["runs"]))
         s16 = out["sites"]["16_anchors"]
         checks["site_16_fix_fraction"] = s16["fix_fraction"] >= TARGETS["site_16_fix_fraction_min"]
         checks["site_16_latency"] = (s16["latency_ms_median"] or np.inf) < TARGETS["site_16_latency_ms_median_max"]
-        checks["robot_rss_16"] = max(s16["robot_peak_rss_mb"].values()) < TARGETS["robot_rss_mb_16_max"]
-        multi = out["sites"]["8_anchors_3_robots"]["per_robot"]
-        checks["site_multi_robot_fix_fraction"] = min(v["fix_fraction"] for v in multi.values()) >= \
-            TARGETS["site_multi_robot_fix_fraction_min"]
+        checks["robot_rss_16"] = s16["robot_peak_rss_mb_max"] < TARGETS["robot_rss_mb_16_max"]
+        multi = out["sites"]["8_anchors_3_robots"]["per_robot_fix_fraction"]
+        checks["site_multi_robot_fix_fraction"] = min(multi.values()) >= TARGETS["site_multi_robot_fix_fraction_min"]
+        if args.site_repeat > 1:
+            for label, site in out["sites"].items():
+                print(f"site {label}, median of {len(site['runs'])} runs: fix fraction {site['fix_fraction']:.3f} "
+                      f"(runs {[round(f, 3) for f in site['fix_fraction_runs']]}), per robot "
+                      f"{ {k: round(v, 3) for k, v in site['per_robot_fix_fraction'].items()} }, latency median "
+                      f"{site['latency_ms_median']:.0f} ms (runs {[round(x) for x in site['latency_ms_median_runs']]})")
     out["targets_met"] = checks
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
