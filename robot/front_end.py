@@ -29,11 +29,6 @@ __all__ = ["FrontEndProcess"]
 _SLOTS = 2          # a capture handed to the robot stays valid while the next one is made
 
 
-def _pack(frames: list[np.ndarray]) -> tuple[np.dtype, list[int]]:
-    dt = np.result_type(*frames)
-    return dt, [f.size for f in frames]
-
-
 def _serve(emu, conn) -> None:
     """The worker: capture requests in, frames out through ``_SLOTS`` shared blocks."""
     # the robot stops it (or its pipe closing does), not the terminal nor a signal to the group
@@ -52,7 +47,7 @@ def _serve(emu, conn) -> None:
             key, args = msg
             try:
                 frames = emu._capture(*args)
-                dt, sizes = _pack(frames)
+                dt, sizes = np.result_type(*frames), [f.size for f in frames]
                 need = max(int(sum(sizes)) * dt.itemsize, 1)
                 blk = blocks[slot]
                 if blk is None or blk.size < need:

@@ -353,13 +353,13 @@ def main(argv: list[str] | None = None) -> int:
     front = FrontEndProcess(emu, log) if args.front_end == "process" else None
     emu.front_end = front
     try:
-        return _run(args, sc, spec, emu, log, front)
+        return _run(args, sc, spec, emu, log)
     finally:
         if front is not None:
             front.close()
 
 
-def _run(args, sc, spec, emu, log, front) -> int:
+def _run(args, sc, spec, emu, log) -> int:
     site = sc.site_id
     jpath = args.journal or data_dir() / "journals" / f"{site}-robot-{spec.id}.journal.sqlite"
     try:
@@ -387,7 +387,7 @@ def _run(args, sc, spec, emu, log, front) -> int:
             if rep.ok is not None:
                 inbox.callback("announce")(rep.ok)
         log.info("up on site %s, %s mode; path of %d points; front end %s", site, sc.timing.mode, len(spec.path),
-                 f"in process {front.pid}" if front is not None else "inline")
+                 f"in process {emu.front_end.pid}" if emu.front_end is not None else "inline")
         last_report = time.monotonic()
         while not stop.is_set():
             # every message (membership included) is read before the next epoch starts

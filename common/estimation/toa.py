@@ -184,6 +184,18 @@ def _symbol_matrix(symbols: np.ndarray, n_rows: int, n_blocks: int) -> np.ndarra
     return np.where((k >= 0) & (k < sym.size), sym[np.clip(k, 0, sym.size - 1)], 0.0)
 
 
+def _code_matrix(n_rows: int, n_blocks: int, codes: tuple[bytes, ...]) -> np.ndarray:
+    """The ISI model's symbol matrix of every training code in ``codes`` (float64 bytes),
+    side by side: the columns :func:`symbol_response` fits."""
+    return np.hstack([_symbol_matrix(np.frombuffer(c, float), n_rows, n_blocks) for c in codes])
+
+
+def _response_extra(ctx: "ToaContext") -> int:
+    """Samples of the frame's rows past one symbol that the symbol response keeps: room for
+    the matched filter (the template, at the frame's rate)."""
+    return ctx.template.size if ctx.upsample == 1 else -(-ctx.template.size // ctx.upsample) + 1
+
+
 def symbol_response(r: np.ndarray, ns: int, symbols: np.ndarray, extra: int,
                     n_blocks: int = 4, with_noise: bool = False,
                     co_channel: tuple[np.ndarray, ...] = ()):
@@ -234,8 +246,7 @@ def _ls_rows(n_rows: int, n_blocks: int, codes: tuple[bytes, ...]):
     one set of training codes (the same every epoch of an anchor): ``pinv(S)[0]``, and
     a combination of frame rows orthogonal to every symbol column, scaled to its norm
     (None if none is left)."""
-    seqs = [np.frombuffer(c, float) for c in codes]
-    S = np.hstack([_symbol_matrix(s, n_rows, n_blocks) for s in seqs])
+    S = _code_matrix(n_rows, n_blocks, codes)
     if n_rows <= S.shape[1] or np.linalg.matrix_rank(S) < S.shape[1]:
         raise ValueError("training symbols cannot separate the inter-symbol interference "
                          "(use pair-coded symbols, fewer ISI blocks, or a longer frame)")
@@ -279,7 +290,7 @@ def code_slip_residuals(frame: np.ndarray, ctx: "ToaContext", toa_s: float,
     sequence, its co-channel ones too, moves together."""
     r = np.asarray(frame)
     ns = ctx.samples_per_symbol
-    extra = ctx.template.size if ctx.upsample == 1 else -(-ctx.template.size // ctx.upsample) + 1
+    extra = _response_extra(ctx)
     n_rows = (r.size - extra) // ns
     i0 = int(np.floor(toa_s * ctx.frame_fs_hz))
     cols = np.arange(max(i0 + span[0], 0), min(i0 + span[1], ns + extra))
@@ -312,8 +323,7 @@ def code_slip(frame: np.ndarray, ctx: "ToaContext", toa_s: float, margin_db: flo
 def _ls_basis(n_rows: int, n_blocks: int, codes: tuple[bytes, ...]) -> np.ndarray:
     """An orthonormal basis (real, read-only) of the symbol matrix's columns for the training
     codes ``codes``: the ISI model's span (:func:`symbol_response`)."""
-    S = np.hstack([_symbol_matrix(np.frombuffer(c, float), n_rows, n_blocks) for c in codes])
-    Q, rr = np.linalg.qr(S)
+    Q, rr = np.linalg.qr(_code_matrix(n_rows, n_blocks, codes))
     Q = Q[:, np.abs(np.diag(rr)) > 1e-9 * max(1.0, float(np.max(np.abs(np.diag(rr)))))]
     Q.setflags(write=False)
     return Q
@@ -327,7 +337,7 @@ def context_response(frame: np.ndarray, ctx: "ToaContext"):
     frame's response (and noise record) comes back as its band-limited passband
     equivalent at the context's rate ``fs_hz``.
     """
-    extra = ctx.template.size if ctx.upsample == 1 else -(-ctx.template.size // ctx.upsample) + 1
+    extra = _response_extra(ctx)
     y, noise = symbol_response(frame, ctx.samples_per_symbol, ctx.symbols, extra,
                                ctx.params.get("isi_blocks", 4), with_noise=True, co_channel=ctx.co_channel)
     return SymbolResponse(y, noise, ctx)
