@@ -15,7 +15,8 @@ from typing import Sequence
 import numpy as np
 
 from common.propagation.channel import Clock, Room, grid_key
-from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, frame, n0_for_snr
+from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, n0_for_snr
+from common.propagation.radio import frames as frames_of
 from common.propagation.materials import slab_echoes
 from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections, wall_keys
 from common.propagation.smooth import smooth_response, steps_for
@@ -59,16 +60,16 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
                  for i, a in enumerate(np.asarray(anchors_m, float))]
         n0 = min(n0_for_snr(lk, cfg, snr_db) for lk in clear)
     if simultaneous:
-        fr = frame(links, cfg, clock, n0, rng, noise_bank)
-        frames = [fr] * len(links)
+        frames = frames_of([links], cfg, clock, n0, rng, noise_bank) * len(links)
     elif slots is not None and len(set(slots)) < len(links):
         shared = {}
         for i, sl in enumerate(slots):
             shared.setdefault(sl, []).append(i)
-        by_slot = {sl: frame([links[i] for i in ids], cfg, clock, n0, rng, noise_bank) for sl, ids in shared.items()}
+        by_slot = dict(zip(shared, frames_of([[links[i] for i in ids] for ids in shared.values()], cfg, clock,
+                                             n0, rng, noise_bank)))
         frames = [by_slot[sl] for sl in slots]
     else:
-        frames = [frame([lk], cfg, clock, n0, rng, noise_bank) for lk in links]
+        frames = frames_of([[lk] for lk in links], cfg, clock, n0, rng, noise_bank)
     return frames, np.array([lk.paths[0].delay_s for lk in links])
 
 

@@ -59,7 +59,9 @@ __all__ = [
     "Clock",
     "Link",
     "link_symbol_spectrum",
+    "link_symbol_spectra",
     "synthesize_frame",
+    "synthesize_frames",
     "training_symbols",
     "NoiseBank",
     "passband_equivalent",
@@ -433,7 +435,8 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     The phasor of bin ``b block + k`` factors as ``exp(-j 2 pi (f0 + b block df) tau)
     exp(-j 2 pi k df tau)``, so the paths without a response of their own sum as
     one small matrix product instead of ``n_paths x n_f`` complex exponentials
-    (exact to rounding, ~1e-13).
+    (exact to rounding, ~1e-13).  The paths with a response are summed in their order
+    after those, all at once (one reduction over the rows adds them in that order).
     """
     out = np.zeros(f.size, complex)
     if not link.paths:
@@ -447,9 +450,14 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     plain = np.array([p.response is None for p in link.paths])
     if plain.any():
         out += ((g[plain, None] * outer[plain]).T @ inner[plain]).ravel()[:f.size]
-    for i in np.flatnonzero(~plain):
-        ph = (outer[i][:, None] * inner[i][None, :]).ravel()[:f.size]
-        out += g[i] * ph * link.paths[i].response(f)
+    own = np.flatnonzero(~plain)
+    if own.size:
+        ph = (outer[own][:, :, None] * inner[own][:, None, :]).reshape(own.size, -1)[:, :f.size]
+        resp = np.stack([link.paths[i].response(f) for i in own])
+        rows = np.empty((own.size + 1, f.size), complex)
+        rows[0] = out
+        np.multiply(g[own, None] * ph, resp, out=rows[1:])
+        out = np.add.reduce(rows, axis=0)
     return out
 
 
@@ -469,18 +477,51 @@ def link_symbol_spectrum(link: Link, fe: FrontEnd, n_fft: int, base_delay_s: flo
     returned in FFT order; a diffuse ray on sample ``m`` carries its carrier phase
     ``exp(-j 2 pi f_c m / fs)`` (the whole ray is delayed by ``m / fs``).
     """
-    f = fe.grid(n_fft)
+    return link_symbol_spectra([link], fe, n_fft, [base_delay_s])[0]
+
+
+def link_symbol_spectra(links: Sequence[Link], fe: FrontEnd, n_fft: int, bases_s: Sequence[float]) -> np.ndarray:
+    """:func:`link_symbol_spectrum` of several links (row ``l``: ``links[l]`` relative to
+    ``bases_s[l]``), equal to it to the last bit: the diffuse rays of every link go through
+    one batched DFT."""
+    f = _grid(fe, n_fft)
+    out = np.empty((len(links), f.size), complex)
     if fe.baseband:
-        spec = np.fft.ifftshift(_delay_sum(link, np.fft.fftshift(f), base_delay_s))
+        fi = _grid(fe, n_fft, shifted=True)
+        for row, (link, base) in enumerate(zip(links, bases_s)):
+            out[row] = np.fft.ifftshift(_delay_sum(link, fi, base))
     else:
-        spec = _delay_sum(link, f, base_delay_s)
-    if link.diffuse_delays_s.size:
-        spec += fe.to_freq(_ray_train(link.diffuse_delays_s, link.diffuse_gains, fe, n_fft, base_delay_s))
-    if link.diffuse_through:                 # one batched DFT of every group's rays
-        trains = np.stack([_ray_train(d, g, fe, n_fft, base_delay_s) for _, d, g in link.diffuse_through])
-        through = np.stack([_through_response(key, fe, n_fft) for key, _, _ in link.diffuse_through])
-        spec += np.einsum("gk,gk->k", fe.to_freq(trains), through)
-    return spec * _rx_pulse_spectrum(link.pulse_spectrum, fe, n_fft)   # samples: x[n] = p(n / fs)
+        for row, (link, base) in enumerate(zip(links, bases_s)):
+            out[row] = _delay_sum(link, f, base)
+    free = [row for row, link in enumerate(links) if link.diffuse_delays_s.size]
+    if free:
+        trains = np.stack([_ray_train(links[row].diffuse_delays_s, links[row].diffuse_gains, fe, n_fft, bases_s[row])
+                           for row in free])
+        out[free] += fe.to_freq(trains)
+    groups = [(row, key, d, g) for row, link in enumerate(links) for key, d, g in link.diffuse_through]
+    if groups:                             # every link's groups of rays through walls: one DFT
+        spectra = fe.to_freq(np.stack([_ray_train(d, g, fe, n_fft, bases_s[row]) for row, _, d, g in groups]))
+        at = 0
+        for row, link in enumerate(links):
+            k = len(link.diffuse_through)
+            if k:
+                through = np.stack([_through_response(key, fe, n_fft) for key, _, _ in link.diffuse_through])
+                out[row] += np.einsum("gk,gk->k", spectra[at:at + k], through)
+                at += k
+    for row, link in enumerate(links):
+        out[row] *= _rx_pulse_spectrum(link.pulse_spectrum, fe, n_fft)   # samples: x[n] = p(n / fs)
+    return out
+
+
+@lru_cache(maxsize=32)
+def _grid(fe: "FrontEnd", n: int, shifted: bool = False) -> np.ndarray:
+    """:meth:`FrontEnd.grid` of ``n`` samples (read-only); ``shifted``: in increasing
+    frequency (``fftshift``)."""
+    out = fe.grid(n)
+    if shifted:
+        out = np.fft.fftshift(out)
+    out.setflags(write=False)
+    return out
 
 
 def _ray_train(delays_s: np.ndarray, gains: np.ndarray, fe: FrontEnd, n_fft: int, base_delay_s: float) -> np.ndarray:
@@ -558,16 +599,30 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
     noise_bank : NoiseBank, optional
         Draw the noise from a pre-generated record (fast) instead of new FFTs.
     """
+    return synthesize_frames([links], fe, n_samples, symbol_period_s, clock=clock, n0_w_per_hz=n0_w_per_hz,
+                             rng=rng, channel_span_s=channel_span_s, delay_resolution_s=delay_resolution_s,
+                             noise_bank=noise_bank)[0]
+
+
+def synthesize_frames(groups: Sequence[Sequence[Link]], fe: FrontEnd, n_samples: int, symbol_period_s: float,
+                      *, clock: Clock = Clock(), n0_w_per_hz: float = 0.0,
+                      rng: np.random.Generator | None = None, channel_span_s: float = 200e-9,
+                      delay_resolution_s: float = 0.1e-12, noise_bank: "NoiseBank | None" = None) -> list[np.ndarray]:
+    """The frames of several captures at once, one per group of links (an epoch's anchors,
+    each in its own capture or several in one), equal to the last bit to
+    ``[synthesize_frame(g, ...) for g in groups]`` with the noise drawn from ``rng`` in the
+    groups' order: every link's symbol spectrum (:func:`link_symbol_spectra`) and every
+    fractional delay's waveform go through one batched DFT each."""
     fs = fe.fs_hz
     phases = max(1, int(np.ceil(1 / (delay_resolution_s * fs))))
     n_fft = _span_samples(fe, channel_span_s)
-    out = np.zeros(n_samples + n_fft, complex if fe.baseband else float)
     lead = 32                                               # samples kept before the first path
-    f = fe.grid(n_fft)
-    for link in links:
-        first = min([p.delay_s for p in link.paths] or [0.0])
-        base = first - lead / fs
-        spec = link_symbol_spectrum(link, fe, n_fft, base)
+    f = _grid(fe, n_fft)
+    links = [link for g in groups for link in g]
+    bases = [min([p.delay_s for p in link.paths] or [0.0]) - lead / fs for link in links]
+    specs = link_symbol_spectra(links, fe, n_fft, bases) if links else np.zeros((0, f.size), complex)
+    placed, rows, ramps = [], [], []
+    for row, (link, base) in enumerate(zip(links, bases)):
         k = np.arange(link.symbols.size)
         t_sym = link.tx_offset_s + k * symbol_period_s     # true send times after frame start
         t_rx = t_sym + base + clock.offset_s + clock.drift * t_sym
@@ -576,28 +631,41 @@ def synthesize_frame(links: Sequence[Link], fe: FrontEnd, n_samples: int, symbol
         frac = np.round((pos - ipos) * phases).astype(int)
         ipos += frac // phases
         frac %= phases
-        waves = {}
-        for ph in np.unique(frac):
-            waves[ph] = fe.to_time(spec * np.exp(-2j * np.pi * f * ph / (phases * fs)), n_fft)
-        # in baseband a whole-sample delay also turns the carrier: exp(-j 2 pi f_c i0 / fs)
-        weights = link.symbols * (np.exp(-2j * np.pi * fe.carrier_hz * ipos / fs) if fe.baseband else 1.0)
-        for s, i0, ph in zip(weights, ipos, frac):
-            if i0 >= n_samples or i0 + n_fft <= 0:
-                continue
-            w = waves[ph]
-            a, b = max(i0, 0), min(i0 + n_fft, out.size)
-            out[a:b] += s * w[a - i0:b - i0]
-    frame = out[:n_samples]
-    if n0_w_per_hz > 0:
-        if rng is None:
-            raise ValueError("a noisy frame needs an rng")
-        if noise_bank is not None:
-            frame = frame + noise_bank.draw(rng, n_samples, n0_w_per_hz)
-        else:
-            frame = frame + filtered_noise(rng, n_samples, fe, n0_w_per_hz)
-    if fe.adc_bits:
-        frame = quantize(frame, fe.adc_bits, fe.adc_full_scale_sigma)
-    return frame
+        uniq = np.unique(frac)
+        placed.append((ipos, frac, len(ramps), uniq))
+        rows += [row] * uniq.size
+        ramps += uniq.tolist()
+    # every (link, fractional delay) waveform in one inverse DFT
+    ph = np.array(ramps, dtype=int)[:, None]
+    waves = fe.to_time(specs[rows] * np.exp(-2j * np.pi * f * ph / (phases * fs)), n_fft) if ramps else None
+    frames, at = [], 0
+    for g in groups:
+        out = np.zeros(n_samples + n_fft, complex if fe.baseband else float)
+        for link in g:
+            ipos, frac, first_wave, uniq = placed[at]
+            at += 1
+            # in baseband a whole-sample delay also turns the carrier: exp(-j 2 pi f_c i0 / fs)
+            weights = link.symbols * (np.exp(-2j * np.pi * fe.carrier_hz * ipos / fs) if fe.baseband else 1.0)
+            which = first_wave + np.searchsorted(uniq, frac)
+            for s, i0, wi in zip(weights, ipos.tolist(), which.tolist()):
+                if i0 >= n_samples or i0 + n_fft <= 0:
+                    continue
+                w = waves[wi]
+                lo, hi = max(i0, 0), min(i0 + n_fft, out.size)
+                out[lo:hi] += s * w[lo - i0:hi - i0]
+        frames.append(out[:n_samples])
+    for k, frame in enumerate(frames):
+        if n0_w_per_hz > 0:
+            if rng is None:
+                raise ValueError("a noisy frame needs an rng")
+            if noise_bank is not None:
+                frame = frame + noise_bank.draw(rng, n_samples, n0_w_per_hz)
+            else:
+                frame = frame + filtered_noise(rng, n_samples, fe, n0_w_per_hz)
+        if fe.adc_bits:
+            frame = quantize(frame, fe.adc_bits, fe.adc_full_scale_sigma)
+        frames[k] = frame
+    return frames
 
 
 def filtered_noise(rng: np.random.Generator, n: int, fe: FrontEnd, n0_w_per_hz: float) -> np.ndarray:

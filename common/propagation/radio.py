@@ -14,7 +14,7 @@ import numpy as np
 
 from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
                       direct_path, grid_key, image_paths, passband_equivalent, pulse_template, symbol_energy,
-                      synthesize_frame, training_symbols)
+                      synthesize_frames, training_symbols)
 from common.pulses.pulse_design import PulseSet
 from common.estimation.toa import ToaContext, matched_filter
 
@@ -435,6 +435,14 @@ def n0_for_snr(link: Link, cfg: RadioConfig, snr_db: float) -> float:
 def frame(links: Sequence[Link], cfg: RadioConfig, clock: Clock, n0: float,
           rng: np.random.Generator, noise_bank=None) -> np.ndarray:
     """Received frame of the given links (see :func:`common.propagation.channel.synthesize_frame`)."""
-    return synthesize_frame(links, cfg.front_end, cfg.frame_samples, cfg.symbol_period_s, clock=clock,
-                            n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s, noise_bank=noise_bank)
+    return frames([links], cfg, clock, n0, rng, noise_bank)[0]
+
+
+def frames(groups: Sequence[Sequence[Link]], cfg: RadioConfig, clock: Clock, n0: float,
+           rng: np.random.Generator, noise_bank=None) -> list[np.ndarray]:
+    """:func:`frame` of each group of links, all synthesized at once (equal to the last bit to
+    one :func:`frame` call per group, in order; see
+    :func:`common.propagation.channel.synthesize_frames`)."""
+    return synthesize_frames(groups, cfg.front_end, cfg.frame_samples, cfg.symbol_period_s, clock=clock,
+                             n0_w_per_hz=n0, rng=rng, channel_span_s=cfg.channel_span_s, noise_bank=noise_bank)
 
