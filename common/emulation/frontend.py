@@ -18,7 +18,7 @@ from common.propagation.channel import Clock, Room, grid_key
 from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, n0_for_snr
 from common.propagation.radio import frames as frames_of
 from common.propagation.materials import slab_echoes
-from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections, wall_keys
+from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections_many, wall_keys
 from common.propagation.smooth import smooth_response, steps_for
 
 __all__ = ["simulate_epoch", "smooth_response"]
@@ -39,17 +39,19 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
     Returns (frames, true direct-path delays in s).
     """
     obstruction = partial(_scene_responses, scene=scene) if scene is not None and (scene.slabs or scene.bodies) else None
-    # the walls, doors and rubble reflect as well as transmit (first order)
-    reflectors = partial(slab_reflections, scene=scene, path_loss_exponent=cfg.path_loss_exponent) \
-        if scene is not None and scene.slabs else None
+    anchors_m = np.asarray(anchors_m, float)
+    # the walls, doors and rubble reflect as well as transmit (first order): every link's at once
+    echoes = slab_reflections_many(anchors_m, np.repeat(np.asarray(robot_m, float)[None], len(anchors_m), 0),
+                                   scene, cfg.path_loss_exponent) if scene is not None and scene.slabs else None
     walls = partial(wall_keys, scene=scene) if scene is not None and scene.slabs else None
     scatter_room = _scatter_room(room, scene)
     drafts = []
-    for i, a in enumerate(np.asarray(anchors_m, float)):
+    for i, a in enumerate(anchors_m):
         drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
         drafts.append(draw_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
                                 tx_offset_s=0.0 if tx_offsets_s is None else float(tx_offsets_s[i]),
-                                scene_tested=obstruction is not None, diffuse_rng=drng, reflectors=reflectors,
+                                scene_tested=obstruction is not None, diffuse_rng=drng,
+                                reflectors=None if echoes is None else (lambda tx, rx, own=echoes[i]: own),
                                 walls_tested=walls is not None, scatter_room=scatter_room))
     # what every link's paths and rays cross, tested at once for the whole epoch
     links = finish_links(drafts, obstruction, walls)

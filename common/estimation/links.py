@@ -17,7 +17,7 @@ import numpy as np
 from common.detection.detector import (DetectorParams, linear_phase_fit, peak_ratio_db, spectrum_stats,
                                       transfer_function)
 from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, code_slip, context_response,
-                                   envelope, matched_filter)
+                                   envelope, matched_filter, prime_responses)
 from common.propagation.channel import C_M_S
 from common.propagation.radio import RadioConfig, RxSpectrum
 
@@ -78,8 +78,11 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
             responses.append(context_response(fr, ctx))
         except ValueError:
             responses.append(None)
-    toas = np.array([estimator.estimate(fr, ctx, response=r).toa_s
-                     for fr, ctx, r in zip(frames, contexts, responses)])
+    many = getattr(estimator, "estimate_many", None)      # an estimator of one's own may have estimate only
+    estimates = many(frames, contexts, responses) if many is not None else \
+        [estimator.estimate(fr, ctx, response=r) for fr, ctx, r in zip(frames, contexts, responses)]
+    toas = np.array([e.toa_s for e in estimates])
+    prime_responses(responses, matched=False)       # the passband responses the transfer functions read
     stats, transfers = [], []
     for ctx, r, toa in zip(contexts, responses, toas):
         try:

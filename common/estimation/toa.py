@@ -49,6 +49,8 @@ __all__ = [
     "ToaEstimator",
     "dt_objective",
     "dt_objective_loop",
+    "dt_objective_rows",
+    "prime_responses",
     "symbol_response",
     "context_response",
     "matched_filter",
@@ -139,27 +141,36 @@ def dt_objective(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool,
     -------
     ndarray, shape (n_offsets,)
     """
+    return dt_objective_rows(np.asarray(r)[None], ns, n_offsets, data_aided, [symbols])[0]
+
+
+def dt_objective_rows(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool,
+                      symbols: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
+    """:func:`dt_objective` of every row of ``r`` (frames of one length; ``symbols``: each
+    row's, or None), shape (n_rows, n_offsets), each row to the last bit as alone."""
     r = np.asarray(r)
     if not np.iscomplexobj(r):
         r = r.astype(float, copy=False)
-    q = np.empty(r.size)
-    q[:ns] = 0.0
+    n_rows, size = r.shape
+    q = np.empty(r.shape)
+    q[:, :ns] = 0.0
     # complex baseband: Re{r(t) r*(t - Ts)} is the passband product without its 2 f_c term
-    q[ns:] = (r[ns:] * np.conj(r[:-ns])).real if np.iscomplexobj(r) else r[ns:] * r[:-ns]
-    c = np.concatenate([[0.0], np.cumsum(q)])             # c[i] = sum q[:i]
+    q[:, ns:] = (r[:, ns:] * np.conj(r[:, :-ns])).real if np.iscomplexobj(r) else r[:, ns:] * r[:, :-ns]
+    c = np.concatenate([np.zeros((n_rows, 1)), np.cumsum(q, axis=1)], axis=1)     # c[i] = sum q[:i]
     n = np.arange(n_offsets)
-    k_max = (r.size - n_offsets - ns) // (2 * ns)
+    k_max = (size - n_offsets - ns) // (2 * ns)
     if k_max < 1:
         raise ValueError("frame too short for the dirty template (needs >= 3 symbols)")
     k = np.arange(1, k_max + 1)
     start = 2 * k[:, None] * ns + n[None, :]
-    x = c[start + ns] - c[start]                           # (K, n_offsets)
-    if data_aided:
-        if symbols is not None and symbols.size >= 2 * k_max + 1:
-            w = symbols[2 * k] * symbols[2 * k - 1]
-            return (w[:, None] * x).mean(axis=0)
-        return x.mean(axis=0)
-    return (x ** 2).mean(axis=0)
+    x = c[:, start + ns] - c[:, start]                     # (rows, K, n_offsets)
+    if not data_aided:
+        return (x ** 2).mean(axis=1)
+    # a row without pair codes long enough weighs every x(k) by 1 (the plain mean)
+    syms = symbols if symbols is not None else [None] * n_rows
+    w = np.array([sy[2 * k] * sy[2 * k - 1] if sy is not None and sy.size >= 2 * k_max + 1 else np.ones(k_max)
+                  for sy in syms])
+    return (w[:, :, None] * x).mean(axis=1)
 
 
 def dt_objective_loop(r: np.ndarray, ns: int, n_offsets: int, data_aided: bool) -> np.ndarray:
@@ -301,11 +312,19 @@ def code_slip_residuals(frame: np.ndarray, ctx: "ToaContext", toa_s: float,
     if total <= 0:
         return np.ones(len(slips))
     out = np.empty(len(slips))
-    for i, k in enumerate(slips):
-        Q = _ls_basis(n_rows, ctx.params.get("isi_blocks", 4),
-                      tuple(_shifted(c, k).tobytes() for c in (ctx.symbols, *ctx.co_channel)))
+    bases = _slip_bases(n_rows, ctx.params.get("isi_blocks", 4),
+                        tuple(np.asarray(c, float).tobytes() for c in (ctx.symbols, *ctx.co_channel)), tuple(slips))
+    for i, Q in enumerate(bases):
         out[i] = max(total - float(np.sum(np.abs(Q.T @ R) ** 2)), 0.0) / total
     return out
+
+
+@lru_cache(maxsize=128)
+def _slip_bases(n_rows: int, n_blocks: int, codes: tuple[bytes, ...], slips: tuple[int, ...]) -> tuple:
+    """:func:`_ls_basis` of the codes shifted by each of ``slips`` (an anchor's codes are the
+    same every epoch: made once)."""
+    seqs = [np.frombuffer(c, float) for c in codes]
+    return tuple(_ls_basis(n_rows, n_blocks, tuple(_shifted(c, k).tobytes() for c in seqs)) for k in slips)
 
 
 def code_slip(frame: np.ndarray, ctx: "ToaContext", toa_s: float, margin_db: float) -> int:
@@ -426,9 +445,60 @@ class SymbolResponse:
 
         def make():
             c = self._ctx
-            zn = matched_filter(self._raw[1], c.params["frame_template"])
-            return float(np.sqrt(2) * c.upsample * np.sqrt(np.mean(np.abs(zn - zn.mean()) ** 2)))
+            return _noise_sigma(matched_filter(self._raw[1], c.params["frame_template"]), c.upsample)
         return self._get(("sigma", id(template)), make)
+
+
+def _noise_sigma(zn: np.ndarray, up: int) -> float:
+    """The real passband noise level of a frame-rate complex matched-filter noise output."""
+    return float(np.sqrt(2) * up * np.sqrt(np.mean(np.abs(zn - zn.mean()) ** 2)))
+
+
+def prime_responses(responses: Sequence, matched: bool = True) -> None:
+    """Work the :class:`SymbolResponse` objects of an epoch would each do alone, done for
+    all of them at once and remembered in each: the passband equivalent of the response
+    and, with ``matched``, its frame-rate matched filter interpolated to the response rate,
+    that filter's passband output, envelope and noise level (the baseband route).  Each
+    to the last bit as the response computes it alone: the responses of one shape go
+    through one DFT along the rows.  Anything else in ``responses`` (None, a plain pair)
+    is left alone."""
+    groups: dict[tuple, list] = {}
+    for r in responses:
+        if isinstance(r, SymbolResponse) and r._fast(r._ctx.template):
+            c, (y, noise) = r._ctx, r._raw
+            key = (y.size, noise.size, c.params["frame_template"].size, c.template.size, c.upsample,
+                   c.fs_hz, c.carrier_hz)
+            groups.setdefault(key, []).append(r)
+    for rs in groups.values():
+        c0 = rs[0]._ctx
+        up = c0.upsample
+        y = np.stack([r._raw[0] for r in rs])
+        pending = [k for k, r in enumerate(rs) if r._pair[0] is None]
+        if pending:
+            pb = passband_equivalent(y[pending], c0.frame_fs_hz, c0.carrier_hz, up)
+            for row, k in enumerate(pending):
+                rs[k]._pair[0] = pb[row]
+        if not matched:
+            continue
+        tmpls = [r._ctx.params["frame_template"] for r in rs]
+        zu = band_limited_upsample(_matched_rows(y, tmpls), up)[:, :up * y.shape[1] - c0.template.size + 1]
+        mf = (2 * up) * (zu * _carrier(zu.shape[1], c0.fs_hz, c0.carrier_hz)).real
+        env = (2 * up) * np.abs(zu)
+        zn = _matched_rows(np.stack([r._raw[1] for r in rs]), tmpls)
+        for k, r in enumerate(rs):
+            t = id(r._ctx.template)
+            r._memo.setdefault(("zb", t), zu[k])
+            r._memo.setdefault(("mf", t, False), mf[k])
+            r._memo.setdefault(("env", t), env[k])
+            r._memo.setdefault(("sigma", t), _noise_sigma(zn[k], up))
+
+
+def _matched_rows(y: np.ndarray, templates: Sequence[np.ndarray]) -> np.ndarray:
+    """:func:`matched_filter` of each complex row of ``y`` with its template (one length)."""
+    size = templates[0].size
+    nfft = 1 << int(np.ceil(np.log2(y.shape[1] + size)))
+    spec = np.stack([_template_spectrum(t, nfft, True) for t in templates])
+    return np.fft.ifft(np.fft.fft(y, nfft) * spec, nfft)[:, :y.shape[1] - size + 1]
 
 
 @lru_cache(maxsize=64)
@@ -512,6 +582,13 @@ class ToaEstimator(ABC):
         it; estimators that work on the symbol response then skip that step.
         """
 
+    def estimate_many(self, frames: Sequence[np.ndarray], contexts: Sequence[ToaContext],
+                      responses: Sequence) -> list[ToaEstimate]:
+        """:meth:`estimate` of every link of an epoch (``responses``: each link's, or None).
+        By default one call per link; an estimator may do the links' common work at once,
+        as long as each estimate is the one :meth:`estimate` gives."""
+        return [self.estimate(fr, ctx, response=r) for fr, ctx, r in zip(frames, contexts, responses)]
+
 
 class DirtyTemplate(ToaEstimator):
     """Plain dirty-template timing (NDA or DA): the argmax is the ToA."""
@@ -522,9 +599,20 @@ class DirtyTemplate(ToaEstimator):
 
     def coarse(self, frame: np.ndarray, ctx: ToaContext) -> int:
         """The argmax of the objective, in samples of the response rate ``ctx.fs_hz``."""
-        ns = ctx.samples_per_symbol
-        j = dt_objective(frame, ns, ns, self.data_aided, ctx.symbols if self.data_aided else None)
-        return int(np.argmax(j)) * ctx.upsample
+        return self.coarse_many([frame], [ctx])[0]
+
+    def coarse_many(self, frames: Sequence[np.ndarray], contexts: Sequence[ToaContext]) -> list[int]:
+        """:meth:`coarse` of several frames, those of one length and symbol period at once."""
+        groups: dict[tuple, list[int]] = {}
+        for i, (fr, ctx) in enumerate(zip(frames, contexts)):
+            groups.setdefault((np.shape(fr), ctx.samples_per_symbol, np.iscomplexobj(fr)), []).append(i)
+        out = [0] * len(frames)
+        for (_, ns, _), rows in groups.items():
+            syms = [contexts[i].symbols if self.data_aided else None for i in rows]
+            j = dt_objective_rows(np.stack([frames[i] for i in rows]), ns, ns, self.data_aided, syms)
+            for i, best in zip(rows, np.argmax(j, axis=1).tolist()):
+                out[i] = best * contexts[i].upsample
+        return out
 
     def estimate(self, frame, ctx, response=None):
         n = self.coarse(frame, ctx)
@@ -593,8 +681,20 @@ class DtLeadingEdge(_AveragedMF):
         self.dt = DirtyTemplate(data_aided)
 
     def estimate(self, frame, ctx, response=None):
+        return self._from_coarse(frame, ctx, response, self.dt.coarse(frame, ctx))
+
+    def estimate_many(self, frames, contexts, responses):
+        """The links' dirty templates, matched filters and interpolations at once
+        (:meth:`DirtyTemplate.coarse_many`, :func:`prime_responses`), then each link's
+        leading edge: each estimate equal to :meth:`estimate`'s to the last bit."""
+        prime_responses(responses)
+        if type(self).estimate is not DtLeadingEdge.estimate:      # a subclass's own estimate
+            return [self.estimate(fr, ctx, response=r) for fr, ctx, r in zip(frames, contexts, responses)]
+        coarse = self.dt.coarse_many(frames, contexts)
+        return [self._from_coarse(fr, ctx, r, n_c) for fr, ctx, r, n_c in zip(frames, contexts, responses, coarse)]
+
+    def _from_coarse(self, frame, ctx, response, n_c: int) -> ToaEstimate:
         fs = ctx.fs_hz
-        n_c = self.dt.coarse(frame, ctx)
         if ctx.prefiltered:
             n_c += ctx.template_lead
         if response is None:

@@ -192,11 +192,21 @@ def image_paths(tx_m: np.ndarray, rx_m: np.ndarray, room: Room, order: int = 1,
     names = {(0, 0): "x0", (0, 1): "x1", (1, 0): "y0", (1, 1): "y1", (2, 0): "z0", (2, 1): "z1"}
     out = []
     if order >= 1:
-        for ax, side, plane in surfaces:
-            img = _mirror(tx, ax, plane)
-            d = np.linalg.norm(rx - img)
-            out.append(Path(d / C_M_S, room.reflection[names[ax, side]] * d ** (-path_loss_exponent / 2),
-                            None, f"reflection:{names[ax, side]}", (_cross(img, rx, ax, plane),)))
+        # the six single bounces at once, each to the last bit as _mirror, np.linalg.norm and _cross give it
+        ax = np.array([a for a, _, _ in surfaces])
+        plane = np.array([p for _, _, p in surfaces])
+        rows = np.arange(ax.size)
+        img = np.repeat(tx[None], ax.size, 0)
+        img[rows, ax] = 2 * plane - tx[ax]
+        diff = rx - img
+        den = diff[rows, ax]
+        flat = np.abs(den) < 1e-12
+        t = np.clip(np.where(flat, 0.5, (plane - img[rows, ax]) / np.where(flat, 1.0, den)), 0.0, 1.0)
+        via = img + diff * t[:, None]
+        for k, (a, side, _) in enumerate(surfaces):
+            d = np.sqrt(diff[k].dot(diff[k]))
+            out.append(Path(d / C_M_S, room.reflection[names[a, side]] * d ** (-path_loss_exponent / 2),
+                            None, f"reflection:{names[a, side]}", (via[k],)))
     if order >= 2:
         for i, (ax1, s1, p1) in enumerate(surfaces):
             for ax2, s2, p2 in surfaces[i + 1:]:
@@ -755,11 +765,12 @@ def passband_equivalent(x: np.ndarray, fs_hz: float, carrier_hz: float, up: int,
 
     The last ``taper`` of the record is tapered (raised cosine) and the record is
     zero-padded by a quarter before the DFT, so the cut at its end does not ring
-    into its start.  Real ``x`` (already passband) is returned as it is.
+    into its start.  Real ``x`` (already passband) is returned as it is.  Several
+    records of one length go as the rows of ``x`` (each row to the last bit as alone).
     """
     if not np.iscomplexobj(x):
         return np.asarray(x, float)
-    w, carrier = _reconstruction_tables(x.size, float(fs_hz), float(carrier_hz), int(up), float(taper))
+    w, carrier = _reconstruction_tables(x.shape[-1], float(fs_hz), float(carrier_hz), int(up), float(taper))
     return (band_limited_upsample(x * w, up, scale=False) * carrier).real
 
 
@@ -767,15 +778,16 @@ def band_limited_upsample(x: np.ndarray, up: int, scale: bool = True) -> np.ndar
     """Band-limited (DFT zero-padding) interpolation of complex ``x`` by ``up``: ``up * n``
     samples.  The record is zero-padded by a quarter first so its end does not ring into
     its start.  ``scale=False`` leaves out the factor ``up`` (a caller that folds it into
-    a table of its own)."""
-    n = x.size
+    a table of its own).  Several records of one length go as the rows of ``x`` (each
+    row to the last bit as alone: one DFT along the last axis)."""
+    n = x.shape[-1]
     n_pad = n + n // 4
-    spec = sfft.fft(x, n_pad)
-    big = np.zeros(n_pad * up, complex)
+    spec = sfft.fft(x, n_pad, axis=-1)
+    big = np.zeros(x.shape[:-1] + (n_pad * up,), complex)
     half = n_pad // 2
-    big[:half] = spec[:half]
-    big[-(n_pad - half):] = spec[half:]
-    xu = sfft.ifft(big)[:n * up]
+    big[..., :half] = spec[..., :half]
+    big[..., -(n_pad - half):] = spec[..., half:]
+    xu = sfft.ifft(big, axis=-1)[..., :n * up]
     return xu * up if scale else xu
 
 

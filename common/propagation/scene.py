@@ -26,7 +26,7 @@ from common.propagation.channel import C_M_S, Path, grid_key
 from common.propagation.materials import (ITU_P2040, slab_reflections_of, slab_transmission,
                                           slab_transmissions)
 
-__all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "path_response", "path_crossings", "paths_crossings",
+__all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "slab_reflections_many", "path_response", "path_crossings", "paths_crossings",
            "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing",
            "crossings_responses", "wall_keys", "wall_response"]
 
@@ -473,37 +473,50 @@ def slab_reflections(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene, path_loss
     reflections, :func:`common.propagation.materials.slab_reflection`) at the
     bounce's incidence and TE/TM split, as a frequency response.
     """
-    if not scene.slabs:
-        return []
-    tx = np.asarray(tx_m, float)
-    rx = np.asarray(rx_m, float)
+    return slab_reflections_many(np.asarray(tx_m, float)[None], np.asarray(rx_m, float)[None], scene,
+                                 path_loss_exponent)[0]
+
+
+def slab_reflections_many(tx_m: np.ndarray, rx_m: np.ndarray, scene: Scene,
+                          path_loss_exponent: float = 2.0) -> list[list[Path]]:
+    """:func:`slab_reflections` of every link ``tx_m[l] -> rx_m[l]`` (shape (n_links, 3) each)
+    at once: the same paths, to the last bit, as one call per link."""
+    tx = np.asarray(tx_m, float).reshape(-1, 3)
+    rx = np.asarray(rx_m, float).reshape(-1, 3)
+    out: list[list[Path]] = [[] for _ in range(len(tx))]
+    if not scene.slabs or not len(tx):
+        return out
     p0, t_dir, nrm, length, half, z0, z1 = _slab_arrays(scene)
-    dt = np.einsum("nk,nk->n", tx[:2] - p0, nrm)
-    dr = np.einsum("nk,nk->n", rx[:2] - p0, nrm)
-    ks = np.flatnonzero((np.sign(dt) == np.sign(dr)) & (np.abs(dt) > half) & (np.abs(dr) > half))
+    dt = np.einsum("lnk,nk->ln", tx[:, None, :2] - p0, nrm)
+    dr = np.einsum("lnk,nk->ln", rx[:, None, :2] - p0, nrm)
+    li, ks = np.nonzero((np.sign(dt) == np.sign(dr)) & (np.abs(dt) > half) & (np.abs(dr) > half))
     if not ks.size:
-        return []
-    # every slab with both ends on one side at once: the transmitter mirrored in the face
-    # towards the link, and where the image-to-receiver segment meets that face
+        return out
+    # every (link, slab) with both ends on one side at once: the transmitter mirrored in the
+    # face towards the link, and where the image-to-receiver segment meets that face
     n3 = np.c_[nrm[ks], np.zeros(ks.size)]
-    face = np.sign(dt[ks]) * half[ks]
-    img = tx - 2 * (dt[ks] - face)[:, None] * n3
+    face = np.sign(dt[li, ks]) * half[ks]
+    img = tx[li] - 2 * (dt[li, ks] - face)[:, None] * n3
     d_img = np.einsum("nk,nk->n", img[:, :2] - p0[ks], nrm[ks])
-    den = dr[ks] - d_img
+    den = dr[li, ks] - d_img
     ok = np.abs(den) >= 1e-12
     with np.errstate(divide="ignore", invalid="ignore"):
-        q = img + (rx - img) * ((face - d_img) / np.where(ok, den, 1.0))[:, None]
+        q = img + (rx[li] - img) * ((face - d_img) / np.where(ok, den, 1.0))[:, None]
     along = np.einsum("nk,nk->n", q[:, :2] - p0[ks], t_dir[ks])
-    dist = np.linalg.norm(rx - img, axis=1)
+    dist = np.linalg.norm(rx[li] - img, axis=1)
     ok &= (along >= 0.0) & (along <= length[ks]) & (q[:, 2] >= z0[ks]) & (q[:, 2] <= z1[ks]) & (dist > 0)
     if not ok.any():
-        return []
-    cos_i, te = _incidence(rx - q[ok], nrm[ks[ok]])
-    hit = ks[ok].tolist()
-    echoes = _SlabEchoes([(scene.slabs[k].material, scene.slabs[k].thickness, c, w)
-                          for k, c, w in zip(hit, cos_i.tolist(), te.tolist())])
-    return [Path(dk / C_M_S, dk ** (-path_loss_exponent / 2), _SlabEcho(echoes, row), f"reflection:slab{k}", (qk,))
-            for row, (k, qk, dk) in enumerate(zip(hit, q[ok], dist[ok].tolist()))]
+        return out
+    li, ks, q, dist = li[ok], ks[ok], q[ok], dist[ok]
+    cos_i, te = _incidence(rx[li] - q, nrm[ks])
+    for link in np.unique(li).tolist():
+        rows = np.flatnonzero(li == link)
+        hit = ks[rows].tolist()
+        echoes = _SlabEchoes([(scene.slabs[k].material, scene.slabs[k].thickness, c, w)
+                              for k, c, w in zip(hit, cos_i[rows].tolist(), te[rows].tolist())])
+        out[link] = [Path(dk / C_M_S, dk ** (-path_loss_exponent / 2), _SlabEcho(echoes, row), f"reflection:slab{k}", (qk,))
+                     for row, (k, qk, dk) in enumerate(zip(hit, q[rows], dist[rows].tolist()))]
+    return out
 
 
 def path_response(f_hz: np.ndarray, points, scene: Scene) -> np.ndarray | None:
