@@ -15,7 +15,9 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   pulses reused in TDMA slots): synthesis of the captured frames (the emulator's
   front end) and estimation (the receiver) separately, medians over ``--repeat``
   epochs along the robot's path after acquisition, in ms and in yardsticks, and a
-  least-squares line ``cost = a + b n`` over the anchor counts;
+  least-squares line ``cost = a + b n`` over the anchor counts; and the Python-level
+  function calls of one more epoch (``synthesis_calls``, ``estimation_calls``: a count the
+  machine's load does not move, and most of an epoch's time, at about a microsecond each);
 - the epoch cost of generated sites (``--generated``, seeds of ``bench/sites.py``'s
   generator; by default training sites 1, 4, 7 and 10, anchors outside, 7-8 anchors,
   concrete or brick walls, rubble): the first ``--generated-epochs`` epochs of robot 1,
@@ -112,9 +114,33 @@ def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3, prof: cProfile.Pr
         est.append(t2 - t1)
         fixed += res.fix is not None
         bar.step(f"{n} anchors")
+    t = (warmup + repeat) * period                        # one more epoch, its Python-level calls counted
+    b = emu.bias_estimate(t)
+    frames, calls_s = counted_calls(lambda: emu._capture(t, views, False, b))
+    _, calls_e = counted_calls(lambda: emu._estimate(frames, views, False, b, t))
     return {"anchors": n, "synthesis_s": float(np.median(synth)), "estimation_s": float(np.median(est)),
             "total_s": float(np.median(np.add(synth, est))), "epochs": repeat, "fixed": fixed,
-            "frame_samples": sc.radio.config().frame_samples}
+            "frame_samples": sc.radio.config().frame_samples,
+            "synthesis_calls": calls_s, "estimation_calls": calls_e}
+
+
+def counted_calls(fn) -> tuple:
+    """``fn()`` and the number of Python-level function calls it made (Python functions and
+    builtins, numpy's included): a count that does not move with the machine's load, and
+    where an epoch's time goes when its arrays are small (each call costs about a
+    microsecond before any arithmetic)."""
+    n = 0
+
+    def count(frame, event, arg):
+        nonlocal n
+        if event == "call" or event == "c_call":
+            n += 1
+    sys.setprofile(count)
+    try:
+        out = fn()
+    finally:
+        sys.setprofile(None)
+    return out, n
 
 
 def generated_cost(seed: int, epochs: int, bar: Bar, prof: cProfile.Profile | None = None) -> dict:
@@ -219,6 +245,8 @@ def main(argv=None) -> int:
         for k in ("synthesis_s", "estimation_s", "total_s"):
             b, a = np.polyfit(ns, [c[k] for c in costs], 1)
             fit[k] = {"a_s": float(a), "b_s_per_anchor": float(b)}
+        b, a = np.polyfit(ns, [c["synthesis_calls"] + c["estimation_calls"] for c in costs], 1)
+        fit["calls"] = {"a": float(a), "b_per_anchor": float(b)}
     out = {"yardstick": {"what": f"median numpy.fft.rfft of {YARDSTICK_SAMPLES} samples", "s": yard,
                          "before_s": y0, "after_s": y1},
            "epoch_cost": costs, "cost_fit_linear": fit, "generated_sites": generated,
@@ -232,7 +260,7 @@ def main(argv=None) -> int:
     for c in costs:
         print(f"{c['anchors']:>2} anchors: synthesis {1e3 * c['synthesis_s']:6.1f} ms, estimation "
               f"{1e3 * c['estimation_s']:6.1f} ms, total {c['total_yardsticks']:5.1f} yardsticks "
-              f"({1e3 * yard:.2f} ms each)")
+              f"({1e3 * yard:.2f} ms each); calls {c['synthesis_calls']} + {c['estimation_calls']}")
     for g in generated:
         print(f"generated site {g['seed']} ({g['anchors']} anchors): {1e3 * g['mean_s']:6.1f} ms an epoch on average "
               f"({g['mean_yardsticks']:5.1f} yardsticks), median {1e3 * g['median_s']:6.1f} ms, {g['fixed']}/{g['epochs']} fixed")

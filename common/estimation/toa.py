@@ -449,8 +449,11 @@ class SymbolResponse:
         return self._get(("sigma", id(template)), make)
 
 
-def _noise_sigma(zn: np.ndarray, up: int) -> float:
-    """The real passband noise level of a frame-rate complex matched-filter noise output."""
+def _noise_sigma(zn: np.ndarray, up: int):
+    """The real passband noise level of a frame-rate complex matched-filter noise output
+    (a float; of each row of a 2-D ``zn``, an array, each row's to the last bit as alone)."""
+    if zn.ndim == 2:
+        return np.sqrt(2) * up * np.sqrt(np.mean(np.abs(zn - zn.mean(axis=1, keepdims=True)) ** 2, axis=1))
     return float(np.sqrt(2) * up * np.sqrt(np.mean(np.abs(zn - zn.mean()) ** 2)))
 
 
@@ -484,13 +487,13 @@ def prime_responses(responses: Sequence, matched: bool = True) -> None:
         zu = band_limited_upsample(_matched_rows(y, tmpls), up)[:, :up * y.shape[1] - c0.template.size + 1]
         mf = (2 * up) * (zu * _carrier(zu.shape[1], c0.fs_hz, c0.carrier_hz)).real
         env = (2 * up) * np.abs(zu)
-        zn = _matched_rows(np.stack([r._raw[1] for r in rs]), tmpls)
+        sigma = _noise_sigma(_matched_rows(np.stack([r._raw[1] for r in rs]), tmpls), up).tolist()
         for k, r in enumerate(rs):
             t = id(r._ctx.template)
             r._memo.setdefault(("zb", t), zu[k])
             r._memo.setdefault(("mf", t, False), mf[k])
             r._memo.setdefault(("env", t), env[k])
-            r._memo.setdefault(("sigma", t), _noise_sigma(zn[k], up))
+            r._memo.setdefault(("sigma", t), sigma[k])
 
 
 def _matched_rows(y: np.ndarray, templates: Sequence[np.ndarray]) -> np.ndarray:
@@ -555,7 +558,7 @@ def envelope(z: np.ndarray) -> np.ndarray:
 def _interp_peak(z: np.ndarray, i: int, half: int = 16, up: int = 32) -> float:
     """Fractional index of the local maximum of band-limited ``z`` near ``i``."""
     a, b = max(i - half, 0), min(i + half, z.size)
-    seg = z[a:b] * np.hanning(b - a + 2)[1:-1] ** 0.25   # soft taper against edge ringing
+    seg = z[a:b] * _soft_taper(b - a)                     # soft taper against edge ringing
     n = seg.size
     spec = np.fft.rfft(seg)
     fine = np.fft.irfft(spec, n * up) * up
@@ -566,6 +569,14 @@ def _interp_peak(z: np.ndarray, i: int, half: int = 16, up: int = 32) -> float:
     den = y0 - 2 * y1 + y2
     frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
     return a + (j + frac) / up
+
+
+@lru_cache(maxsize=64)
+def _soft_taper(n: int) -> np.ndarray:
+    """``hanning(n + 2)[1:-1] ** 0.25`` (read-only)."""
+    out = np.hanning(n + 2)[1:-1] ** 0.25
+    out.setflags(write=False)
+    return out
 
 
 class ToaEstimator(ABC):

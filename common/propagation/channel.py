@@ -455,8 +455,8 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     nb = -(-f.size // block)
     tau = np.array([p.delay_s - base_delay_s for p in link.paths])
     g = np.array([p.gain for p in link.paths])
-    inner = np.exp(-2j * np.pi * np.outer(tau, np.arange(block) * df))           # (P, block)
-    outer = np.exp(-2j * np.pi * np.outer(tau, f[0] + np.arange(nb) * block * df))  # (P, nb)
+    inner = np.exp(-2j * np.pi * (tau[:, None] * (np.arange(block) * df)))             # (P, block)
+    outer = np.exp(-2j * np.pi * (tau[:, None] * (f[0] + np.arange(nb) * block * df)))  # (P, nb)
     plain = np.array([p.response is None for p in link.paths])
     if plain.any():
         out += ((g[plain, None] * outer[plain]).T @ inner[plain]).ravel()[:f.size]

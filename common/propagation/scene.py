@@ -328,16 +328,16 @@ def path_crossings(points, scene: Scene) -> list:
 
 def paths_crossings(polylines, scene: Scene) -> list[list]:
     """:func:`path_crossings` of many polylines, with one vectorized test of all their legs."""
-    legs_a, legs_b, owner = [], [], []
-    for k, points in enumerate(polylines):
-        pts = np.asarray(points, float).reshape(-1, 3)
-        legs_a.append(pts[:-1])
-        legs_b.append(pts[1:])
-        owner += [k] * (len(pts) - 1)
     out = [[] for _ in polylines]
-    if not owner:
+    counts = np.array([len(points) for points in polylines], int)
+    if not counts.size or not np.any(counts > 1):
         return out
-    for k, hits in zip(owner, segment_crossings(np.concatenate(legs_a), np.concatenate(legs_b), scene)):
+    # every point of every polyline in one array; a leg joins two points of one polyline
+    pts = np.array([p for points in polylines for p in points], float).reshape(-1, 3)
+    ends = np.cumsum(counts)
+    start = np.flatnonzero(np.isin(np.arange(pts.shape[0]), ends - 1, invert=True))    # not a polyline's last point
+    owner = np.repeat(np.arange(counts.size), np.maximum(counts - 1, 0)).tolist()
+    for k, hits in zip(owner, segment_crossings(pts[start], pts[start + 1], scene)):
         out[k] += hits
     return out
 
