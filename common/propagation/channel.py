@@ -188,7 +188,8 @@ def image_paths(tx_m: np.ndarray, rx_m: np.ndarray, room: Room, order: int = 1,
         raise ValueError("image order must be 0, 1 or 2")
     tx = np.asarray(tx_m, float)
     rx = np.asarray(rx_m, float)
-    surfaces = [(ax, side, (room.lo if side == 0 else room.hi)[ax]) for ax in range(3) for side in (0, 1)]
+    bounds = (room.lo, room.hi)
+    surfaces = [(ax, side, bounds[side][ax]) for ax in range(3) for side in (0, 1)]
     names = {(0, 0): "x0", (0, 1): "x1", (1, 0): "y0", (1, 1): "y1", (2, 0): "z0", (2, 1): "z1"}
     out = []
     if order >= 1:
@@ -272,7 +273,7 @@ def diffuse_paths(rng: np.random.Generator, cm: CM, start_s: float, direct_energ
     gains : ndarray, shape (n_rays,)
     """
     n_clusters = max(1, rng.poisson(cm.mean_clusters))
-    t_cl = np.r_[0.0, np.cumsum(rng.exponential(1 / cm.cluster_rate, n_clusters - 1))]
+    t_cl = np.concatenate(([0.0], np.cumsum(rng.exponential(1 / cm.cluster_rate, n_clusters - 1))))
     delays, powers = [], []
     for tl in t_cl:
         if tl > max_excess_s:
