@@ -339,12 +339,13 @@ class AnchorIntegrity:
             return "clock_jump" if any(v[4] for v in votes) else "ranges"
         # late: the latest run over which the link was mostly late while the robot moved
         judged = [v for v in votes if v[2] != "unknown"]
+        # the runs judged[k:] from the longest: how many of each were not ok, counted from the end
+        not_ok = np.cumsum([v[2] != "ok" for v in reversed(judged)])[::-1].tolist()
         for k in range(len(judged)):
-            run = judged[k:]
-            if run[-1][1] - run[0][1] < self.p.late_travel_m:
+            if judged[-1][1] - judged[k][1] < self.p.late_travel_m:
                 break
-            if np.mean([v[2] != "ok" for v in run]) >= self.p.late_fraction:
-                return "clock_jump" if any(v[4] for v in run) else "ranges"
+            if not_ok[k] / (len(judged) - k) >= self.p.late_fraction:
+                return "clock_jump" if any(v[4] for v in judged[k:]) else "ranges"
         return None
 
     def tick(self, t_s: float) -> list[Warning_]:
