@@ -11,22 +11,13 @@ from common.edge.pulse_library import load_pulse_set
 from common.emulation.frontend import _scatter_room, _scene_responses, simulate_epoch
 from common.propagation.channel import (C_M_S, Clock, NoiseBank, Room, image_paths, synthesize_frame,
                                         synthesize_frames)
-from common.propagation.radio import (AnchorPulse, RadioConfig, anchor_symbols, draw_link, finish_links, n0_for_snr,
+from common.propagation.radio import (AnchorPulse, anchor_symbols, draw_link, finish_links, n0_for_snr,
                                       toa_context)
-from common.propagation.scene import Body, Scene, Slab, slab_reflections, slab_reflections_many, wall_keys
+from common.propagation.scene import Scene, slab_reflections, slab_reflections_many, wall_keys
 from common.estimation.toa import (DtLeadingEdge, context_response, dt_objective, dt_objective_rows, get_estimator,
                                    prime_responses)
+from tests.common.test_batched_synthesis import ANCHORS, CFG, ROBOT, SCENE, SITE      # a walled site with bodies
 
-CFG = RadioConfig(symbol_period_s=90e-9)
-SITE = Room((14.0, 14.0, 4.0), (0.0, 0.0, 0.0), {"x0": 0.0, "x1": 0.0, "y0": 0.0, "y1": 0.0, "z0": -0.8, "z1": 0.0})
-CORNERS = [(4.0, 4.0), (10.0, 4.0), (10.0, 10.0), (4.0, 10.0)]
-SCENE = Scene(slabs=tuple(Slab(kind="wall", material=m, p0=CORNERS[k], p1=CORNERS[(k + 1) % 4], height=3.0,
-                               thickness=t) for k, (m, t) in enumerate([("concrete", 0.22), ("brick", 0.15),
-                                                                        ("concrete", 0.22), ("wood", 0.04)]))
-              + (Slab(kind="rubble", material="concrete", p0=(6.0, 8.0), p1=(7.0, 8.6), height=1.2, thickness=0.15),),
-              bodies=(Body(id="v", position=(7.5, 6.0), posture="standing"),))
-ANCHORS = np.array([[1.0, 1.5, 1.5], [13.0, 2.0, 0.4], [12.5, 12.5, 1.8], [1.5, 12.0, 1.0], [7.0, 1.0, 0.3]])
-ROBOT = np.array([6.2, 7.1, 0.3])
 PULSES = load_pulse_set(8)
 
 
