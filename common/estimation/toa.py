@@ -445,16 +445,14 @@ class SymbolResponse:
 
         def make():
             c = self._ctx
-            return _noise_sigma(matched_filter(self._raw[1], c.params["frame_template"]), c.upsample)
+            return float(_noise_sigma(matched_filter(self._raw[1], c.params["frame_template"])[None], c.upsample)[0])
         return self._get(("sigma", id(template)), make)
 
 
-def _noise_sigma(zn: np.ndarray, up: int):
-    """The real passband noise level of a frame-rate complex matched-filter noise output
-    (a float; of each row of a 2-D ``zn``, an array, each row's to the last bit as alone)."""
-    if zn.ndim == 2:
-        return np.sqrt(2) * up * np.sqrt(np.mean(np.abs(zn - zn.mean(axis=1, keepdims=True)) ** 2, axis=1))
-    return float(np.sqrt(2) * up * np.sqrt(np.mean(np.abs(zn - zn.mean()) ** 2)))
+def _noise_sigma(zn: np.ndarray, up: int) -> np.ndarray:
+    """The real passband noise level of each row of frame-rate complex matched-filter noise
+    outputs ``zn`` (2-D; each row's to the last bit as alone)."""
+    return np.sqrt(2) * up * np.sqrt(np.mean(np.abs(zn - zn.mean(axis=1, keepdims=True)) ** 2, axis=1))
 
 
 def prime_responses(responses: Sequence, matched: bool = True) -> None:
@@ -475,14 +473,14 @@ def prime_responses(responses: Sequence, matched: bool = True) -> None:
     for rs in groups.values():
         c0 = rs[0]._ctx
         up = c0.upsample
-        y = np.stack([r._raw[0] for r in rs])
-        pending = [k for k, r in enumerate(rs) if r._pair[0] is None]
+        pending = [r for r in rs if r._pair[0] is None]
         if pending:
-            pb = passband_equivalent(y[pending], c0.frame_fs_hz, c0.carrier_hz, up)
-            for row, k in enumerate(pending):
-                rs[k]._pair[0] = pb[row]
+            pb = passband_equivalent(np.stack([r._raw[0] for r in pending]), c0.frame_fs_hz, c0.carrier_hz, up)
+            for r, row in zip(pending, pb):
+                r._pair[0] = row
         if not matched:
             continue
+        y = np.stack([r._raw[0] for r in rs])
         tmpls = [r._ctx.params["frame_template"] for r in rs]
         zu = band_limited_upsample(_matched_rows(y, tmpls), up)[:, :up * y.shape[1] - c0.template.size + 1]
         mf = (2 * up) * (zu * _carrier(zu.shape[1], c0.fs_hz, c0.carrier_hz)).real

@@ -334,8 +334,7 @@ def paths_crossings(polylines, scene: Scene) -> list[list]:
         return out
     # every point of every polyline in one array; a leg joins two points of one polyline
     pts = np.array([p for points in polylines for p in points], float).reshape(-1, 3)
-    ends = np.cumsum(counts)
-    start = np.flatnonzero(np.isin(np.arange(pts.shape[0]), ends - 1, invert=True))    # not a polyline's last point
+    start = np.delete(np.arange(pts.shape[0]), np.cumsum(counts) - 1)     # every point but a polyline's last
     owner = np.repeat(np.arange(counts.size), np.maximum(counts - 1, 0)).tolist()
     for k, hits in zip(owner, segment_crossings(pts[start], pts[start + 1], scene)):
         out[k] += hits
