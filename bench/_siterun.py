@@ -6,6 +6,7 @@ memory per process from /proc).  Shared by ``bench/site.py`` and ``bench/realtim
 
 from __future__ import annotations
 
+import re
 import signal
 import sqlite3
 import subprocess
@@ -130,6 +131,27 @@ def peak_rss_mb(pid: int) -> float:
     return float("nan")
 
 
+#: the robot's report (``robot/node.py``, every 10 s and at its end): what became of its epochs
+_REPORT = re.compile(
+    r"(?P<fixes>\d+) fixes, (?P<no_fix>\d+) epochs without a fix, (?P<dropped_late>\d+) dropped late, "
+    r"(?P<superseded>\d+) superseded, (?P<too_few_anchors>\d+) with too few anchors, "
+    r"(?P<searches_cut>\d+) acquisition searches cut at their deadline, .*?"
+    r"captures prepared ahead used (?P<prepared_used>\d+) missed (?P<prepared_missed>\d+)")
+
+
+def robot_report(log_path: Path) -> dict | None:
+    """The counts of a robot's last report in its log (its whole run, start-up and acquisition
+    included, not only the measurement window): fixes, epochs without a fix, dropped late or
+    superseded, with too few anchors, acquisition searches cut, captures prepared ahead used and
+    missed; None if the log holds no report."""
+    try:
+        text = log_path.read_text(errors="replace")
+    except OSError:
+        return None
+    found = list(_REPORT.finditer(text))
+    return {k: int(v) for k, v in found[-1].groupdict().items()} if found else None
+
+
 def run_one(n: int, duration: float, port: int, secure: bool = False) -> dict:
     """The default room with ``n`` anchors (:func:`scenario_text`) for ``duration`` s
     (in the secured profile with ``secure``)."""
@@ -169,6 +191,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         gps1 = gps_now_ns()
         proc.send_signal(signal.SIGINT)           # the launcher's clean stop (Ctrl-C)
         out, _ = proc.communicate(timeout=120)
+        reports = {rid: robot_report(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
         # the measurement window only: start-up, acquisition and shutdown left out
         all_rows = sqlite3.connect(db).execute(
             "SELECT robot_id, epoch, t_tx_ns, stored_ns FROM fixes WHERE t_tx_ns >= ? AND t_tx_ns < ? "
@@ -179,7 +202,8 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         mine = [r for r in all_rows if r[0] == rid]
         lat_r = np.array([(s - t) / 1e6 for _, _, t, s in mine if s and t])
         per_robot[rid] = {"fixes": len(mine), "fix_fraction": float(len(mine) / span) if span else 0.0,
-                          "latency_ms_median": float(np.median(lat_r)) if lat_r.size else None}
+                          "latency_ms_median": float(np.median(lat_r)) if lat_r.size else None,
+                          "report": reports[rid]}
     rows = [r for r in all_rows if r[0] == robots[0]]
     lat = np.array([(s - t) / 1e6 for _, _, t, s in rows if s and t])
     cpu = {k: (c1[k] - c0[k]) / wall for k in c0}

@@ -54,6 +54,10 @@ def main(argv=None) -> int:
                 print(f"{n:>2} anchors {prof}: {r['fix_rate_hz']:.2f} fixes/s ({100 * r['fix_fraction']:.0f} % of "
                       f"epochs), latency median {r['latency_ms_median']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms, "
                       f"robot CPU {100 * r['robot_cpu_fraction']:.0f} % of a core")
+                for rid, v in r["per_robot"].items():
+                    if v["report"] is not None:          # the robot's own count of its whole run
+                        print(f"   robot {rid}'s run: " + ", ".join(f"{k} {x}" for k, x in v["report"].items()),
+                              file=sys.stderr)
                 bar.step(f"{n} anchors {prof} {k + 1}")
         for prof, runs in mine.items():
             med = {key: float(np.median([r[key] for r in runs if r[key] is not None]))
