@@ -777,12 +777,13 @@ def passband_equivalent(x: np.ndarray, fs_hz: float, carrier_hz: float, up: int,
 
 def band_limited_upsample(x: np.ndarray, up: int, scale: bool = True) -> np.ndarray:
     """Band-limited (DFT zero-padding) interpolation of complex ``x`` by ``up``: ``up * n``
-    samples.  The record is zero-padded by a quarter first so its end does not ring into
-    its start.  ``scale=False`` leaves out the factor ``up`` (a caller that folds it into
-    a table of its own).  Several records of one length go as the rows of ``x`` (each
-    row to the last bit as alone: one DFT along the last axis)."""
+    samples.  The record is zero-padded by at least a quarter first so its end does not ring
+    into its start (to a fast DFT length: 622 samples pad to 784 = 2^4 7^2, not 777 = 3 7 37,
+    whose DFTs take 1.25 times as long).  ``scale=False`` leaves out the factor ``up`` (a
+    caller that folds it into a table of its own).  Several records of one length go as the
+    rows of ``x`` (each row to the last bit as alone: one DFT along the last axis)."""
     n = x.shape[-1]
-    n_pad = n + n // 4
+    n_pad = sfft.next_fast_len(n + n // 4)
     spec = sfft.fft(x, n_pad, axis=-1)
     big = np.zeros(x.shape[:-1] + (n_pad * up,), complex)
     half = n_pad // 2

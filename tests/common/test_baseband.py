@@ -9,7 +9,8 @@ from common.edge.detector_file import default_detector
 from common.edge.pulse_library import load_pulse_set
 from common.estimation.links import measure_links
 from common.estimation.toa import SymbolResponse, context_response, get_estimator, matched_filter
-from common.propagation.channel import Clock, FrontEnd, Room, passband_equivalent, symbol_energy
+from common.propagation.channel import (Clock, FrontEnd, Room, band_limited_upsample, passband_equivalent,
+                                        symbol_energy)
 from common.propagation.radio import AnchorPulse, RadioConfig, anchor_symbols, build_link, frame, toa_context
 from common.propagation.scene import Body, Scene, Slab
 from common.emulation.frontend import simulate_epoch
@@ -121,6 +122,23 @@ def test_passband_equivalent_is_the_band_limited_real_signal():
     assert np.max(np.abs(x - real(tt))) < 1e-6
     r = real(tt)
     assert np.array_equal(passband_equivalent(r, 40e9, 0.0, 1), r)          # passband is left as it is
+
+
+@pytest.mark.parametrize("n", [600, 601, 622, 752, 777])
+def test_band_limited_upsampling_returns_the_band_limited_signal_at_any_record_length(n):
+    # a complex Gaussian envelope (0.25 ns, band-limited to far below 5 GHz) in the middle
+    # of a record of n samples at 10 GSa/s: interpolated by 4, whatever the record's length
+    # pads to, it is the envelope at 40 GSa/s
+    t0, width, f1 = n / 2 / 10e9, 0.25e-9, 0.7e9
+
+    def env(t):
+        return np.exp(-0.5 * ((t - t0) / width) ** 2) * np.exp(2j * np.pi * f1 * t)
+
+    x = band_limited_upsample(env(np.arange(n) / 10e9), 4)
+    assert x.shape == (4 * n,)
+    assert np.max(np.abs(x - env(np.arange(4 * n) / 40e9))) < 1e-9
+    rows = np.stack([env(np.arange(n) / 10e9), 2 * env(np.arange(n) / 10e9)])
+    np.testing.assert_array_equal(band_limited_upsample(rows, 4)[1], band_limited_upsample(rows[1], 4))
 
 
 def test_cached_filtering_returns_what_a_fresh_computation_returns():
