@@ -31,9 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import fresnel
 
-from common.propagation.materials import Layer, stack_transmission
+from common.propagation.materials import stack_transmissions
 
-__all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "body_transmission", "body_response", "body_responses",
+__all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "creeping_decays", "body_transmission",
+           "body_transmissions", "body_response", "body_responses",
            "POSTURES"]
 
 C = 299_792_458.0
@@ -111,10 +112,17 @@ def creeping_decay(f_hz: np.ndarray, radius_m: float, d1_m: float, d2_m: float,
     """
     if radius_m <= 0:
         return np.ones(np.shape(f_hz))
-    a = radius_m
-    arc = a * max(np.pi - np.arccos(min(a / d1_m, 1.0)) - np.arccos(min(a / d2_m, 1.0)), 0.0)
-    arc = max(arc - shift_m, 0.0)
-    k = 2 * np.pi * np.asarray(f_hz, float) / C
+    f = np.asarray(f_hz, float)
+    return creeping_decays(f.ravel(), [radius_m], [d1_m], [d2_m], [shift_m])[0].reshape(f.shape)
+
+
+def creeping_decays(f_hz: np.ndarray, radius_m, d1_m, d2_m, shift_m) -> np.ndarray:
+    """:func:`creeping_decay` of several rounded sides (radii > 0) on one grid ``f_hz`` (n_f,):
+    shape (n_sides, n_f)."""
+    a, d1, d2, shift = (np.asarray(v, float).reshape(-1, 1) for v in (radius_m, d1_m, d2_m, shift_m))
+    arc = a * np.maximum(np.pi - np.arccos(np.minimum(a / d1, 1.0)) - np.arccos(np.minimum(a / d2, 1.0)), 0.0)
+    arc = np.maximum(arc - shift, 0.0)
+    k = 2 * np.pi * np.asarray(f_hz, float)[None, :] / C
     alpha = (k * a / 2) ** (1 / 3) * Q1_SOFT * np.sin(np.pi / 3) / a
     # the creeping wave also travels slower than light: phase of the same mode
     beta_extra = (k * a / 2) ** (1 / 3) * Q1_SOFT * np.cos(np.pi / 3) / a
@@ -125,9 +133,14 @@ def body_transmission(f_hz: np.ndarray, chord_m: float) -> np.ndarray:
     """Through-body transmission along a chord (skin, muscle, skin), relative to free space."""
     if chord_m <= 0:
         return np.zeros(np.shape(f_hz), complex)
-    muscle = max(chord_m - 2 * SKIN_M, 0.0)
-    return stack_transmission(f_hz, [Layer("skin_dry", SKIN_M), Layer("muscle", muscle),
-                                     Layer("skin_dry", SKIN_M)])
+    return body_transmissions(f_hz, [chord_m])[0]
+
+
+def body_transmissions(f_hz: np.ndarray, chords_m) -> np.ndarray:
+    """:func:`body_transmission` of several chords (each > 0) on one grid: (n_chords, n_f)."""
+    muscle = np.maximum(np.asarray(chords_m, float) - 2 * SKIN_M, 0.0)
+    return stack_transmissions(f_hz, ["skin_dry", "muscle", "skin_dry"],
+                               [np.full(muscle.shape, SKIN_M), muscle, np.full(muscle.shape, SKIN_M)])
 
 
 def body_response(f_hz: np.ndarray, screen: BodyScreen) -> np.ndarray:
@@ -163,14 +176,16 @@ def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
             if not rows.size:
                 continue
             kk = _half_aperture(edge[rows, None] * k[rows], sign > 0)
-            for j, r in enumerate(rows):
-                if blocked[r] and rounded[r]:
-                    kk[j] = kk[j] * creeping_decay(f, screens[r].radius_m, screens[r].d1_m, screens[r].d2_m,
-                                                   shift_m=sign * centre[r])
-                elif blocked[r]:
-                    e = float(edge[r])
-                    legs = np.hypot(screens[r].d1_m, e) + np.hypot(screens[r].d2_m, e)
-                    kk[j] = kk[j] * (screens[r].d1_m + screens[r].d2_m) / legs
+            # a blocked screen's rounded sides: the creeping decay; its ends: the two legs' spreading
+            creep = np.flatnonzero(blocked[rows] & rounded[rows] & (col["radius_m"][rows, 0] > 0))
+            if creep.size:
+                r = rows[creep]
+                kk[creep] = kk[creep] * creeping_decays(f, col["radius_m"][r], d1[r], d2[r], sign * centre[r])
+            ends = np.flatnonzero(blocked[rows] & ~rounded[rows])
+            if ends.size:
+                r = rows[ends]
+                legs = np.hypot(d1[r], edge[r, None]) + np.hypot(d2[r], edge[r, None])
+                kk[ends] = kk[ends] * (d1[r] + d2[r]) / legs
             out[rows] = out[rows] + kk
         return out
 
@@ -179,7 +194,7 @@ def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
     kx = edges(col["x_lo_m"], col["x_hi_m"], x_sides)
     ky = edges(col["y_lo_m"], col["y_hi_m"], y_sides)
     t = np.zeros(k.shape, complex)
-    for r, sc in enumerate(screens):
-        if sc.chord_m > 0:
-            t[r] = body_transmission(f, sc.chord_m)
+    through = np.flatnonzero(col["chord_m"][:, 0] > 0)
+    if through.size:
+        t[through] = body_transmissions(f, col["chord_m"][through, 0])
     return kx + ky - kx * ky + (1 - kx) * (1 - ky) * t

@@ -23,7 +23,7 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["EPS0", "ITU_P2040", "TISSUES", "permittivity", "cole_cole", "Layer",
-           "layered_response", "stack_transmission", "slab_transmission", "slab_transmissions", "slab_reflection",
+           "layered_response", "stack_transmission", "stack_transmissions", "slab_transmission", "slab_transmissions", "slab_reflection",
            "slab_reflections_of", "slab_echoes"]
 
 EPS0 = 8.8541878128e-12
@@ -146,6 +146,15 @@ def layered_response(f_hz: np.ndarray, layers, cos_incidence: float = 1.0,
         normal in the same time); ``R`` referred to the front face.  Passive:
         ``|T|^2 + |R|^2 <= 1``.
     """
+    t, r = _layered_rows(f_hz, [lay.material for lay in layers], [[lay.thickness_m] for lay in layers],
+                         cos_incidence, te_weight)
+    return t[0], r[0]
+
+
+def _layered_rows(f_hz: np.ndarray, materials, thicknesses, cos_incidence: float = 1.0,
+                  te_weight: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`layered_response` of ``m`` stacks of the same materials, layer ``j`` of stack ``i``
+    ``thicknesses[j][i]`` thick: (T, R), shape (m, *f.shape) each."""
     if not 0.0 < cos_incidence <= 1.0:
         raise ValueError("cos_incidence must be in (0, 1]")
     if not 0.0 <= te_weight <= 1.0:
@@ -154,17 +163,20 @@ def layered_response(f_hz: np.ndarray, layers, cos_incidence: float = 1.0,
     k0 = 2 * np.pi * f / C
     c = float(cos_incidence)
     eps_l, zeta_l, d_l = [], [], []
-    for lay in layers:
-        if not lay.thickness_m >= 0:
+    m = 1
+    for material, d in zip(materials, thicknesses):
+        d = np.asarray(d, float).reshape(-1)
+        if not np.all(d >= 0):
             raise ValueError("layer thickness must be >= 0")
-        eps = permittivity(lay.material, f)
-        z = _normal_wavenumber(eps, c)
+        eps = permittivity(material, f)
         eps_l.append(eps)
-        zeta_l.append(z)
-        d_l.append(float(lay.thickness_m))
+        zeta_l.append(_normal_wavenumber(eps, c))
+        d_l.append(d.reshape(d.shape + (1,) * f.ndim))         # a column per stack
+        m = max(m, d.size)
+    shape = (m,) + f.shape
     ref = np.exp(1j * k0 * sum(d_l) * c)
-    t_out = np.zeros(f.shape, complex)
-    r_out = np.zeros(f.shape, complex)
+    t_out = np.zeros(shape, complex)
+    r_out = np.zeros(shape, complex)
     with np.errstate(under="ignore"):
         halves = [np.exp(-1j * k0 * d * z) for d, z in zip(d_l, zeta_l)]     # decaying: |.| <= 1
         for weight, te in ((te_weight, True), (1.0 - te_weight, False)):
@@ -183,6 +195,8 @@ def layered_response(f_hz: np.ndarray, layers, cos_incidence: float = 1.0,
             t_out += weight * t
             r_out += weight * g
     return t_out * ref, r_out
+
+
 def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...],
                        multiple_reflections: bool = True) -> np.ndarray:
     """Transmission through a stack of layers in air at normal incidence, relative to free space.
@@ -204,6 +218,13 @@ def stack_transmission(f_hz: np.ndarray, layers: list[Layer] | tuple[Layer, ...]
         with np.errstate(under="ignore"):
             h = h * np.exp(-1j * (n - 1) * k0 * lay.thickness_m)
     return h
+
+
+def stack_transmissions(f_hz: np.ndarray, materials, thicknesses) -> np.ndarray:
+    """:func:`stack_transmission` (internal reflections included) of several stacks of the same
+    materials at normal incidence: layer ``j`` of stack ``i`` is ``thicknesses[j][i]`` thick;
+    shape (n_stacks, n_f), each row the one-stack transmission."""
+    return _layered_rows(f_hz, materials, thicknesses)[0]
 
 
 def slab_transmission(f_hz: np.ndarray, material: str, thickness_m: float,

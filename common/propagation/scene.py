@@ -27,7 +27,7 @@ from common.propagation.materials import (ITU_P2040, slab_reflections_of, slab_t
                                           slab_transmissions)
 
 __all__ = ["Slab", "Body", "Scene", "link_response", "plan_responses", "slab_reflections", "slab_reflections_many", "path_response", "path_crossings", "paths_crossings",
-           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "SlabCrossing",
+           "segment_crossings", "crossings_response", "crossed_slabs", "body_screen", "body_screens", "SlabCrossing",
            "crossings_responses", "wall_keys", "wall_response"]
 
 
@@ -111,49 +111,74 @@ def body_screen(a: np.ndarray, b: np.ndarray, body: Body, margin_m: float = _BOD
     The screen sits at the body's centre, perpendicular to the link; its edges
     are the body box projected on the screen plane.  Bodies farther than
     ``margin_m`` from the segment's line of sight, or behind an end, are ignored.
+    The one-link case of :func:`body_screens`.
     """
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
     centre, along, across, height = body.box()
+    return body_screens(np.asarray(a, float)[None], np.asarray(b, float)[None], centre[None], along[None],
+                        across[None], np.array([height]), np.array([body.posture == "lying"]), margin_m)[0]
+
+
+def body_screens(a: np.ndarray, b: np.ndarray, centre: np.ndarray, along: np.ndarray, across: np.ndarray,
+                 height: np.ndarray, lying: np.ndarray, margin_m: float = _BODY_MARGIN_M) -> list:
+    """:func:`body_screen` of ``k`` (link, body) pairs at once: the links ``a[i] -> b[i]`` (k, 3)
+    and the bodies' boxes as :meth:`Body.box` gives them (centre (k, 3), half axes along and
+    across (k, 2), height (k,)) and whether each lies (its rounded sides are then its ``y``
+    edges); a :class:`BodyScreen` or None per pair."""
+    a, b, centre = (np.asarray(v, float).reshape(-1, 3) for v in (a, b, centre))
+    along, across = (np.asarray(v, float).reshape(-1, 2) for v in (along, across))
+    height = np.asarray(height, float).reshape(-1)
     u = b - a
-    dist = np.linalg.norm(u)
-    horiz = float(u[:2] @ u[:2])
-    if horiz < 1e-12:
-        return None                       # vertical link: no body model
-    # where the link passes the body's vertical axis (a steep link seen in 3D
-    # would otherwise meet a body standing behind its low end)
-    t = float((centre[:2] - a[:2]) @ u[:2]) / horiz
-    u = u / dist
-    s = t * dist
-    if not (0.05 < s < dist - 0.05):
-        return None
-    # screen basis: x horizontal and perpendicular to the link, y completes it
-    # (ex = u x z, ey = ex x u, written out: this runs for every path of every link)
-    hn = float(np.hypot(u[0], u[1]))
-    if hn < 1e-6:
-        return None                       # vertical link: no body model
-    ex = np.array([u[1] / hn, -u[0] / hn, 0.0])
-    # the body's centre is farther from the link, across it, than the body is wide
-    if abs(float((centre[:2] - a[:2]) @ ex[:2])) > np.hypot(*along) + np.hypot(*across) + margin_m:
-        return None
-    ey = np.array([ex[1] * u[2], -ex[0] * u[2], ex[0] * u[1] - ex[1] * u[0]])
-    los = a + s * u                       # where the LOS crosses the body's axis
+    dist = np.sqrt(_dot(u, u))
+    horiz = _dot(u[:, :2], u[:, :2])
+    to_c = centre[:, :2] - a[:, :2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # where the link passes the body's vertical axis (a steep link seen in 3D
+        # would otherwise meet a body standing behind its low end)
+        s = _dot(to_c, u[:, :2]) / horiz * dist
+        u = u / dist[:, None]
+        # screen basis: x horizontal and perpendicular to the link, y completes it
+        # (ex = u x z, ey = ex x u, written out)
+        hn = np.hypot(u[:, 0], u[:, 1])
+        ex = np.stack([u[:, 1] / hn, -u[:, 0] / hn, np.zeros(len(u))], axis=1)
+    reach = np.hypot(along[:, 0], along[:, 1]) + np.hypot(across[:, 0], across[:, 1])
+    # a vertical link has no body model; a body behind an end, or farther from the link,
+    # across it, than it is wide, is out of the way
+    ok = ((horiz >= 1e-12) & (0.05 < s) & (s < dist - 0.05) & (hn >= 1e-6)
+          & (np.abs(_dot(to_c, ex[:, :2])) <= reach + margin_m))
+    out: list = [None] * len(a)
+    if not ok.any():
+        return out
+    k = np.flatnonzero(ok)
+    u, ex, s, dist, centre, along, across, height = u[k], ex[k], s[k], dist[k], centre[k], along[k], across[k], height[k]
+    ey = np.stack([ex[:, 1] * u[:, 2], -ex[:, 0] * u[:, 2], ex[:, 0] * u[:, 1] - ex[:, 1] * u[:, 0]], axis=1)
+    los = a[k] + s[:, None] * u                              # where the LOS crosses the body's axis
     rel = centre - los
-    half_x = abs(along @ ex[:2]) + abs(across @ ex[:2])
-    half_y = height / 2 * abs(ey[2]) + (abs(along @ ey[:2]) + abs(across @ ey[:2]))
-    cx, cy = float(rel @ ex), float(rel @ ey)
-    if abs(cx) > half_x + margin_m or abs(cy) > half_y + margin_m:
-        return None
+    half_x = np.abs(_dot(along, ex[:, :2])) + np.abs(_dot(across, ex[:, :2]))
+    half_y = height / 2 * np.abs(ey[:, 2]) + (np.abs(_dot(along, ey[:, :2])) + np.abs(_dot(across, ey[:, :2])))
+    cx, cy = _dot(rel, ex), _dot(rel, ey)
+    near = (np.abs(cx) <= half_x + margin_m) & (np.abs(cy) <= half_y + margin_m)
     x_lo, x_hi = cx - half_x, cx + half_x
-    y_lo, y_hi = cy - half_y, cy + half_y
     # the body rests on the floor: no diffraction under it when the floor is below the LOS
-    if los[2] - (centre[2] - height / 2) < half_y + 0.05:
-        y_lo = -np.inf
-    depth = abs(along @ u[:2]) + abs(across @ u[:2])        # extent of the body along the link
-    blocked = x_lo < 0 < x_hi and y_lo < 0 < y_hi
-    chord = 2 * depth if blocked else 0.0
-    sides = "x" if body.posture != "lying" else "y"
-    return BodyScreen(s, dist - s, x_lo, x_hi, y_lo, y_hi, chord, max(depth, 0.05), sides)
+    y_lo = np.where(los[:, 2] - (centre[:, 2] - height / 2) < half_y + 0.05, -np.inf, cy - half_y)
+    y_hi = cy + half_y
+    depth = np.abs(_dot(along, u[:, :2])) + np.abs(_dot(across, u[:, :2]))          # extent of the body along the link
+    blocked = (x_lo < 0) & (0 < x_hi) & (y_lo < 0) & (0 < y_hi)
+    chord = np.where(blocked, 2 * depth, 0.0)
+    radius = np.maximum(depth, 0.05)
+    lying = np.asarray(lying, bool).reshape(-1)[k]
+    for j in np.flatnonzero(near):
+        out[k[j]] = BodyScreen(float(s[j]), float(dist[j] - s[j]), float(x_lo[j]), float(x_hi[j]), float(y_lo[j]),
+                               float(y_hi[j]), float(chord[j]), float(radius[j]), "y" if lying[j] else "x")
+    return out
+
+
+def _dot(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of (k, 2) or (k, 3) rows, summed left to right (as ``@`` sums a
+    2- or 3-vector: the one-link :func:`body_screen` of before to the last bit)."""
+    out = p[:, 0] * q[:, 0]
+    for j in range(1, p.shape[1]):
+        out = out + p[:, j] * q[:, j]
+    return out
 
 
 @lru_cache(maxsize=32)
@@ -278,10 +303,29 @@ def segment_crossings(a: np.ndarray, b: np.ndarray, scene: Scene) -> list[list]:
     pairs = np.nonzero(near[:, n_slabs:])
     if pairs[0].size:
         pairs = _body_candidates(a, b, scene, *pairs)
-    for s, i in zip(*pairs):
-        scr = body_screen(a[s], b[s], scene.bodies[i], _BODY_MARGIN_M)
-        if scr is not None:
-            out[s].append((scene.bodies[i], scr))
+    if len(pairs[0]):
+        seg, idx = pairs
+        centre, along, across, height, lying = _body_boxes(scene)
+        screens = body_screens(a[seg], b[seg], centre[idx], along[idx], across[idx], height[idx], lying[idx],
+                               _BODY_MARGIN_M)
+        for s, i, scr in zip(seg.tolist(), idx.tolist(), screens):
+            if scr is not None:
+                out[s].append((scene.bodies[i], scr))
+    return out
+
+
+@lru_cache(maxsize=32)
+def _body_boxes(scene: Scene) -> tuple[np.ndarray, ...]:
+    """Every body's :meth:`Body.box` as arrays (centre (n, 3), half axes (n, 2) each, height
+    (n,)) and whether it lies (n,); read-only (shared by every call on the scene)."""
+    boxes = [body.box() for body in scene.bodies]
+    out = (np.array([c for c, _, _, _ in boxes], float).reshape(-1, 3),
+           np.array([al for _, al, _, _ in boxes], float).reshape(-1, 2),
+           np.array([ac for _, _, ac, _ in boxes], float).reshape(-1, 2),
+           np.array([h for _, _, _, h in boxes], float),
+           np.array([body.posture == "lying" for body in scene.bodies], bool))
+    for arr in out:
+        arr.setflags(write=False)
     return out
 
 

@@ -1,6 +1,7 @@
 """The epoch's links done at once equal the link-by-link computation to the last bit: the
 frames of every capture, the walls' reflections of every link, the room's single bounces,
-the dirty template of several frames and the receiver's matched filters and ToAs."""
+the bodies' screens and shadows, the dirty template of several frames and the receiver's
+matched filters and ToAs."""
 
 from functools import partial
 
@@ -13,7 +14,10 @@ from common.propagation.channel import (C_M_S, Clock, NoiseBank, Room, image_pat
                                         synthesize_frames)
 from common.propagation.radio import (AnchorPulse, anchor_symbols, draw_link, finish_links, n0_for_snr,
                                       toa_context)
-from common.propagation.scene import Scene, slab_reflections, slab_reflections_many, wall_keys
+from common.propagation.body import body_transmissions, creeping_decay, creeping_decays
+from common.propagation.materials import Layer, stack_transmission, stack_transmissions
+from common.propagation.scene import (Body, Scene, body_screen, body_screens, slab_reflections, slab_reflections_many,
+                                     wall_keys)
 from common.estimation.toa import (DtLeadingEdge, context_response, dt_objective, dt_objective_rows, get_estimator,
                                    prime_responses)
 from tests.common.test_batched_synthesis import ANCHORS, CFG, ROBOT, SCENE, SITE      # a walled site with bodies
@@ -147,3 +151,54 @@ def test_an_estimator_of_ones_own_overriding_estimate_is_asked_link_by_link():
     base = DtLeadingEdge().estimate_many(frames, ctxs, [context_response(fr, c) for fr, c in zip(frames, ctxs)])
     got = Shifted().estimate_many(frames, ctxs, [context_response(fr, c) for fr, c in zip(frames, ctxs)])
     assert [g.toa_s for g in got] == [b.toa_s + 1e-9 for b in base]
+
+
+def test_a_level_link_through_a_standing_bodys_centre_meets_its_whole_width():
+    # a standing adult at (5, 5) facing east: 0.28 m deep along x, 0.45 m wide along y, 1.75 m
+    # tall; a level link along y at 1 m passes through its axis, 3 m from either end
+    body = Body(id="v", position=(5.0, 5.0), posture="standing", heading_deg=0.0)
+    scr = body_screen(np.array([5.0, 2.0, 1.0]), np.array([5.0, 8.0, 1.0]), body)
+    assert (scr.d1_m, scr.d2_m) == pytest.approx((3.0, 3.0))
+    assert (scr.x_lo_m, scr.x_hi_m) == pytest.approx((-0.14, 0.14))      # its 0.28 m front to back, across the link
+    assert (scr.y_lo_m, scr.y_hi_m) == pytest.approx((-1.0, 0.75))       # floor to head, from 1 m up
+    assert scr.chord_m == pytest.approx(0.45) and scr.radius_m == pytest.approx(0.225)
+    assert scr.sides_axis == "x"
+    assert body_screen(np.array([7.0, 2.0, 1.0]), np.array([7.0, 8.0, 1.0]), body) is None     # 2 m to the side
+    lying = Body(id="v", position=(5.0, 5.0), posture="lying", heading_deg=0.0)
+    low = body_screen(np.array([5.0, 2.0, 0.1]), np.array([5.0, 8.0, 0.1]), lying)
+    assert low.sides_axis == "y" and not np.isfinite(low.y_lo_m)        # it rests on the floor
+
+
+def test_the_screens_of_many_links_and_bodies_at_once_are_the_one_link_screens():
+    rng = np.random.default_rng(21)
+    bodies = [Body(id=f"v{k}", position=tuple(rng.uniform(3, 7, 2)), posture=p, heading_deg=float(rng.uniform(0, 360)),
+                   scale=float(rng.uniform(0.6, 1.3))) for k, p in enumerate(["standing", "sitting", "lying"] * 40)]
+    a = np.c_[rng.uniform(0, 10, (120, 2)), rng.uniform(0.05, 3.0, 120)]
+    b = 2 * np.array([[*bd.position, rng.uniform(0, 1.5)] for bd in bodies]) + rng.normal(0, 0.4, (120, 3)) - a
+    b[:5, :2] = a[:5, :2]                                                   # vertical links: no body model
+    boxes = [bd.box() for bd in bodies]
+    many = body_screens(a, b, np.array([bx[0] for bx in boxes]), np.array([bx[1] for bx in boxes]),
+                        np.array([bx[2] for bx in boxes]), np.array([bx[3] for bx in boxes]),
+                        np.array([bd.posture == "lying" for bd in bodies]))
+    one = [body_screen(a[k], b[k], bodies[k]) for k in range(len(bodies))]
+    assert many == one
+    assert all(s is None for s in one[:5])
+    assert sum(s is not None for s in one) > 40 and sum(s is None for s in one) > 10
+
+
+def test_the_body_and_stack_responses_of_several_rows_are_the_one_row_responses():
+    f = np.linspace(1.85e9, 11.85e9, 261)
+    chords = np.array([0.01, 0.2, 0.45, 0.6])
+    rows = body_transmissions(f, chords)
+    for row, ch in zip(rows, chords):
+        assert np.array_equal(row, stack_transmission(f, [Layer("skin_dry", 0.002), Layer("muscle", ch - 0.004),
+                                                           Layer("skin_dry", 0.002)]))
+    assert np.all(np.abs(rows[1:]) < np.abs(rows[:-1]))                        # a longer chord absorbs more
+    radius, d1, d2, shift = [0.1, 0.2, 0.3], [0.5, 1.0, 4.0], [2.0, 0.3, 4.0], [0.0, 0.05, -0.05]
+    decays = creeping_decays(f, radius, d1, d2, shift)
+    for k in range(3):
+        assert np.array_equal(decays[k], creeping_decay(f, radius[k], d1[k], d2[k], shift[k]))
+    assert np.all(np.abs(decays) <= 1.0)
+    bricks = stack_transmissions(f, ["brick", "concrete"], [[0.1, 0.05], [0.02, 0.2]])
+    for row, (d_brick, d_concrete) in zip(bricks, [(0.1, 0.02), (0.05, 0.2)]):
+        assert np.array_equal(row, stack_transmission(f, [Layer("brick", d_brick), Layer("concrete", d_concrete)]))
