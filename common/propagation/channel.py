@@ -657,13 +657,14 @@ def synthesize_frames(groups: Sequence[Sequence[Link]], fe: FrontEnd, n_samples:
             at += 1
             # in baseband a whole-sample delay also turns the carrier: exp(-j 2 pi f_c i0 / fs)
             weights = link.symbols * (np.exp(-2j * np.pi * fe.carrier_hz * ipos / fs) if fe.baseband else 1.0)
-            which = first_wave + np.searchsorted(uniq, frac)
-            for s, i0, wi in zip(weights, ipos.tolist(), which.tolist()):
+            # every symbol's waveform scaled at once (the same products as one by one), then
+            # added in the symbols' order
+            scaled = weights[:, None] * waves[first_wave + np.searchsorted(uniq, frac)]
+            for row, i0 in zip(scaled, ipos.tolist()):
                 if i0 >= n_samples or i0 + n_fft <= 0:
                     continue
-                w = waves[wi]
-                lo, hi = max(i0, 0), min(i0 + n_fft, out.size)
-                out[lo:hi] += s * w[lo - i0:hi - i0]
+                lo = max(i0, 0)
+                out[lo:i0 + n_fft] += row[lo - i0:]
         frames.append(out[:n_samples])
     for k, frame in enumerate(frames):
         if n0_w_per_hz > 0:

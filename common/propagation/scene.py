@@ -268,7 +268,9 @@ def _incidence(u: np.ndarray, normal_2d: np.ndarray) -> tuple[np.ndarray, np.nda
     u = u / np.linalg.norm(u, axis=1, keepdims=True)
     n = np.concatenate([normal_2d, np.zeros((len(normal_2d), 1))], axis=1)
     cos_i = np.clip(np.abs(np.einsum("kj,kj->k", u, n)), _MIN_COS, 1.0)
-    s = np.cross(u, n)
+    # s = u x n, written out (np.cross costs a hundred calls on small arrays)
+    s = np.stack([u[:, 1] * n[:, 2] - u[:, 2] * n[:, 1], u[:, 2] * n[:, 0] - u[:, 0] * n[:, 2],
+                  u[:, 0] * n[:, 1] - u[:, 1] * n[:, 0]], axis=1)
     s_norm = np.linalg.norm(s, axis=1)
     e = np.array([0.0, 0.0, 1.0]) - u[:, 2:3] * u
     e_norm = np.linalg.norm(e, axis=1)
