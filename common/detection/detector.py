@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
-           "transfer_function", "spectrum_stats", "linear_phase_fit", "peak_ratio_db", "excess_attenuation_db",
+           "transfer_function", "spectrum_stats", "spectrum_stats_many", "linear_phase_fit", "linear_phase_fits", "peak_ratio_db", "excess_attenuation_db",
            "classify", "classify_many", "score", "scores"]
 
 
@@ -315,29 +315,35 @@ def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectr
 
 def linear_phase_fit(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:
     """The best linear phase of ``h`` over ``f`` weighted by ``|h|``: its slope (rad/Hz)
-    and the RMS residual around it (rad)."""
+    and the RMS residual around it (rad).  The one-row case of :func:`linear_phase_fits`."""
+    slope, residual = linear_phase_fits(f, np.asarray(h)[None])
+    return float(slope[0]), float(residual[0])
+
+
+def linear_phase_fits(f: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linear_phase_fit` of every row of ``h`` (n, n_f) on the grid ``f``: slopes and
+    RMS residuals, shape (n,) each."""
+    f = np.asarray(f, float)
     w = np.abs(h)
-    ph = np.unwrap(np.angle(h))
+    ph = np.unwrap(np.angle(h), axis=-1)
     x = f - f.mean()
     # the weighted least squares of ph ~ a + b x (rows weighted by w) in closed form: the
     # 2 x 2 normal equations, as the SVD would solve them (to rounding); the SVD only
     # where they are singular (fewer than two weighted bins)
     w2 = w * w
-    s0, s1, s2 = w2.sum(), w2 @ x, w2 @ (x * x)
-    t0, t1 = w2 @ ph, w2 @ (x * ph)
+    s0, s1, s2 = w2.sum(axis=-1), w2 @ x, w2 @ (x * x)
+    t0, t1 = np.sum(w2 * ph, axis=-1), np.sum(w2 * (x * ph), axis=-1)
     det = s0 * s2 - s1 * s1
-    if det > 1e-12 * max(s0 * s2, 1e-300):
-        b = (s0 * t1 - s1 * t0) / det
-        a = (t0 - b * s1) / s0
-    else:
+    ok = det > 1e-12 * np.maximum(s0 * s2, 1e-300)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = np.where(ok, (s0 * t1 - s1 * t0) / det, 0.0)
+        a = np.where(ok, (t0 - b * s1) / s0, 0.0)
+    for k in np.flatnonzero(~ok):
         A = np.column_stack([np.ones_like(f), x])
-        a, b = np.linalg.lstsq(A * w[:, None], ph * w, rcond=None)[0]
-    res = ph - a - b * x
-    return float(b), float(np.sqrt(np.sum(w * res ** 2) / np.sum(w)))
-
-
-def _phase_residual(f: np.ndarray, h: np.ndarray) -> float:
-    return linear_phase_fit(f, h)[1]
+        a[k], b[k] = np.linalg.lstsq(A * w[k, :, None], ph[k] * w[k], rcond=None)[0]
+    res = ph - a[:, None] - b[:, None] * x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return b, np.sqrt(np.sum(w * res ** 2, axis=-1) / np.sum(w, axis=-1))
 
 
 def scores(x: np.ndarray, params: DetectorParams) -> np.ndarray:
@@ -370,10 +376,17 @@ def spectrum_stats(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:
     """What the features need from a transfer function, independent of the range.
 
     Returns ``(mean over the band of -20 log10 |H|, phase residual in rad)``; the
-    excess attenuation is the first plus ``20 log10`` of the expected gain.
+    excess attenuation is the first plus ``20 log10`` of the expected gain.  The one-row
+    case of :func:`spectrum_stats_many`.
     """
+    att, phase = spectrum_stats_many(f, np.asarray(h)[None])
+    return float(att[0]), float(phase[0])
+
+
+def spectrum_stats_many(f: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`spectrum_stats` of every row of ``h`` (n, n_f) on the grid ``f``: shape (n,) each."""
     mag = np.maximum(np.abs(h), 1e-300)
-    return float(np.mean(-20 * np.log10(mag))), _phase_residual(f, h)
+    return np.mean(-20 * np.log10(mag), axis=-1), linear_phase_fits(f, h)[1]
 
 
 def peak_ratio_db(env: np.ndarray, fs_hz: float, lead: int, toa_s: float, span_s: float = 30e-9,

@@ -44,6 +44,10 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
         positions = np.array([ref_of[i][0] for i in range(n)])
         planned, loss_db = g.plan_link_view(links.band_hz(), positions)
     judged = np.ones(n, bool)
+    against: dict = {}
+    if g.plan is not None:              # the plan's walls divided out, every such link's at once
+        ids = [i for i in range(n) if planned[i] is not None and links.stats[i] is not None]
+        against = dict(zip(ids, links.stats_against_many(ids, [_on_link_grid(links, i, planned[i]) for i in ids])))
     for i in range(n):
         st = links.stats[i]
         if st is None:
@@ -51,8 +55,7 @@ def judge_links(solver: Solver, links: LinkMeasurements, used: np.ndarray, prev:
             continue
         position, bias = ref_of[i]
         independent = not used[i] or i in refs
-        if g.plan is not None and planned[i] is not None:
-            st = links.stats_against(i, _on_link_grid(links, i, planned[i]))
+        st = against.get(i, st)
         # where the direct path should be, from the other links; the window holds the
         # first arrival the receiver saw, judged against free space there (and the
         # plan's walls: the solver's ranges have their delay taken off)

@@ -14,11 +14,11 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from common.detection.detector import (DetectorParams, linear_phase_fit, peak_ratio_db, spectrum_stats,
+from common.detection.detector import (DetectorParams, linear_phase_fit, peak_ratio_db, spectrum_stats_many,
                                       transfer_function)
 from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, code_slip, context_response,
                                    envelope, matched_filter, prime_responses)
-from common.propagation.channel import C_M_S
+from common.propagation.channel import C_M_S, grid_key
 from common.propagation.radio import RadioConfig, RxSpectrum
 
 __all__ = ["LinkStats", "LinkMeasurements", "measure_links", "rx_pulse_spectrum_fn", "linear_delay_m"]
@@ -56,12 +56,19 @@ class LinkMeasurements:
         """Link ``i``'s stats with what the site's plan predicts on it (``expected``: its
         transmission on the link's own frequencies, or None) divided out: a wall the
         plan knows then reads as free space."""
-        st = self.stats[i]
-        if expected is None or st is None or not self.transfers or self.transfers[i] is None:
-            return st
-        f, h = self.transfers[i]
-        return LinkStats(*spectrum_stats(f, h / np.where(np.abs(expected) > 1e-12, expected, 1e-12)),
-                         st.peak_ratio_db)
+        return self.stats_against_many([i], [expected])[0]
+
+    def stats_against_many(self, links: Sequence[int], expected: Sequence) -> list[LinkStats | None]:
+        """:meth:`stats_against` of several links at once (``expected[k]`` on link ``links[k]``)."""
+        out: list[LinkStats | None] = [self.stats[i] for i in links]
+        rows = [k for k, (i, e) in enumerate(zip(links, expected))
+                if e is not None and out[k] is not None and self.transfers and self.transfers[i] is not None]
+        raw = _stats_rows([(self.transfers[links[k]][0],
+                            self.transfers[links[k]][1] / np.where(np.abs(expected[k]) > 1e-12, expected[k], 1e-12))
+                           for k in rows])
+        for k, (att, phase) in zip(rows, raw):
+            out[k] = LinkStats(att, phase, out[k].peak_ratio_db)
+        return out
 
     def pseudoranges_m(self, tx_times_s: np.ndarray) -> np.ndarray:
         """``c (toa - tx)`` of each link (m)."""
@@ -83,7 +90,7 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
         [estimator.estimate(fr, ctx, response=r) for fr, ctx, r in zip(frames, contexts, responses)]
     toas = np.array([e.toa_s for e in estimates])
     prime_responses(responses, matched=False)       # the passband responses the transfer functions read
-    stats, transfers = [], []
+    peaks, transfers = [], []
     for ctx, r, toa in zip(contexts, responses, toas):
         try:
             if r is None:
@@ -96,12 +103,20 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
                 env = r.envelope(ctx.template)          # the estimator's, already computed
             else:
                 env = envelope(matched_filter(y, ctx.template))
-            stats.append(LinkStats(*spectrum_stats(f, h),
-                                   peak_ratio_db(env, ctx.fs_hz, ctx.template_lead, float(toa))))
+            peaks.append(peak_ratio_db(env, ctx.fs_hz, ctx.template_lead, float(toa)))
             transfers.append((f, h))
         except ValueError:
-            stats.append(None)
+            peaks.append(None)
             transfers.append(None)
+    # every link's attenuation and phase residual at once (the links share the detector's band)
+    raw = _stats_rows([t for t in transfers if t is not None])
+    stats, at = [], 0
+    for t, peak in zip(transfers, peaks):
+        if t is None:
+            stats.append(None)
+        else:
+            stats.append(LinkStats(*raw[at], peak))
+            at += 1
     slips = tuple(0 if r is None or not np.isfinite(toa) else code_slip(fr, ctx, float(toa), slip_margin_db)
                   for fr, ctx, r, toa in zip(frames, contexts, responses, toas))
     return LinkMeasurements(toas, tuple(stats), tuple(transfers), slips)
@@ -124,3 +139,19 @@ def rx_pulse_spectrum_fn(ctx: ToaContext, cfg: RadioConfig):
     if pulse is None:
         raise ValueError("the ToA context carries no pulse (params['pulse'])")
     return RxSpectrum(pulse, cfg.front_end)
+
+
+def _stats_rows(transfers: Sequence[tuple]) -> list[tuple[float, float]]:
+    """:func:`~common.detection.detector.spectrum_stats` of each ``(f, h)``, the transfer
+    functions on one grid in one call (the usual case: every link's is on the detector's
+    band), per grid otherwise; in the given order."""
+    out: list = [None] * len(transfers)
+    groups: dict = {}
+    for k, (f, _) in enumerate(transfers):
+        groups.setdefault(grid_key(f), []).append(k)
+    for ks in groups.values():
+        f = transfers[ks[0]][0]
+        att, phase = spectrum_stats_many(f, np.stack([transfers[k][1] for k in ks]))
+        for k, a, p in zip(ks, att.tolist(), phase.tolist()):
+            out[k] = (a, p)
+    return out

@@ -282,3 +282,24 @@ def test_the_linear_phase_fit_is_the_weighted_least_squares_line():
     f = np.linspace(3e9, 4e9, 5)
     h = np.array([0, 0, 1j, 0, 0], complex)
     assert np.isfinite(linear_phase_fit(f, h)[1])
+
+
+def test_the_phase_fits_and_stats_of_many_links_at_once_are_each_links_own():
+    # one call for every link of an epoch (the links share the detector's band): each row as
+    # alone, a singular row (one weighted bin) among them included
+    from common.detection.detector import linear_phase_fit, linear_phase_fits, spectrum_stats, spectrum_stats_many
+    rng = np.random.default_rng(12)
+    f = np.linspace(3.5e9, 10e9, 161)
+    h = rng.uniform(0.01, 1, (9, f.size)) * np.exp(1j * (rng.uniform(-3, 3, (9, 1)) * 2e-9 * np.pi * f
+                                                          + rng.normal(0, 0.3, (9, f.size))))
+    h[4] = 0
+    h[4, 80] = 0.5j
+    slopes, rms = linear_phase_fits(f, h)
+    att, phase = spectrum_stats_many(f, h)
+    for k in range(len(h)):
+        assert np.allclose((slopes[k], rms[k]), linear_phase_fit(f, h[k]), rtol=1e-12, atol=1e-25)
+        assert np.allclose((att[k], phase[k]), spectrum_stats(f, h[k]), rtol=1e-12)
+    # a pure delay: its slope, and nothing around it
+    tau = 3.3e-9
+    slope, res = linear_phase_fits(f, np.exp(-2j * np.pi * f * tau)[None] * np.array([[1.0], [0.2]]))
+    assert np.allclose(slope, -2 * np.pi * tau, rtol=1e-9) and np.all(res < 1e-9)
