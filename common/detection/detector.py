@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
-           "transfer_function", "spectrum_stats", "spectrum_stats_many", "linear_phase_fit", "linear_phase_fits", "peak_ratio_db", "excess_attenuation_db",
+           "transfer_function", "transfer_functions", "spectrum_stats", "spectrum_stats_many", "linear_phase_fit", "linear_phase_fits", "peak_ratio_db", "excess_attenuation_db",
            "classify", "classify_many", "score", "scores"]
 
 
@@ -294,11 +294,40 @@ def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectr
     f_hz : ndarray, shape (n_f,)
     h : ndarray, complex, shape (n_f,), with the delay ``toa_s`` removed
     """
-    n0 = int(np.floor((toa_s - params.pre_s) * fs_hz))
+    out = transfer_functions([y], fs_hz, [toa_s], [rx_pulse_spectrum], params)[0]
+    if isinstance(out, ValueError):
+        raise out
+    return out
+
+
+def transfer_functions(ys, fs_hz: float, toas_s, rx_pulse_spectra, params: DetectorParams) -> list:
+    """:func:`transfer_function` of several symbol responses at one rate (one DFT over their
+    windows, each row as alone): per response ``(f_hz, h)``, or the ``ValueError`` that says
+    why it has none."""
     n_win = int(np.ceil(params.window_s * fs_hz))
-    if n0 < 0 or n0 + n_win > y.size:
-        raise ValueError("ToA too close to the edge of the symbol response for a transfer estimate")
-    seg = y[n0:n0 + n_win]
+    n0s = [int(np.floor((toa - params.pre_s) * fs_hz)) for toa in toas_s]
+    out: list = [None] * len(ys)
+    rows = []
+    for k, (y, n0) in enumerate(zip(ys, n0s)):
+        if n0 < 0 or n0 + n_win > y.size:
+            out[k] = ValueError("ToA too close to the edge of the symbol response for a transfer estimate")
+        else:
+            rows.append(k)
+    if not rows:
+        return out
+    taper, f, band, n_fft = _transfer_grid(n_win, float(fs_hz), float(params.f_lo_hz), float(params.f_hi_hz))
+    seg = np.stack([ys[k][n0s[k]:n0s[k] + n_win] for k in rows])
+    spec = np.fft.rfft(seg * taper, n_fft, axis=-1)[:, band] / fs_hz
+    for j, k in enumerate(rows):
+        h = spec[j] * np.exp(2j * np.pi * f * (toas_s[k] - n0s[k] / fs_hz))     # remove the ToA delay
+        out[k] = (f, h / rx_pulse_spectra[k](f))
+    return out
+
+
+@lru_cache(maxsize=8)
+def _transfer_grid(n_win: int, fs_hz: float, f_lo_hz: float, f_hi_hz: float):
+    """The window's taper, the band's frequencies, the band's bins and the DFT length of a
+    transfer estimate (read-only)."""
     taper = np.ones(n_win)
     m = max(n_win // 8, 1)
     ramp = 0.5 - 0.5 * np.cos(np.pi * np.arange(m) / m)
@@ -306,11 +335,11 @@ def transfer_function(y: np.ndarray, fs_hz: float, toa_s: float, rx_pulse_spectr
     taper[-m:] = ramp[::-1]
     n_fft = 1 << int(np.ceil(np.log2(8 * n_win)))
     f = np.fft.rfftfreq(n_fft, 1 / fs_hz)
-    band = (f >= params.f_lo_hz) & (f <= params.f_hi_hz)
+    band = (f >= f_lo_hz) & (f <= f_hi_hz)
     f = f[band]
-    spec = np.fft.rfft(seg * taper, n_fft)[band] / fs_hz
-    spec = spec * np.exp(2j * np.pi * f * (toa_s - n0 / fs_hz))     # remove the ToA delay
-    return f, spec / rx_pulse_spectrum(f)
+    for arr in (taper, f, band):
+        arr.setflags(write=False)
+    return taper, f, band, n_fft
 
 
 def linear_phase_fit(f: np.ndarray, h: np.ndarray) -> tuple[float, float]:

@@ -15,7 +15,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from common.detection.detector import (DetectorParams, linear_phase_fit, peak_ratio_db, spectrum_stats_many,
-                                      transfer_function)
+                                      transfer_functions)
 from common.estimation.toa import (SymbolResponse, ToaContext, ToaEstimator, code_slip, context_response,
                                    envelope, matched_filter, prime_responses)
 from common.propagation.channel import C_M_S, grid_key
@@ -91,12 +91,14 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     toas = np.array([e.toa_s for e in estimates])
     prime_responses(responses, matched=False)       # the passband responses the transfer functions read
     peaks, transfers = [], []
-    for ctx, r, toa in zip(contexts, responses, toas):
+    for ctx, r, toa, tf in zip(contexts, responses, toas, _transfers(contexts, responses, toas, cfg, detector)):
         try:
-            if r is None:
-                raise ValueError("no symbol response")
+            if r is None or tf is None:
+                raise ValueError("no symbol response or no ToA")
+            if isinstance(tf, ValueError):
+                raise tf
             y = r[0]
-            f, h = transfer_function(y, ctx.fs_hz, float(toa), rx_pulse_spectrum_fn(ctx, cfg), detector)
+            f, h = tf
             if ctx.prefiltered:
                 env = envelope(y)
             elif isinstance(r, SymbolResponse):
@@ -154,4 +156,20 @@ def _stats_rows(transfers: Sequence[tuple]) -> list[tuple[float, float]]:
         att, phase = spectrum_stats_many(f, np.stack([transfers[k][1] for k in ks]))
         for k, a, p in zip(ks, att.tolist(), phase.tolist()):
             out[k] = (a, p)
+    return out
+
+
+def _transfers(contexts, responses, toas, cfg: RadioConfig, detector: DetectorParams) -> list:
+    """Every link's direct-path transfer function (:func:`transfer_functions`, the links of one
+    response rate at once): ``(f, h)``, a ``ValueError``, or None where it has no response."""
+    out: list = [None] * len(contexts)
+    by_rate: dict = {}
+    for k, (ctx, r, toa) in enumerate(zip(contexts, responses, toas)):
+        if r is not None and np.isfinite(toa):
+            by_rate.setdefault(float(ctx.fs_hz), []).append(k)
+    for fs, ks in by_rate.items():
+        got = transfer_functions([responses[k][0] for k in ks], fs, [float(toas[k]) for k in ks],
+                                 [rx_pulse_spectrum_fn(contexts[k], cfg) for k in ks], detector)
+        for k, tf in zip(ks, got):
+            out[k] = tf
     return out

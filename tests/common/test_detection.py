@@ -303,3 +303,25 @@ def test_the_phase_fits_and_stats_of_many_links_at_once_are_each_links_own():
     tau = 3.3e-9
     slope, res = linear_phase_fits(f, np.exp(-2j * np.pi * f * tau)[None] * np.array([[1.0], [0.2]]))
     assert np.allclose(slope, -2 * np.pi * tau, rtol=1e-9) and np.all(res < 1e-9)
+
+
+def test_the_transfer_functions_of_many_links_at_once_are_each_links_own():
+    # a delayed pulse spectrum in each response: at once, each row is its one-link
+    # transfer function, whose delay removed leaves a flat response; a ToA at the
+    # response's edge is that link's error only
+    from common.detection.detector import transfer_function, transfer_functions
+    params, fs = default_detector(), 40e9
+    spectra = [AnchorPulse(load_pulse_set(8), k) for k in range(3)]
+    n = 4096
+    freqs = np.fft.rfftfreq(n, 1 / fs)
+    toas = [20e-9, 31.3e-9, 0.1e-9]
+    ys = [np.fft.irfft(spectra[k](freqs) * np.exp(-2j * np.pi * freqs * toas[k]), n) * fs for k in range(3)]
+    many = transfer_functions(ys, fs, toas, spectra, params)
+    assert isinstance(many[2], ValueError)
+    with pytest.raises(ValueError, match="edge"):
+        transfer_function(ys[2], fs, toas[2], spectra[2], params)
+    for k in range(2):
+        f, h = transfer_function(ys[k], fs, toas[k], spectra[k], params)
+        assert np.array_equal(many[k][0], f) and np.array_equal(many[k][1], h)
+        strong = np.abs(spectra[k](f)) > 0.1 * np.abs(spectra[k](f)).max()
+        assert np.allclose(h[strong], 1.0, atol=0.05)
