@@ -271,8 +271,7 @@ def draw_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, puls
             if walls_tested and room is not None else none)
     q = diffuse_points(drng, tx, rx, dd[np.r_[near, late]] * C_M_S, scatter_room or room) \
         if near.size + late.size else np.zeros((0, 3))
-    found = np.flatnonzero(~np.isnan(q[:near.size, 0]))          # the early rays that have a scatterer
-    early = list(zip(near[found].tolist(), q[found]))
+    early = [(j, p) for j, p in zip(near, q[:near.size]) if not np.isnan(p[0])]
     polylines += [(tx, p, rx) for _, p in early]
     # a later ray with no scatterer in the site crosses what the direct path crosses
     late_q = np.where(np.isfinite(q[near.size:, :1]), q[near.size:], tx)
