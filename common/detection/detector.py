@@ -37,8 +37,9 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["LinkFeatures", "DetectorParams", "GaussianClass", "FEATURES", "fit_classes", "log_likelihood_ratio",
-           "transfer_function", "transfer_functions", "spectrum_stats", "spectrum_stats_many", "linear_phase_fit", "linear_phase_fits", "peak_ratio_db", "excess_attenuation_db",
-           "classify", "classify_many", "score", "scores"]
+           "transfer_function", "transfer_functions", "spectrum_stats", "spectrum_stats_many", "linear_phase_fit",
+           "linear_phase_fits", "peak_ratio_db", "excess_attenuation_db", "classify", "classify_many", "score",
+           "scores"]
 
 
 #: The feature vector, in this order, and the range each is clipped to before it is

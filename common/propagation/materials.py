@@ -23,8 +23,8 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["EPS0", "ITU_P2040", "TISSUES", "permittivity", "cole_cole", "Layer",
-           "layered_response", "stack_transmission", "stack_transmissions", "slab_transmission", "slab_transmissions", "slab_reflection",
-           "slab_reflections_of", "slab_echoes"]
+           "layered_response", "stack_transmission", "stack_transmissions", "slab_transmission", "slab_transmissions",
+           "slab_reflection", "slab_reflections_of", "slab_echoes"]
 
 EPS0 = 8.8541878128e-12
 C = 299_792_458.0

@@ -149,7 +149,8 @@ def body_screens(a: np.ndarray, b: np.ndarray, centre: np.ndarray, along: np.nda
     if not ok.any():
         return out
     k = np.flatnonzero(ok)
-    u, ex, s, dist, centre, along, across, height = u[k], ex[k], s[k], dist[k], centre[k], along[k], across[k], height[k]
+    u, ex, s, dist = u[k], ex[k], s[k], dist[k]
+    centre, along, across, height = centre[k], along[k], across[k], height[k]
     ey = np.stack([ex[:, 1] * u[:, 2], -ex[:, 0] * u[:, 2], ex[:, 0] * u[:, 1] - ex[:, 1] * u[:, 0]], axis=1)
     los = a[k] + s[:, None] * u                              # where the LOS crosses the body's axis
     rel = centre - los
