@@ -93,8 +93,6 @@ def measure_links(frames: Sequence[np.ndarray], contexts: Sequence[ToaContext], 
     peaks, transfers = [], []
     for ctx, r, toa, tf in zip(contexts, responses, toas, _transfers(contexts, responses, toas, cfg, detector)):
         try:
-            if r is None or tf is None:
-                raise ValueError("no symbol response or no ToA")
             if isinstance(tf, ValueError):
                 raise tf
             y = r[0]
@@ -161,8 +159,8 @@ def _stats_rows(transfers: Sequence[tuple]) -> list[tuple[float, float]]:
 
 def _transfers(contexts, responses, toas, cfg: RadioConfig, detector: DetectorParams) -> list:
     """Every link's direct-path transfer function (:func:`transfer_functions`, the links of one
-    response rate at once): ``(f, h)``, a ``ValueError``, or None where it has no response."""
-    out: list = [None] * len(contexts)
+    response rate at once): ``(f, h)``, or the ``ValueError`` that says why it has none."""
+    out: list = [ValueError("no symbol response or no ToA")] * len(contexts)
     by_rate: dict = {}
     for k, (ctx, r, toa) in enumerate(zip(contexts, responses, toas)):
         if r is not None and np.isfinite(toa):

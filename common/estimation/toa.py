@@ -495,9 +495,9 @@ def prime_responses(responses: Sequence, matched: bool = True) -> None:
 
 
 def _matched_rows(y: np.ndarray, templates: Sequence[np.ndarray]) -> np.ndarray:
-    """:func:`matched_filter` of each complex row of ``y`` with its template (one length)."""
+    """:func:`matched_filter` of each row of ``y`` with its template (one length), complex."""
     size = templates[0].size
-    nfft = 1 << int(np.ceil(np.log2(y.shape[1] + size)))
+    nfft = _mf_length(y.shape[1], size)
     spec = np.stack([_template_spectrum(t, nfft, True) for t in templates])
     return np.fft.ifft(np.fft.fft(y, nfft) * spec, nfft)[:, :y.shape[1] - size + 1]
 
@@ -511,15 +511,16 @@ def _carrier(n: int, fs_hz: float, carrier_hz: float) -> np.ndarray:
 
 def matched_filter(y: np.ndarray, template: np.ndarray) -> np.ndarray:
     """``z[n] = sum_m y[n + m] conj(template[m])`` for every ``n`` with full overlap."""
-    n = y.size + template.size
-    nfft = 1 << int(np.ceil(np.log2(n)))
-    cplx = np.iscomplexobj(y) or np.iscomplexobj(template)
-    t_spec = _template_spectrum(template, nfft, cplx)
-    if cplx:
-        z = np.fft.ifft(np.fft.fft(y, nfft) * t_spec, nfft)
-    else:
-        z = np.fft.irfft(np.fft.rfft(y, nfft) * t_spec, nfft)
+    if np.iscomplexobj(y) or np.iscomplexobj(template):
+        return _matched_rows(np.asarray(y)[None], [template])[0]
+    nfft = _mf_length(y.size, template.size)
+    z = np.fft.irfft(np.fft.rfft(y, nfft) * _template_spectrum(template, nfft, False), nfft)
     return z[: y.size - template.size + 1]
+
+
+def _mf_length(n_y: int, n_template: int) -> int:
+    """The DFT length of a matched filter: the next power of two holding both."""
+    return 1 << int(np.ceil(np.log2(n_y + n_template)))
 
 
 _TEMPLATE_SPECTRA: dict = {}
