@@ -78,49 +78,120 @@ def bancroft_roots(anchors: np.ndarray, rho: np.ndarray) -> list[tuple[np.ndarra
     roots of ``a L^2 + 2 b L + c = 0`` give ``y = L B+ e + B+ alpha = (p, -bias)``.
     """
     a, r = _check(anchors, rho, 4)
-    B = np.column_stack([a, r])
-    scale = max(float(np.abs(B).max()), 1.0)             # condition the Lorentz algebra
-    Bs = B / scale
-    if np.linalg.matrix_rank(Bs, tol=1e-9) < 4:
+    p, b, exists, degenerate = _bancroft_rows(a[None], r[None])
+    if degenerate[0]:
         raise GeometryError("degenerate anchor geometry (rows of B are rank deficient)")
-    Bp = np.linalg.pinv(Bs) if B.shape[0] > 4 else np.linalg.inv(Bs)
-    e = np.ones(B.shape[0])
-    alpha = 0.5 * _lorentz(Bs, Bs)
-    u, v = Bp @ e, Bp @ alpha
+    return [(p[0, k].copy(), float(b[0, k])) for k in range(2) if exists[0, k]]
+
+
+def _svd_scaled(M: np.ndarray):
+    """SVD of each system of the stack ``M`` (m, c, 4), scaled by its largest entry (at least
+    1): ``U, s, Vt, scale``."""
+    scale = np.maximum(np.abs(M).max(axis=(1, 2)), 1.0)
+    U, s, Vt = np.linalg.svd(M / scale[:, None, None])
+    return U, s, Vt, scale
+
+
+def _bancroft_rows(a: np.ndarray, r: np.ndarray):
+    """Bancroft's two roots for each of a stack of link sets (``a`` (m, c, 3), ``r`` (m, c),
+    ``c >= 4``): positions (m, 2, 3), biases (m, 2), which roots exist (m, 2), and which sets
+    are rank deficient (m,)."""
+    B = np.concatenate([a, r[:, :, None]], axis=2)
+    scale = np.maximum(np.abs(B).max(axis=(1, 2)), 1.0)            # condition the Lorentz algebra
+    Bs = B / scale[:, None, None]
+    degenerate = np.linalg.matrix_rank(Bs, tol=1e-9) < 4
+    Bs_ok = np.where(degenerate[:, None, None], np.eye(r.shape[1], 4), Bs)
+    Bp = np.linalg.pinv(Bs_ok) if r.shape[1] > 4 else np.linalg.inv(Bs_ok)
+    alpha = 0.5 * _lorentz(Bs_ok, Bs_ok)
+    u, v = Bp @ np.ones(r.shape[1]), (Bp @ alpha[:, :, None])[:, :, 0]      # B+ e, B+ alpha
     qa, qb, qc = _lorentz(u, u), _lorentz(u, v) - 1.0, _lorentz(v, v)
-    if abs(qa) < 1e-14:
-        lams = [-qc / (2 * qb)] if abs(qb) > 1e-14 else []
+    linear = np.abs(qa) < 1e-14
+    disc = qb * qb - qa * qc
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = np.where(linear[:, None], (-qc / (2 * qb))[:, None], np.stack([(-qb + sq) / qa, (-qb - sq) / qa], 1))
+    exists = np.where(linear[:, None], np.array([True, False]) & (np.abs(qb) > 1e-14)[:, None],
+                      (disc >= -1e-9 * np.maximum(qb * qb, 1e-30))[:, None]) & ~degenerate[:, None]
+    y = (lam[:, :, None] * u[:, None, :] + v[:, None, :]) * scale[:, None, None]
+    return y[:, :, :3], -y[:, :, 3], exists, degenerate
+
+
+def _known_height_rows(a: np.ndarray, r: np.ndarray, z_m: float):
+    """:func:`solve_known_height`'s two candidates for each of a stack of link sets (``a``
+    (m, c, 3), ``r`` (m, c), ``c >= 3``): positions (m, 2, 3), biases (m, 2), which exist
+    (m, 2), which sets are degenerate (m,)."""
+    dz2 = (z_m - a[:, :, 2]) ** 2
+    A = np.stack([2 * a[:, :, 0], 2 * a[:, :, 1], -2 * r, -np.ones(r.shape)], axis=2)
+    rhs = a[:, :, 0] ** 2 + a[:, :, 1] ** 2 + dz2 - r ** 2
+    U, s, Vt, scale = _svd_scaled(A)
+    degenerate = ~(s[:, 2] >= 1e-9 * s[:, 0])
+    s3 = np.where(degenerate[:, None], 1.0, s[:, :3])
+    # least squares in the three strongest directions; the weakest one (the null
+    # direction for 3 anchors, and often ill conditioned for more, e.g. coplanar
+    # anchors on a square) is fixed by the constraint instead
+    coef = (np.swapaxes(U[:, :, :3], 1, 2) @ rhs[:, :, None])[:, :, 0] / (s3 * scale[:, None])
+    u0 = (np.swapaxes(Vt[:, :3], 1, 2) @ coef[:, :, None])[:, :, 0]
+    n = Vt[:, 3]
+    # u = u0 + t n ; impose w = x^2 + y^2 - b^2 -> quadratic in t.  With noisy
+    # ranges the roots can turn complex: take the closest real point then.
+    qa = n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] - n[:, 2] * n[:, 2]
+    qb = 2 * (u0[:, 0] * n[:, 0] + u0[:, 1] * n[:, 1] - u0[:, 2] * n[:, 2]) - n[:, 3]
+    qc = u0[:, 0] * u0[:, 0] + u0[:, 1] * u0[:, 1] - u0[:, 2] * u0[:, 2] - u0[:, 3]
+    linear = np.abs(qa) < 1e-14
+    sq = np.sqrt(np.maximum(qb * qb - 4 * qa * qc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(linear[:, None], np.where(np.abs(qb) > 1e-14, -qc / qb, 0.0)[:, None],
+                     np.stack([(-qb + sq) / (2 * qa), (-qb - sq) / (2 * qa)], axis=1))
+    exists = np.where(linear[:, None], np.array([True, False]), True) & ~degenerate[:, None]
+    u = u0[:, None, :] + t[:, :, None] * n[:, None, :]
+    p = np.concatenate([u[:, :, :2], np.full(u.shape[:2] + (1,), float(z_m))], axis=2)
+    return p, u[:, :, 2], exists, degenerate
+
+
+def _pick_roots(a: np.ndarray, r: np.ndarray, p: np.ndarray, b: np.ndarray, exists: np.ndarray, bounds,
+                margin_m: float, dims: int, nonneg_ranges: bool):
+    """Of each link set's candidates ``(p, b)`` (m, 2, ...), the physically valid one that
+    fits its links (``a`` (m, c, 3), ``r`` (m, c)) best: finite, inside the site bounds (their
+    first ``dims`` coordinates, grown by ``margin_m``) and, with ``nonneg_ranges``, with no
+    range negative; of candidates that fit equally well (within ``_TIE_M2``), one inside the
+    site itself before one inside only its margin.  Returns positions (m, 3), biases (m,),
+    and which sets have one (m,)."""
+    valid = exists & np.isfinite(p).all(axis=2) & np.isfinite(b)
+    p = np.where(valid[:, :, None], p, 0.0)
+    b = np.where(valid, b, 0.0)
+    if bounds is not None:
+        lo, hi = (np.asarray(x, float)[:dims] for x in bounds)
+        valid &= ((p[:, :, :dims] >= lo - margin_m) & (p[:, :, :dims] <= hi + margin_m)).all(axis=2)
+    if nonneg_ranges:
+        valid &= (r[:, None, :] - b[:, :, None]).min(axis=2) >= -1e-6
+    dd = a[:, None] - p[:, :, None, :]
+    res = r[:, None, :] - np.sqrt((dd * dd).sum(axis=3)) - b[:, :, None]
+    cost = np.where(valid, (res * res).sum(axis=2), np.inf)
+    tied = valid & (cost <= cost.min(axis=1, keepdims=True) + _TIE_M2)
+    if bounds is not None:
+        inside = tied & ((p[:, :, :dims] >= lo) & (p[:, :, :dims] <= hi)).all(axis=2)
+        tied = np.where((tied.sum(axis=1) > 1)[:, None] & inside.any(axis=1, keepdims=True), inside, tied)
+    k = np.argmin(np.where(tied, cost, np.inf), axis=1)
+    m = np.arange(len(k))
+    return p[m, k], b[m, k], valid.any(axis=1)
+
+
+def _closed_form_rows(a: np.ndarray, r: np.ndarray, known_height_m: float | None, bounds, margin_m: float = 0.5):
+    """:func:`solve_known_height` (with ``known_height_m``) or :func:`bancroft` of each of a
+    stack of link sets (``a`` (m, c, 3), ``r`` (m, c)): positions (m, 3), biases (m,), and
+    why a set has none (m,): 0 it has one, 1 degenerate geometry, 2 no valid root."""
+    if known_height_m is None:
+        p, b, exists, degenerate = _bancroft_rows(a, r)
     else:
-        disc = qb * qb - qa * qc
-        if disc < 0:
-            if disc < -1e-9 * max(qb * qb, 1e-30):
-                return []
-            disc = 0.0
-        sq = np.sqrt(disc)
-        lams = [(-qb + sq) / qa, (-qb - sq) / qa]
-    out = []
-    for lam in lams:
-        y = (lam * u + v) * scale
-        out.append((y[:3].copy(), float(-y[3])))
-    return out
+        p, b, exists, degenerate = _known_height_rows(a, r, known_height_m)
+    pos, bias, ok = _pick_roots(a, r, p, b, exists, bounds, margin_m, 3 if known_height_m is None else 2,
+                                known_height_m is not None)
+    return pos, bias, np.where(degenerate, 1, np.where(ok, 0, 2))
 
 
 #: Two roots whose squared residuals differ by less than this fit the ranges equally (m^2):
 #: with exactly the links a fix needs, both roots of the quadratic do.
 _TIE_M2 = 1e-4
-
-
-def _prefer_inside(cands: list, bounds, dims: int) -> tuple:
-    """The best-fitting candidate ``(cost, p, b)``; among those that fit equally well, one
-    inside the site itself before one inside only its margin."""
-    lowest = min(c[0] for c in cands)
-    tied = [c for c in cands if c[0] <= lowest + _TIE_M2]
-    if bounds is not None and len(tied) > 1:
-        lo, hi = (np.asarray(x, float)[:dims] for x in bounds)
-        inside = [c for c in tied if np.all(c[1][:dims] >= lo) and np.all(c[1][:dims] <= hi)]
-        if inside:
-            tied = inside
-    return min(tied, key=lambda c: c[0])
 
 
 def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
@@ -142,21 +213,12 @@ def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.
         Too few anchors, degenerate geometry, or no valid root.
     """
     a, r = _check(anchors, rho, 4)
-    roots = bancroft_roots(a, r)
-    cands = []
-    for p, b in roots:
-        if not np.all(np.isfinite(p)):
-            continue
-        if bounds is not None:
-            lo, hi = (np.asarray(x, float) for x in bounds)
-            if np.any(p < lo - margin_m) or np.any(p > hi + margin_m):
-                continue
-        res = r - np.linalg.norm(a - p, axis=1) - b
-        cands.append((float(np.sum(res ** 2)), p, b))
-    if not cands:
+    pos, bias, why = _closed_form_rows(a[None], r[None], None, bounds, margin_m)
+    if why[0] == 1:
+        raise GeometryError("degenerate anchor geometry (rows of B are rank deficient)")
+    if why[0] == 2:
         raise GeometryError("Bancroft: no physically valid root (check anchors, pseudo-ranges and bounds)")
-    best = _prefer_inside(cands, bounds, 3)
-    return best[1], best[2]
+    return pos[0], float(bias[0])
 
 
 def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
@@ -172,47 +234,12 @@ def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
     ``w`` is a quadratic, whose valid root completes the solution.
     """
     a, r = _check(anchors, rho, 3)
-    dz2 = (z_m - a[:, 2]) ** 2
-    A = np.column_stack([2 * a[:, 0], 2 * a[:, 1], -2 * r, -np.ones(a.shape[0])])
-    rhs = a[:, 0] ** 2 + a[:, 1] ** 2 + dz2 - r ** 2
-    scale = max(float(np.abs(A).max()), 1.0)
-    U, s, Vt = np.linalg.svd(A / scale)
-    if s.size < 3 or s[2] < 1e-9 * s[0]:
+    pos, bias, why = _closed_form_rows(a[None], r[None], z_m, bounds, margin_m)
+    if why[0] == 1:
         raise GeometryError("degenerate anchor geometry for a known-height fix")
-    # least squares in the three strongest directions; the weakest one (the null
-    # direction for 3 anchors, and often ill conditioned for more, e.g. coplanar
-    # anchors on a square) is fixed by the constraint instead
-    u0 = Vt[:3].T @ ((U[:, :3].T @ rhs) / (s[:3] * scale))
-    n = Vt[3]
-    # u = u0 + t n ; impose w = x^2 + y^2 - b^2 -> quadratic in t.  With noisy
-    # ranges the roots can turn complex: take the closest real point then.
-    qa = n[0] * n[0] + n[1] * n[1] - n[2] * n[2]
-    qb = 2 * (u0[0] * n[0] + u0[1] * n[1] - u0[2] * n[2]) - n[3]
-    qc = u0[0] * u0[0] + u0[1] * u0[1] - u0[2] * u0[2] - u0[3]
-    if abs(qa) < 1e-14:
-        ts = [-qc / qb] if abs(qb) > 1e-14 else [0.0]
-    else:
-        sq = np.sqrt(max(qb * qb - 4 * qa * qc, 0.0))
-        ts = [(-qb + sq) / (2 * qa), (-qb - sq) / (2 * qa)]
-    cands = [u0 + t * n for t in ts]
-    kept = []
-    lo_hi = None if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
-    for u in cands:
-        x, y, b = float(u[0]), float(u[1]), float(u[2])
-        if lo_hi is not None:
-            lo, hi = lo_hi
-            if not (lo[0] - margin_m <= x <= hi[0] + margin_m and lo[1] - margin_m <= y <= hi[1] + margin_m):
-                continue
-        if float((r - b).min()) < -1e-6:      # a range would be negative
-            continue
-        p = np.array([x, y, z_m])
-        dd = a - p
-        res = r - np.sqrt((dd * dd).sum(axis=1)) - b
-        kept.append((float(res @ res), p, b))
-    if not kept:
+    if why[0] == 2:
         raise GeometryError("known-height fix: no physically valid solution")
-    best = _prefer_inside(kept, bounds, 2)
-    return best[1], best[2]
+    return pos[0], float(bias[0])
 
 
 def _jacobian(a: np.ndarray, p: np.ndarray, known_height: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -351,22 +378,25 @@ def locate_many(anchors: np.ndarray, rho: np.ndarray, masks: np.ndarray, *, know
     masks = np.asarray(masks, bool).reshape(-1, len(r))
     known = known_height_m is not None
     need = 3 if known else 4
-    starts, rows = [], []
-    for k, mk in enumerate(masks):
-        if mk.sum() < need:
-            continue
-        try:
-            starts.append(solve_known_height(a[mk], r[mk], known_height_m, bounds) if known
-                          else bancroft(a[mk], r[mk], bounds))
-        except GeometryError:
-            continue
-        rows.append(k)
+    # every subset's closed form, the subsets of one size at once (each one's links in order,
+    # so that the stack holds exactly the systems locate would solve one by one)
+    finite = np.isfinite(a).all(axis=1) & np.isfinite(r)
+    if not finite.all():            # a link without a range: no subset holding it is solved, and
+        a, r = np.where(finite[:, None], a, 0.0), np.where(finite, r, 0.0)   # the others weigh it 0
+    p0, b0 = np.zeros((len(masks), 3)), np.zeros(len(masks))
+    found = np.zeros(len(masks), bool)
+    counts = masks.sum(axis=1)
+    usable = (counts >= need) & ~(masks & ~finite).any(axis=1)
+    for c in np.unique(counts[usable]):
+        group = np.flatnonzero(usable & (counts == c))
+        links = np.nonzero(masks[group])[1].reshape(group.size, c)
+        p0[group], b0[group], why = _closed_form_rows(a[links], r[links], known_height_m, bounds)
+        found[group] = why == 0
+    rows = np.flatnonzero(found).tolist()
     out: list[Fix | None] = [None] * len(masks)
     if not rows:
         return out
-    p0 = np.array([s[0] for s in starts], float)
-    b0 = np.array([s[1] for s in starts], float)
-    pos, bias, ok = gauss_newton_many(a, r, masks[rows], p0, b0, sigma_m, known_height=known)
+    pos, bias, ok = gauss_newton_many(a, r, masks[rows], p0[rows], b0[rows], sigma_m, known_height=known)
     method = ("known_height" if known else "bancroft") + "+gauss_newton"
     n_state = 3 if known else 4
     good = [j for j in range(len(rows)) if ok[j]]

@@ -191,6 +191,47 @@ def test_batched_subset_fixes_equal_locate_one_by_one():
             assert np.allclose(got.cov_m2, one.cov_m2, rtol=1e-6, atol=1e-12)
     assert total - failures > 200            # subsets with a fix to compare (too few links: none)
 
+def test_subset_closed_forms_at_once_fail_where_one_by_one_fails():
+    # the subset searches solve every subset's closed form in one stack: a degenerate subset
+    # (anchors in a row, in 3D), one with no root in the site, one holding a link without a range
+    # and one with too few links must each come out None, and the others as locate gives them
+    from common.estimation.position import locate_many
+    rng = np.random.default_rng(8)
+    anchors = np.array([[0.0, 0, 3], [1.0, 0, 3], [2.0, 0, 2.8], [3.0, 0, 2.9],     # a row along y = 0
+                        [6.0, 6, 2.9], [0.0, 6, 2.5], [6.0, 0.5, 2.2]])
+    robot = np.array([2.5, 3.0, 0.1])
+    rho = pseudo_ranges(anchors, robot, 0.7) + rng.normal(0, 0.002, len(anchors))
+    rho_bad = rho.copy()
+    rho_bad[6] = np.nan
+    masks = np.array([[1, 1, 1, 1, 0, 0, 0],       # in a row: degenerate in 3D (y unknown)
+                      [1, 1, 0, 0, 0, 0, 0],       # too few links
+                      [0, 0, 1, 1, 1, 1, 1],       # holds the link without a range
+                      [1, 0, 1, 0, 1, 1, 0],
+                      [0, 1, 1, 1, 1, 1, 0],
+                      [1, 1, 1, 1, 1, 1, 0]], bool)
+    for known in (0.1, None):
+        many = locate_many(anchors, rho_bad, masks, known_height_m=known, sigma_m=0.01, bounds=ROOM)
+        for mk, got in zip(masks, many):
+            try:
+                one = locate(anchors[mk], rho_bad[mk], known_height_m=known, sigma_m=0.01, bounds=ROOM)
+            except GeometryError:
+                assert got is None
+                continue
+            assert got is not None
+            assert np.allclose(got.position_m, one.position_m, atol=1e-9) and np.isclose(got.bias_m, one.bias_m)
+        assert many[1] is None and many[2] is None
+        # on the floor the row still fixes the robot, on the side of it the site holds
+        assert (many[0] is None) == (known is None)
+        # (in 3D the anchors' heights, 2.2-3 m, leave the robot's own height poorly determined)
+        assert all(f is not None and np.linalg.norm(f.position_m - robot) < (0.05 if known else 0.25)
+                   for f in many[3:])
+    # a range set with no root in the site: every subset out, as one by one
+    far = pseudo_ranges(anchors, np.array([40.0, 40.0, 0.1]), 0.7)
+    assert locate_many(anchors, far, masks[3:], known_height_m=0.1, bounds=ROOM) == [None] * 3
+    with pytest.raises(GeometryError, match="no physically valid"):
+        solve_known_height(anchors[masks[3]], far[masks[3]], 0.1, ROOM)
+
+
 def test_with_four_anchors_the_root_inside_the_site_wins_over_one_in_its_margin():
     # both roots of the quadratic fit four ranges exactly; the site decides
     from common.estimation.position import bancroft, bancroft_roots
