@@ -2,7 +2,7 @@
 and whether whole sites keep up at 10 Hz.
 
     python bench/realtime.py --json out/realtime.json [--quick] [--anchors 4 8 16 32]
-                             [--repeat 15] [--site-duration 30] [--no-sites]
+                             [--walk 400] [--site-duration 30] [--no-sites]
                              [--generated 1 4 7 10] [--generated-epochs 60] [--profile]
                              [--front-end inline|process|both] [--site-repeat 1]
 
@@ -12,12 +12,15 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   (``numpy.fft.rfft``), as in the issue that set the targets;
 - the epoch cost of the default room with ``n`` anchors (the default site's door,
   wall and victims; 4 = the default site itself, more around the ceiling edge with
-  pulses reused in TDMA slots): synthesis of the captured frames (the emulator's
-  front end) and estimation (the receiver) separately, medians over ``--repeat``
-  epochs along the robot's path after acquisition, in ms and in yardsticks, and a
-  least-squares line ``cost = a + b n`` over the anchor counts; and the Python-level
-  function calls of one more epoch (``synthesis_calls``, ``estimation_calls``: a count the
-  machine's load does not move, and most of an epoch's time, at about a microsecond each);
+  pulses reused in TDMA slots): CPU time of the synthesis of the captured frames (the
+  emulator's front end) and of the estimation (the receiver) separately, over ``--walk``
+  epochs of the robot walking its path after acquisition, each epoch as the robot runs it
+  (clock tracking, prior and recovery searches included): the mean (what the robot needs
+  of a core; the targets are checked on it), the median and the 90th percentile, in ms and
+  in yardsticks, and a least-squares line ``cost = a + b n`` over the anchor counts; and the
+  Python-level function calls of every 25th epoch (``synthesis_calls``, ``estimation_calls``,
+  their mean: a count the machine's load does not move, and most of an epoch's time, at
+  about a microsecond each; those epochs are not timed);
 - the epoch cost of generated sites (``--generated``, seeds of ``bench/sites.py``'s
   generator; by default training sites 1, 4, 7 and 10, anchors outside, 7-8 anchors,
   concrete or brick walls, rubble): the first ``--generated-epochs`` epochs of robot 1,
@@ -88,40 +91,59 @@ def yardstick_s(repeat: int = 51, warm_s: float = 1.0) -> float:
     return float(np.median(ts))
 
 
-def epoch_cost(n: int, repeat: int, bar: Bar, warmup: int = 3, prof: cProfile.Profile | None = None) -> dict:
-    """Median synthesis and estimation time of one epoch of the ``n``-anchor room (s);
-    ``prof`` profiles the timed epochs."""
+def epoch_cost(n: int, epochs: int, bar: Bar, warmup: int = 3, prof: cProfile.Profile | None = None,
+               count_every: int = 25) -> dict:
+    """CPU time of synthesis and estimation (s) over ``epochs`` epochs of the ``n``-anchor
+    room's robot walking its path (after ``warmup`` epochs of acquisition), each epoch as
+    the robot runs it (:meth:`RobotEmulator.epoch`: its clock tracking, prior and recovery
+    searches included): mean, median and 90th percentile.  The mean is what the robot
+    needs of a core at one epoch a period; the path's costly stretches (links through the
+    bodies, the subset searches they start) are in it.  Every ``count_every``-th epoch's
+    Python-level calls are counted (mean per epoch); ``prof`` profiles the timed epochs."""
     sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
     emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
     views = anchor_views(sc)
     period = 1.0 / sc.timing.rate_hz
     for k in range(warmup):                              # acquisition and clock tracking
         emu.epoch(k * period, views, False)
+    spent = {"synthesis": 0.0, "estimation": 0.0}
+    calls = {"synthesis": [], "estimation": [], "on": False}
+
+    def timed(stage, fn):
+        def run(*args):
+            t0 = time.process_time()
+            if calls["on"]:
+                out, c = counted_calls(lambda: fn(*args))
+                calls[stage].append(c)
+            else:
+                out = fn(*args)
+            spent[stage] += time.process_time() - t0
+            return out
+        return run
+    emu._capture, emu._estimate = timed("synthesis", emu._capture), timed("estimation", emu._estimate)
     synth, est, fixed = [], [], 0
-    for k in range(warmup, warmup + repeat):
-        t = k * period
-        b = emu.bias_estimate(t)
-        if prof is not None:
+    for k in range(warmup, warmup + epochs):
+        spent.update(synthesis=0.0, estimation=0.0)
+        calls["on"] = (k - warmup) % count_every == count_every - 1
+        if prof is not None and not calls["on"]:
             prof.enable()
-        t0 = time.perf_counter()
-        frames = emu._capture(t, views, False, b)
-        t1 = time.perf_counter()
-        res = emu._estimate(frames, views, False, b, t)
-        t2 = time.perf_counter()
+        out = emu.epoch(k * period, views, False)
         if prof is not None:
             prof.disable()
-        synth.append(t1 - t0)
-        est.append(t2 - t1)
-        fixed += res.fix is not None
+        if not calls["on"]:                # the counter's own overhead is not an epoch's time
+            synth.append(spent["synthesis"])
+            est.append(spent["estimation"])
+        fixed += out.result.fix is not None
         bar.step(f"{n} anchors")
-    t = (warmup + repeat) * period                        # one more epoch, its Python-level calls counted
-    b = emu.bias_estimate(t)
-    frames, calls_s = counted_calls(lambda: emu._capture(t, views, False, b))
-    _, calls_e = counted_calls(lambda: emu._estimate(frames, views, False, b, t))
-    return {"anchors": n, "synthesis_s": float(np.median(synth)), "estimation_s": float(np.median(est)),
-            "total_s": float(np.median(np.add(synth, est))), "epochs": repeat, "fixed": fixed,
-            "frame_samples": sc.radio.config().frame_samples,
-            "synthesis_calls": calls_s, "estimation_calls": calls_e}
+    total = np.add(synth, est)
+    return {"anchors": n, "synthesis_s": float(np.mean(synth)), "estimation_s": float(np.mean(est)),
+            "total_s": float(np.mean(total)), "total_median_s": float(np.median(total)),
+            "total_p90_s": float(np.percentile(total, 90)), "synthesis_median_s": float(np.median(synth)),
+            "estimation_median_s": float(np.median(est)), "epochs": epochs, "timed_epochs": int(total.size),
+            "fixed": fixed, "frame_samples": sc.radio.config().frame_samples,
+            "synthesis_calls": float(np.mean(calls["synthesis"])) if calls["synthesis"] else None,
+            "estimation_calls": float(np.mean(calls["estimation"])) if calls["estimation"] else None,
+            "counted_epochs": len(calls["synthesis"])}
 
 
 def counted_calls(fn) -> tuple:
@@ -199,7 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--quick", action="store_true", help="fewer epochs, short site runs")
     ap.add_argument("--anchors", type=int, nargs="+", default=[4, 8, 16, 32])
-    ap.add_argument("--repeat", type=int, help="epochs timed per anchor count (default 15, quick 5)")
+    ap.add_argument("--walk", "--repeat", type=int, dest="walk",
+                    help="epochs of the robot's path timed per anchor count (default 400, its whole loop; quick 40)")
     ap.add_argument("--site-duration", type=float, help="measurement window of each site run (s; default 30, quick 10)")
     ap.add_argument("--no-sites", action="store_true", help="offline epoch costs only")
     ap.add_argument("--generated", type=int, nargs="*", default=[1, 4, 7, 10],
@@ -216,13 +239,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
         ap.error("--anchors: multiples of 4, at least 4 (anchors go around the ceiling edge)")
-    repeat = args.repeat or (5 if args.quick else 15)
+    repeat = args.walk or (40 if args.quick else 400)
     gen_epochs = args.generated_epochs if args.generated_epochs is not None else (20 if args.quick else 60)
     if any(seed < 0 for seed in args.generated):
         ap.error("--generated: site seeds are >= 0")
     duration = args.site_duration or (10.0 if args.quick else 30.0)
     if repeat < 1 or duration <= 0 or gen_epochs < 1 or args.site_repeat < 1:
-        ap.error("--repeat, --site-duration, --generated-epochs and --site-repeat must be positive")
+        ap.error("--walk, --site-duration, --generated-epochs and --site-repeat must be positive")
 
     y0 = yardstick_s()
     bar = Bar(repeat * len(args.anchors) + gen_epochs * len(args.generated))
@@ -234,7 +257,7 @@ def main(argv=None) -> int:
     y1 = yardstick_s()
     yard = float(np.median([y0, y1]))                   # before and after: the machine's noise shows
     for c in costs:
-        for k in ("synthesis", "estimation", "total"):
+        for k in ("synthesis", "estimation", "total", "total_median", "total_p90"):
             c[f"{k}_yardsticks"] = c[f"{k}_s"] / yard
     for g in generated:
         for k in ("mean", "median"):
@@ -245,8 +268,9 @@ def main(argv=None) -> int:
         for k in ("synthesis_s", "estimation_s", "total_s"):
             b, a = np.polyfit(ns, [c[k] for c in costs], 1)
             fit[k] = {"a_s": float(a), "b_s_per_anchor": float(b)}
-        b, a = np.polyfit(ns, [c["synthesis_calls"] + c["estimation_calls"] for c in costs], 1)
-        fit["calls"] = {"a": float(a), "b_per_anchor": float(b)}
+        if all(c["synthesis_calls"] is not None for c in costs):
+            b, a = np.polyfit(ns, [c["synthesis_calls"] + c["estimation_calls"] for c in costs], 1)
+            fit["calls"] = {"a": float(a), "b_per_anchor": float(b)}
     out = {"yardstick": {"what": f"median numpy.fft.rfft of {YARDSTICK_SAMPLES} samples", "s": yard,
                          "before_s": y0, "after_s": y1},
            "epoch_cost": costs, "cost_fit_linear": fit, "generated_sites": generated,
@@ -259,15 +283,18 @@ def main(argv=None) -> int:
         checks["epoch_4_yardsticks"] = by_n[4]["total_yardsticks"] <= TARGETS["epoch_4_yardsticks_max"]
     for c in costs:
         print(f"{c['anchors']:>2} anchors: synthesis {1e3 * c['synthesis_s']:6.1f} ms, estimation "
-              f"{1e3 * c['estimation_s']:6.1f} ms, total {c['total_yardsticks']:5.1f} yardsticks "
-              f"({1e3 * yard:.2f} ms each); calls {c['synthesis_calls']} + {c['estimation_calls']}")
+              f"{1e3 * c['estimation_s']:6.1f} ms on average over {c['timed_epochs']} epochs of the walk, total "
+              f"{c['total_yardsticks']:5.1f} yardsticks ({1e3 * yard:.2f} ms each; median "
+              f"{c['total_median_yardsticks']:.1f}, p90 {c['total_p90_yardsticks']:.1f}); calls "
+              f"{c['synthesis_calls'] or 0:.0f} + {c['estimation_calls'] or 0:.0f}")
     for g in generated:
         print(f"generated site {g['seed']} ({g['anchors']} anchors): {1e3 * g['mean_s']:6.1f} ms an epoch on average "
               f"({g['mean_yardsticks']:5.1f} yardsticks), median {1e3 * g['median_s']:6.1f} ms, {g['fixed']}/{g['epochs']} fixed")
     if generated:
         out["generated_mean_yardsticks"] = float(np.mean([g["mean_yardsticks"] for g in generated]))
     if args.profile:
-        out["profile"] = {f"anchors_{n}": top_entries(p, repeat) for n, p in sorted(profs.items())}
+        timed = {c["anchors"]: c["timed_epochs"] for c in costs}
+        out["profile"] = {f"anchors_{n}": top_entries(p, timed[n]) for n, p in sorted(profs.items())}
         if generated:
             out["profile"]["generated"] = top_entries(prof, len(generated) * gen_epochs)
         for name, entries in out["profile"].items():
