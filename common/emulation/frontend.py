@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from common.propagation.channel import Clock, Room, grid_key
-from common.propagation.radio import RadioConfig, build_link, draw_link, finish_links, n0_for_snr
+from common.propagation.radio import RadioConfig, build_link, draw_links, finish_links, n0_for_snr
 from common.propagation.radio import frames as frames_of
 from common.propagation.materials import slab_echoes
 from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections_many, wall_keys
@@ -45,14 +45,13 @@ def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.
                                    scene, cfg.path_loss_exponent) if scene is not None and scene.slabs else None
     walls = partial(wall_keys, scene=scene) if scene is not None and scene.slabs else None
     scatter_room = _scatter_room(room, scene)
-    drafts = []
-    for i, a in enumerate(anchors_m):
-        drng = None if diffuse_seed is None else np.random.default_rng([diffuse_seed, i])
-        drafts.append(draw_link(rng, a, robot_m, pulses[i], symbols[i], cfg, room,
-                                tx_offset_s=0.0 if tx_offsets_s is None else float(tx_offsets_s[i]),
-                                scene_tested=obstruction is not None, diffuse_rng=drng,
-                                reflectors=None if echoes is None else (lambda tx, rx, own=echoes[i]: own),
-                                walls_tested=walls is not None, scatter_room=scatter_room))
+    n = len(anchors_m)
+    drngs = None if diffuse_seed is None else [np.random.default_rng([diffuse_seed, i]) for i in range(n)]
+    drafts = draw_links(rng, anchors_m, robot_m, pulses, symbols, cfg, room,
+                        tx_offsets_s=None if tx_offsets_s is None else [float(x) for x in tx_offsets_s],
+                        scene_tested=obstruction is not None, diffuse_rngs=drngs,
+                        reflectors=None if echoes is None else [(lambda tx, rx, own=own: own) for own in echoes],
+                        walls_tested=walls is not None, scatter_room=scatter_room)
     # what every link's paths and rays cross, tested at once for the whole epoch
     links = finish_links(drafts, obstruction, walls)
     if n0 is None:

@@ -55,6 +55,7 @@ __all__ = [
     "direct_path",
     "image_paths",
     "diffuse_paths",
+    "diffuse_paths_many",
     "FrontEnd",
     "Clock",
     "Link",
@@ -265,41 +266,61 @@ def diffuse_paths(rng: np.random.Generator, cm: CM, start_s: float, direct_energ
     power decays as ``exp(-T_l / Gamma) exp(-tau / gamma_l)`` with lognormal
     cluster shadowing; amplitudes are Nakagami-m (``m`` lognormal around ``m0``)
     with random polarity.  The total diffuse energy is set to
-    ``diffuse_to_direct_db`` relative to ``direct_energy``.
+    ``diffuse_to_direct_db`` relative to ``direct_energy``.  The one-link case of
+    :func:`diffuse_paths_many`.
 
     Returns
     -------
     delays_s : ndarray, shape (n_rays,)
+        Cluster by cluster, in time order within each cluster.
     gains : ndarray, shape (n_rays,)
     """
-    n_clusters = max(1, rng.poisson(cm.mean_clusters))
-    t_cl = np.concatenate(([0.0], np.cumsum(rng.exponential(1 / cm.cluster_rate, n_clusters - 1))))
-    delays, powers = [], []
-    for tl in t_cl:
-        if tl > max_excess_s:
-            break
-        gamma = cm.ray_decay_s + cm.k_gamma * tl
-        # mixed Poisson ray arrivals: draw from both processes and merge
-        horizon = min(max_excess_s - tl, 8 * gamma)
-        rays = []
-        for rate, share in ((cm.ray_rate_1, cm.ray_mix), (cm.ray_rate_2, 1 - cm.ray_mix)):
-            n = rng.poisson(rate * horizon * share) if rate > 0 else 0
-            rays.append(rng.uniform(0, horizon, n))
-        tau = np.sort(np.concatenate(rays))
-        tau = tau[tau > 0]                       # the direct path is the cluster-0 ray at 0
-        shadow = 10 ** (rng.normal(0, cm.cluster_shadow_db) / 10)
-        p = shadow * np.exp(-tl / cm.cluster_decay_s) * np.exp(-tau / gamma)
-        delays.append(tl + tau)
-        powers.append(p)
-    if not delays:
-        return np.empty(0), np.empty(0)
-    delays = np.concatenate(delays)
-    powers = np.concatenate(powers)
-    m = np.maximum(0.5, cm.nakagami_m0 * np.exp(rng.normal(0, cm.nakagami_m_sigma, powers.size)))
-    energy = rng.gamma(m, powers / m)
-    energy *= direct_energy * 10 ** (diffuse_to_direct_db / 10) / max(energy.sum(), 1e-300)
+    return diffuse_paths_many(rng, cm, [start_s], [direct_energy], diffuse_to_direct_db, max_excess_s)[0]
+
+
+def diffuse_paths_many(rng: np.random.Generator, cm: CM, starts_s, direct_energies,
+                       diffuse_to_direct_db: float = -3.0,
+                       max_excess_s: float = 150e-9) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`diffuse_paths` of several links (link ``l`` after ``starts_s[l]``, its diffuse
+    energy set against ``direct_energies[l]``), each an independent realization, all drawn
+    at once: every law of the model is sampled for every cluster (or ray) of every link in
+    one call."""
+    starts = np.asarray(starts_s, float).ravel()
+    energies = np.asarray(direct_energies, float).ravel()
+    n_links = starts.size
+    n_cl = np.maximum(1, rng.poisson(cm.mean_clusters, n_links))
+    # cluster arrival times: the first of each link at 0, then exponential gaps
+    gaps = rng.exponential(1 / cm.cluster_rate, int(n_cl.sum()))
+    first = np.r_[0, np.cumsum(n_cl)[:-1]]
+    gaps[first] = 0.0
+    t_cl = np.cumsum(gaps)
+    t_cl -= np.repeat(t_cl[first], n_cl)
+    keep = t_cl <= max_excess_s                 # the clusters that start within the kept span
+    tl = t_cl[keep]
+    link_cl = np.repeat(np.arange(n_links), n_cl)[keep]
+    gamma = cm.ray_decay_s + cm.k_gamma * tl
+    horizon = np.minimum(max_excess_s - tl, 8 * gamma)
+    # mixed Poisson ray arrivals: both processes drawn for every cluster and merged
+    counts = [rng.poisson(rate * horizon * share) if rate > 0 else np.zeros(tl.size, int)
+              for rate, share in ((cm.ray_rate_1, cm.ray_mix), (cm.ray_rate_2, 1 - cm.ray_mix))]
+    n_ray = counts[0] + counts[1]
+    ray_cl = np.repeat(np.arange(tl.size), n_ray)
+    tau = rng.uniform(0.0, 1.0, ray_cl.size) * horizon[ray_cl]
+    ok = tau > 0                                # the direct path is the cluster-0 ray at 0
+    ray_cl, tau = ray_cl[ok], tau[ok]
+    order = np.lexsort((tau, ray_cl))           # cluster by cluster, in time within each
+    ray_cl, tau = ray_cl[order], tau[order]
+    shadow = 10 ** (rng.normal(0, cm.cluster_shadow_db, tl.size) / 10)
+    power = (shadow * np.exp(-tl / cm.cluster_decay_s))[ray_cl] * np.exp(-tau / gamma[ray_cl])
+    m = np.maximum(0.5, cm.nakagami_m0 * np.exp(rng.normal(0, cm.nakagami_m_sigma, power.size)))
+    energy = rng.gamma(m, power / m)
+    link_ray = link_cl[ray_cl]
+    total = np.bincount(link_ray, energy, n_links)
+    energy *= (energies * 10 ** (diffuse_to_direct_db / 10) / np.maximum(total, 1e-300))[link_ray]
     gains = np.sqrt(energy) * rng.choice([-1.0, 1.0], energy.size)
-    return start_s + delays, gains
+    delays = starts[link_ray] + tl[ray_cl] + tau
+    cuts = np.cumsum(np.bincount(link_ray, minlength=n_links))[:-1]
+    return list(zip(np.split(delays, cuts), np.split(gains, cuts)))
 
 
 @dataclass(frozen=True)
@@ -452,12 +473,9 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
     out = np.zeros(f.size, complex)
     if not link.paths:
         return out
-    df = f[1] - f[0] if f.size > 1 else 0.0
-    nb = -(-f.size // block)
     tau = np.array([p.delay_s - base_delay_s for p in link.paths])
     g = np.array([p.gain for p in link.paths])
-    inner = np.exp(-2j * np.pi * (tau[:, None] * (np.arange(block) * df)))             # (P, block)
-    outer = np.exp(-2j * np.pi * (tau[:, None] * (f[0] + np.arange(nb) * block * df)))  # (P, nb)
+    inner, outer = _phasor_blocks(tau, f, block)
     plain = np.array([p.response is None for p in link.paths])
     if plain.any():
         out += ((g[plain, None] * outer[plain]).T @ inner[plain]).ravel()[:f.size]
@@ -470,6 +488,24 @@ def _delay_sum(link: Link, f: np.ndarray, base_delay_s: float, block: int = 64) 
         np.multiply(g[own, None] * ph, resp, out=rows[1:])
         out = np.add.reduce(rows, axis=0)
     return out
+
+
+def _phasor_blocks(tau_s: np.ndarray, f: np.ndarray, block: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """``exp(-j 2 pi tau f)`` on a uniform grid ``f = f0 + k df`` (n bins) in factors: bin
+    ``b block + k`` is ``outer[:, b] inner[:, k]``, ``inner`` (len(tau), block) and ``outer``
+    (len(tau), ceil(n / block)): a few exponentials per row instead of n."""
+    df = (f[-1] - f[0]) / (f.size - 1) if f.size > 1 else 0.0      # the step, not one rounded difference
+    nb = -(-f.size // block)
+    inner = np.exp(-2j * np.pi * (tau_s[:, None] * (np.arange(block) * df)))
+    outer = np.exp(-2j * np.pi * (tau_s[:, None] * (f[0] + np.arange(nb) * block * df)))
+    return inner, outer
+
+
+def _phasors(tau_s: np.ndarray, f: np.ndarray, block: int = 64) -> np.ndarray:
+    """``exp(-j 2 pi tau_r f)`` (len(tau), n) on a uniform grid ``f``, from its factors
+    (:func:`_phasor_blocks`; equal to the direct exponentials to rounding, ~1e-15)."""
+    inner, outer = _phasor_blocks(tau_s, f, block)
+    return (outer[:, :, None] * inner[:, None, :]).reshape(len(tau_s), -1)[:, :f.size]
 
 
 def grid_key(f: np.ndarray) -> tuple:
@@ -646,9 +682,16 @@ def synthesize_frames(groups: Sequence[Sequence[Link]], fe: FrontEnd, n_samples:
         placed.append((ipos, frac, len(ramps), uniq))
         rows += [row] * uniq.size
         ramps += uniq.tolist()
-    # every (link, fractional delay) waveform in one inverse DFT
-    ph = np.array(ramps, dtype=int)[:, None]
-    waves = fe.to_time(specs[rows] * np.exp(-2j * np.pi * f * ph / (phases * fs)), n_fft) if ramps else None
+    # every (link, fractional delay) waveform in one inverse DFT; the delays' phase ramps from
+    # their factors on the grid in increasing frequency
+    waves = None
+    if ramps:
+        delays = np.array(ramps, dtype=int) / (phases * fs)
+        if fe.baseband:
+            ramp = np.fft.ifftshift(_phasors(delays, _grid(fe, n_fft, shifted=True)), axes=-1)
+        else:
+            ramp = _phasors(delays, f)
+        waves = fe.to_time(specs[rows] * ramp, n_fft)
     frames, at = [], 0
     for g in groups:
         out = np.zeros(n_samples + n_fft, complex if fe.baseband else float)

@@ -12,7 +12,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths,
+from common.propagation.channel import (C_M_S, IEEE_802_15_4A, Clock, FrontEnd, Link, Path, Room, diffuse_paths_many,
                       direct_path, grid_key, image_paths, passband_equivalent, pulse_template, symbol_energy,
                       synthesize_frames, training_symbols)
 from common.pulses.pulse_design import PulseSet
@@ -239,43 +239,85 @@ def draw_link(rng: np.random.Generator, tx_m: np.ndarray, rx_m: np.ndarray, puls
               extra_paths: Sequence[Path] = (), scene_tested: bool = False, gain_scale: float = 1.0,
               diffuse_rng: np.random.Generator | None = None, reflectors=None, walls_tested: bool = False,
               scatter_room: Room | None = None) -> LinkDraft:
-    """:func:`build_link`'s paths and random draws, in its order (``scene_tested``: an
-    ``obstruction`` will test the crossings; ``walls_tested``: ``walls`` will bin the later
-    diffuse rays')."""
-    tx = np.asarray(tx_m, float)
-    rx = np.asarray(rx_m, float)
-    d = direct_path(tx, rx, cfg.path_loss_exponent)
-    paths = [d]
-    if room is not None and cfg.image_order > 0:
-        paths += image_paths(tx, rx, room, cfg.image_order, cfg.path_loss_exponent)
-    if reflectors is not None and cfg.image_order > 0:
-        paths += reflectors(tx, rx)
-    n_specular = len(paths)
-    paths += list(extra_paths)
-    if gain_scale != 1.0:
-        paths = [replace(p, gain=p.gain * gain_scale) for p in paths]
-    polylines = [(tx, *p.via, rx) for p in paths[:n_specular]]
-    drng = diffuse_rng or rng
-    if cfg.channel_model == "none":
-        dd, dg = np.empty(0), np.empty(0)
-    else:
-        dd, dg = diffuse_paths(drng, IEEE_802_15_4A[cfg.channel_model], d.delay_s,
-                               (d.gain * gain_scale) ** 2, cfg.diffuse_to_direct_db,
-                               cfg.channel_span_s * 0.75)
+    """:func:`build_link`'s paths and random draws (``scene_tested``: an ``obstruction`` will
+    test the crossings; ``walls_tested``: ``walls`` will bin the later diffuse rays'); the
+    one-link case of :func:`draw_links`."""
+    return draw_links(rng, [tx_m], rx_m, [pulse], [symbols], cfg, room, [tx_offset_s], [extra_paths],
+                      scene_tested, [gain_scale], [diffuse_rng], [reflectors], walls_tested, scatter_room)[0]
+
+
+def draw_links(rng: np.random.Generator, tx_m, rx_m, pulses: Sequence[Callable], symbols: Sequence[np.ndarray],
+               cfg: RadioConfig, room: Room | None, tx_offsets_s=None, extra_paths=None, scene_tested: bool = False,
+               gain_scales=None, diffuse_rngs=None, reflectors=None, walls_tested: bool = False,
+               scatter_room: Room | None = None) -> list[LinkDraft]:
+    """:func:`draw_link` of several links (``tx_m`` (k, 3); ``rx_m`` one point or one per link;
+    the other per-link arguments as lists, None for their defaults).  The links that draw
+    from the same generator (``diffuse_rngs[l]``, default ``rng``) draw together: first
+    every such link's diffuse rays (one :func:`diffuse_paths_many`), then every one's
+    scatterers (one :func:`diffuse_points_many`)."""
+    txs = np.asarray(tx_m, float).reshape(-1, 3)
+    k = len(txs)
+    rxs = np.broadcast_to(np.asarray(rx_m, float), (k, 3))
+    per_link = [(lambda v, default: [default] * k if v is None else list(v))(v, default)
+                for v, default in ((tx_offsets_s, 0.0), (extra_paths, ()), (gain_scales, 1.0),
+                                   (diffuse_rngs, None), (reflectors, None))]
+    offsets, extras, scales, drngs, reflects = per_link
+    specular = []
+    for tx, rx, extra, scale, reflect in zip(txs, rxs, extras, scales, reflects):
+        d = direct_path(tx, rx, cfg.path_loss_exponent)
+        paths = [d]
+        if room is not None and cfg.image_order > 0:
+            paths += image_paths(tx, rx, room, cfg.image_order, cfg.path_loss_exponent)
+        if reflect is not None and cfg.image_order > 0:
+            paths += reflect(tx, rx)
+        n_specular = len(paths)
+        paths += list(extra)
+        if scale != 1.0:
+            paths = [replace(p, gain=p.gain * scale) for p in paths]
+        specular.append((d, paths, n_specular))
+    groups: dict = {}                                   # links by the generator they draw from
+    for i, g in enumerate(drngs):
+        gen = g or rng
+        groups.setdefault(id(gen), (gen, []))[1].append(i)
+    diffuse = [(np.empty(0), np.empty(0))] * k
+    if cfg.channel_model != "none":
+        for gen, ids in groups.values():
+            rays = diffuse_paths_many(gen, IEEE_802_15_4A[cfg.channel_model], [specular[i][0].delay_s for i in ids],
+                                      [(specular[i][0].gain * scales[i]) ** 2 for i in ids],
+                                      cfg.diffuse_to_direct_db, cfg.channel_span_s * 0.75)
+            for i, r in zip(ids, rays):
+                diffuse[i] = r
     # scatterers: the early rays' (tested against the whole scene), then the later rays'
-    # (walls only), drawn in that order in one call (the generator's stream is the same)
+    # (walls only), each link's in that order, every link of a generator in one call
     geom = cfg.diffuse_geometry_s
     none = np.empty(0, int)
-    near = np.flatnonzero(dd - d.delay_s <= geom) if scene_tested and room is not None and geom > 0 else none
-    late = ((np.flatnonzero(dd - d.delay_s > geom) if geom > 0 else np.arange(dd.size))
-            if walls_tested and room is not None else none)
-    q = diffuse_points(drng, tx, rx, dd[np.r_[near, late]] * C_M_S, scatter_room or room) \
-        if near.size + late.size else np.zeros((0, 3))
-    early = [(j, p) for j, p in zip(near, q[:near.size]) if not np.isnan(p[0])]
-    polylines += [(tx, p, rx) for _, p in early]
-    # a later ray with no scatterer in the site crosses what the direct path crosses
-    late_q = np.where(np.isfinite(q[near.size:, :1]), q[near.size:], tx)
-    return LinkDraft(pulse, symbols, tx_offset_s, tx, rx, paths, n_specular, polylines, dd, dg, early, late, late_q)
+    picks = []
+    for (d, _, _), (dd, _) in zip(specular, diffuse):
+        near = np.flatnonzero(dd - d.delay_s <= geom) if scene_tested and room is not None and geom > 0 else none
+        late = ((np.flatnonzero(dd - d.delay_s > geom) if geom > 0 else np.arange(dd.size))
+                if walls_tested and room is not None else none)
+        picks.append((near, late))
+    points = [np.zeros((0, 3))] * k
+    for gen, ids in groups.values():
+        ids = [i for i in ids if picks[i][0].size + picks[i][1].size]
+        if ids:
+            got = diffuse_points_many(gen, txs[ids], rxs[ids],
+                                      [diffuse[i][0][np.r_[picks[i][0], picks[i][1]]] * C_M_S for i in ids],
+                                      scatter_room or room)
+            for i, q in zip(ids, got):
+                points[i] = q
+    drafts = []
+    for i in range(k):
+        (d, paths, n_specular), (dd, dg), (near, late), q = specular[i], diffuse[i], picks[i], points[i]
+        tx, rx = txs[i], rxs[i].copy()
+        polylines = [(tx, *p.via, rx) for p in paths[:n_specular]]
+        early = [(j, p) for j, p in zip(near, q[:near.size]) if not np.isnan(p[0])]
+        polylines += [(tx, p, rx) for _, p in early]
+        # a later ray with no scatterer in the site crosses what the direct path crosses
+        late_q = np.where(np.isfinite(q[near.size:, :1]), q[near.size:], tx)
+        drafts.append(LinkDraft(pulses[i], symbols[i], offsets[i], tx, rx, paths, n_specular, polylines, dd, dg,
+                                early, late, late_q))
+    return drafts
 
 
 def finish_links(drafts: Sequence[LinkDraft], obstruction=None, walls=None) -> list[Link]:
@@ -352,26 +394,37 @@ def diffuse_scatterers(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray,
 
 def diffuse_points(rng: np.random.Generator, tx: np.ndarray, rx: np.ndarray, lengths_m: np.ndarray,
                    room: Room, tries: int = 8) -> np.ndarray:
-    """:func:`diffuse_scatterers` as an array (k, 3), NaN rows where a ray has none."""
-    tx, rx = np.asarray(tx, float), np.asarray(rx, float)
-    u = rng.normal(size=(len(lengths_m), tries, 3))
-    u /= np.linalg.norm(u, axis=-1, keepdims=True)
-    d = float(np.linalg.norm(rx - tx))
-    e0 = (rx - tx) / d
-    x, y, z = e0.tolist()
+    """:func:`diffuse_scatterers` as an array (k, 3), NaN rows where a ray has none (the
+    one-link case of :func:`diffuse_points_many`)."""
+    return diffuse_points_many(rng, [tx], [rx], [lengths_m], room, tries)[0]
+
+
+def diffuse_points_many(rng: np.random.Generator, txs, rxs, lengths_m, room: Room, tries: int = 8) -> list:
+    """:func:`diffuse_points` of several links (``txs[l]``, ``rxs[l]``, the path lengths
+    ``lengths_m[l]`` of its rays), every ray's directions drawn in one call."""
+    tx, rx = np.asarray(txs, float).reshape(-1, 3), np.asarray(rxs, float).reshape(-1, 3)
+    sizes = [len(x) for x in lengths_m]
+    lengths = np.concatenate([np.asarray(x, float).ravel() for x in lengths_m]) if sizes else np.zeros(0)
+    link = np.repeat(np.arange(len(sizes)), sizes)
+    u = rng.normal(size=(lengths.size, tries, 3))
+    u /= np.sqrt((u * u).sum(axis=-1, keepdims=True))
+    d = np.sqrt(((rx - tx) ** 2).sum(axis=1))
+    e0 = (rx - tx) / d[:, None]
+    x, y, z = e0.T
     # e1 = e0 x z (or e0 x x for a steep link), e2 = e0 x e1, written out (np.cross is slow on 3-vectors)
-    e1 = np.array([y, -x, 0.0]) if abs(z) < 0.9 else np.array([0.0, z, -y])
-    e1 /= np.sqrt(e1 @ e1)
-    p, q, r = e1.tolist()
-    e2 = np.array([y * r - z * q, z * p - x * r, x * q - y * p])
-    a = np.maximum(np.asarray(lengths_m, float), d) / 2
-    b = np.sqrt(np.maximum(a ** 2 - (d / 2) ** 2, 0.0))
-    pts = ((tx + rx) / 2 + a[:, None, None] * u[..., :1] * e0
-           + b[:, None, None] * (u[..., 1:2] * e1 + u[..., 2:3] * e2))
+    zero = np.zeros_like(x)
+    e1 = np.where((np.abs(z) < 0.9)[:, None], np.stack([y, -x, zero], 1), np.stack([zero, z, -y], 1))
+    e1 /= np.sqrt((e1 * e1).sum(axis=1, keepdims=True))
+    p, q, r = e1.T
+    e2 = np.stack([y * r - z * q, z * p - x * r, x * q - y * p], 1)
+    a = np.maximum(lengths, d[link]) / 2
+    b = np.sqrt(np.maximum(a ** 2 - (d[link] / 2) ** 2, 0.0))
+    pts = (((tx + rx) / 2)[link][:, None, :] + a[:, None, None] * u[..., :1] * e0[link][:, None, :]
+           + b[:, None, None] * (u[..., 1:2] * e1[link][:, None, :] + u[..., 2:3] * e2[link][:, None, :]))
     inside = room.contains(pts)
     out = pts[np.arange(len(pts)), np.argmax(inside, axis=1)] if len(pts) else np.zeros((0, 3))
     out[~inside.any(axis=1)] = np.nan
-    return out
+    return np.split(out, np.cumsum(sizes)[:-1]) if sizes else []
 
 
 class RxSpectrum:

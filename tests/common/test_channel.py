@@ -89,6 +89,100 @@ def test_diffuse_rays_are_seeded_normalized_and_late():
     assert np.median(spans) > 60e-9
 
 
+def _diffuse_reference(rng, cm, max_excess_s=150e-9):
+    """The 802.15.4a draw written cluster by cluster, as the standard states it (excess
+    delays and energies, not normalized)."""
+    n_clusters = max(1, rng.poisson(cm.mean_clusters))
+    t_cl = np.concatenate(([0.0], np.cumsum(rng.exponential(1 / cm.cluster_rate, n_clusters - 1))))
+    delays, energies = [], []
+    for tl in t_cl[t_cl <= max_excess_s]:
+        gamma = cm.ray_decay_s + cm.k_gamma * tl
+        horizon = min(max_excess_s - tl, 8 * gamma)
+        tau = np.sort(np.concatenate([rng.uniform(0, horizon, rng.poisson(rate * horizon * share))
+                                      for rate, share in ((cm.ray_rate_1, cm.ray_mix),
+                                                          (cm.ray_rate_2, 1 - cm.ray_mix))]))
+        tau = tau[tau > 0]
+        p = 10 ** (rng.normal(0, cm.cluster_shadow_db) / 10) * np.exp(-tl / cm.cluster_decay_s - tau / gamma)
+        m = np.maximum(0.5, cm.nakagami_m0 * np.exp(rng.normal(0, cm.nakagami_m_sigma, p.size)))
+        delays.append(tl + tau)
+        energies.append(rng.gamma(m, p / m))
+    return np.concatenate(delays), np.concatenate(energies)
+
+
+def test_diffuse_rays_of_many_links_at_once_follow_the_model():
+    # every link of an epoch draws its rays in one call: each link must be its own
+    # realization of the same law as the cluster-by-cluster draw, normalized on its own
+    from scipy.stats import ks_2samp
+    from common.propagation.channel import diffuse_paths_many
+    cm = IEEE_802_15_4A["CM1"]
+    n = 3000
+    ref = [_diffuse_reference(np.random.default_rng([5, k]), cm) for k in range(n)]
+    starts = np.linspace(5e-9, 40e-9, n)
+    energy = np.linspace(0.5, 2.0, n)
+    many = diffuse_paths_many(np.random.default_rng(6), cm, starts, energy, -3.0)
+    assert len(many) == n
+    for (d, g), s0, e0 in zip(many, starts, energy):
+        assert d.size == g.size and np.all(d > s0)
+        assert np.sum(g ** 2) == pytest.approx(e0 * 10 ** -0.3, rel=1e-9)
+    counts = np.array([d.size for d, _ in many])
+    ref_counts = np.array([d.size for d, _ in ref])
+    assert counts.mean() == pytest.approx(ref_counts.mean(), rel=0.03)
+    # rays of one link are not independent (clusters): compare per-link statistics
+    assert ks_2samp(counts, ref_counts).pvalue > 1e-3
+    spread = [np.mean(d - s0) for (d, _), s0 in zip(many, starts)]
+    assert ks_2samp(spread, [np.mean(d) for d, _ in ref]).pvalue > 1e-3
+    # the power-delay profile: each link's energy share per 10 ns of excess delay
+    bins = np.arange(0, 160e-9, 10e-9)
+
+    def profile(rows):
+        return np.mean([np.histogram(d, bins, weights=w / w.sum())[0] for d, w in rows], axis=0)
+    got = profile([(d - s0, g ** 2) for (d, g), s0 in zip(many, starts)])
+    want = profile(ref)
+    assert np.abs(got - want).max() < 0.01
+    # random polarity, and the links independent of each other
+    signs = np.concatenate([np.sign(g) for _, g in many])
+    assert abs(signs.mean()) < 0.02
+    assert abs(np.corrcoef(counts[:-1], counts[1:])[0, 1]) < 0.06
+    # the one-link form is the one-link case
+    a = diffuse_paths(np.random.default_rng(9), cm, 1e-8, 1.0)
+    b = diffuse_paths_many(np.random.default_rng(9), cm, [1e-8], [1.0])[0]
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_scatterers_of_many_links_at_once_lie_on_their_own_ellipsoids():
+    from common.propagation.radio import diffuse_points_many
+    room = Room()
+    rng = np.random.default_rng(4)
+    txs = np.array([[0.1, 0.1, 2.9], [5.9, 0.1, 2.6], [3.0, 5.9, 0.3]])
+    rx = np.array([3.7, 2.2, 0.1])
+    d = np.linalg.norm(rx - txs, axis=1)
+    lengths = [d[0] + np.array([0.01, 0.5]), np.array([]), d[2] + np.array([0.2, 1.0, 200.0])]
+    got = diffuse_points_many(rng, txs, np.repeat(rx[None], 3, 0), lengths, room)
+    assert [len(q) for q in got] == [2, 0, 3]
+    for tx, q, ls in zip(txs, got, lengths):
+        for p, length in zip(q, ls):
+            if length > 100:                     # wholly outside the room: none
+                assert np.isnan(p).all()
+                continue
+            assert room.contains(p)
+            assert np.linalg.norm(p - tx) + np.linalg.norm(p - rx) == pytest.approx(length, abs=1e-9)
+
+
+def test_phase_ramps_from_their_factors_equal_the_exponentials():
+    # the frames' fractional delays and the paths' delay sums take exp(-j 2 pi tau f) on a
+    # uniform grid from a few exponentials per row; against the direct ones, on baseband grids
+    # of odd, even and fast lengths (FFT order: the increasing grid shifted back)
+    from common.propagation.channel import _grid, _phasors
+    fe = FrontEnd(fs_hz=10e9, carrier_hz=6.85e9)
+    tau = np.arange(0, 1000, 37) / (1000 * fe.fs_hz)
+    for n in (777, 2079, 2080, 4096):
+        direct = np.exp(-2j * np.pi * fe.grid(n) * tau[:, None])
+        got = np.fft.ifftshift(_phasors(tau, _grid(fe, n, shifted=True)), axes=-1)
+        assert got.shape == direct.shape
+        assert np.abs(got - direct).max() < 1e-14
+
+
 def test_noise_level_matches_n0_and_filter():
     n0 = 1e-20
     rng = np.random.default_rng(3)

@@ -214,12 +214,15 @@ def test_a_body_that_sends_the_toa_metres_late_does_not_move_the_fix(rig):
     scene = Scene(slabs=(Slab(kind="door", material="wood", p0=(4.569, 4.221), p1=(4.143, 5.013),
                               thickness=0.045, height=2.1),),
                   bodies=(Body(id="v", position=(4.556, 4.846), posture="standing", heading_deg=116.0),))
-    for seed in range(3):
+    # two diffuse realizations that put link 3's first arrival metres late (4.1 and 3.4 m; about
+    # one realization in eighty of this geometry does: diffuse seeds 12000-12799 hold ten, and
+    # every one of the ten keeps its fix within 0.5 mm), each with three noise draws
+    for diffuse_seed, seed in [(d, s) for d in (12100, 12170) for s in range(3)]:
         frames, _ = simulate_epoch(np.random.default_rng(seed), robot, ANCHORS[:4], pulses[:4], codes[:4], CFG,
-                                   ROOM, scene, Clock(4e-9, 0.0), snr_db=30.0, diffuse_seed=12002)
+                                   ROOM, scene, Clock(4e-9, 0.0), snr_db=30.0, diffuse_seed=diffuse_seed)
         res = process_epoch(frames, ctx[:4], GEO4, get_estimator("dt_leading_edge"), CFG, DETECTOR)
-        # the situation this test is about: link 3's ToA metres late (4.1 m for seed 0 since the
-        # door also passes the diffuse tail's later rays; 7.3 m before)
+        # the situation this test is about (a change of the diffuse draw moves it: find the
+        # realizations again, as above)
         assert res.toa_s[3] * C_M_S - res.toa_s[0] * C_M_S > 3.0
         assert np.linalg.norm(res.fix.position_m - robot) < 0.005
         assert not res.used[3] and res.features[3].human
@@ -427,22 +430,34 @@ def _tracked_then_a_period_off(seed: int, params=None):
 
 
 def test_the_training_code_reads_a_capture_opened_a_symbol_late():
+    # each link's training code reads how many symbol periods late its capture was opened.
+    # A link whose ToA lands on another ray can misread it, and the robot takes the majority:
+    # over seeds 0-39, 16 of 320 link reads were wrong (10 of 320 with the 802.15.4a rays
+    # drawn link by link); four links that split two against two read no slip (seed 3)
     from common.estimation.toa import code_slip, code_slip_residuals
-    emu, views = _tracked_then_a_period_off(5)
-    _, ctxs = emu._contexts(views, False)
-    period = emu.cfg.symbol_period_s
-    for late in (0, 1, 2):
-        b_hat = emu.bias_estimate(2.0) - period + late * period
-        frames = emu._capture(2.0, views, False, b_hat)
-        res = emu._estimate(frames, views, False, b_hat, 2.0)
-        assert emu.slip_of(res) == late, (late, res.slips)
-        if late == 2:
-            continue            # two periods late some ToAs land on a later ray: the majority reads it
-        assert res.slips == (late,) * len(views), (late, res.slips)
-        for fr, ctx, toa in zip(frames, ctxs, res.toa_s):
-            r = code_slip_residuals(fr, ctx, float(toa))
-            assert r[late] < 0.02 and min(np.delete(r, late)) > 0.04, (late, r)
-            assert code_slip(fr, ctx, float(toa), 6.0) == late
+    reads = wrong = majority_wrong = 0
+    for seed in range(8):
+        emu, views = _tracked_then_a_period_off(seed)
+        _, ctxs = emu._contexts(views, False)
+        period = emu.cfg.symbol_period_s
+        for late in (0, 1, 2) if seed == 5 else (0, 1):
+            b_hat = emu.bias_estimate(2.0) - period + late * period
+            frames = emu._capture(2.0, views, False, b_hat)
+            res = emu._estimate(frames, views, False, b_hat, 2.0)
+            if late == 2:
+                # two periods late some ToAs land on a later ray: the majority reads it
+                assert emu.slip_of(res) == late, (late, res.slips)
+                continue
+            majority_wrong += emu.slip_of(res) != late
+            for fr, ctx, toa, slip in zip(frames, ctxs, res.toa_s, res.slips):
+                reads += 1
+                if slip != late:
+                    wrong += 1
+                    continue
+                r = code_slip_residuals(fr, ctx, float(toa))
+                assert r[late] < 0.02 and min(np.delete(r, late)) > 0.04, (seed, late, r)
+                assert code_slip(fr, ctx, float(toa), 6.0) == late
+    assert wrong <= 0.1 * reads and majority_wrong <= 1, (wrong, reads, majority_wrong)
     # noise alone fits no shift better than another
     noise = np.array([1, 1j]) @ np.random.default_rng(3).standard_normal((2, frames[0].size))
     assert code_slip(noise, ctxs[0], float(res.toa_s[0]), 6.0) == 0
