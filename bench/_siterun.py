@@ -164,7 +164,9 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
     window of ``duration`` s after every robot has started fixing; with ``secure``, in
     the secured profile (TLS, users, access control; ``run_site.py --secure``);
     ``front_end``: the robots' ``--front-end``."""
-    robots = [r.id for r in parse_scenario(text).robots]
+    sc = parse_scenario(text)
+    robots = [r.id for r in sc.robots]
+    period_ns = int(round(1e9 / sc.timing.rate_hz))
     with tempfile.TemporaryDirectory() as td:
         scen = Path(td) / "site.toml"
         scen.write_text(text)
@@ -192,11 +194,13 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         proc.send_signal(signal.SIGINT)           # the launcher's clean stop (Ctrl-C)
         out, _ = proc.communicate(timeout=120)
         reports = {rid: robot_report(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
-        # the measurement window only: start-up, acquisition and shutdown left out
+        # the measurement window only (start-up, acquisition and shutdown left out): the
+        # epochs whose start lies in it, by their number (a fix's epoch starts at epoch x period)
+        e0, e1 = -(-gps0 // period_ns), -(-gps1 // period_ns)
         all_rows = sqlite3.connect(db).execute(
-            "SELECT robot_id, epoch, t_tx_ns, stored_ns FROM fixes WHERE t_tx_ns >= ? AND t_tx_ns < ? "
-            "ORDER BY epoch", (gps0, gps1)).fetchall()
-    span = int(round((gps1 - gps0) / 1e8))          # epochs of 100 ms in the window
+            "SELECT robot_id, epoch, t_tx_ns, stored_ns FROM fixes WHERE epoch >= ? AND epoch < ? "
+            "ORDER BY epoch", (e0, e1)).fetchall()
+    span = int(e1 - e0)
     per_robot = {}
     for rid in robots:
         mine = [r for r in all_rows if r[0] == rid]
@@ -210,7 +214,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
     robot_cpu = cpu.get("robot " + robots[0], cpu.get("robot", float("nan")))
     front_cpu = cpu.get("robot " + robots[0] + " front end")
     return {"robots": robots, "fixes": int(len(rows)), "epochs_spanned": int(span),
-            "fix_rate_hz": float(len(rows) / (span / 10.0)) if span else 0.0,
+            "fix_rate_hz": float(len(rows) / (span * period_ns / 1e9)) if span else 0.0,
             "fix_fraction": float(len(rows) / span) if span else 0.0, "per_robot": per_robot,
             "robot_peak_rss_mb": rss,
             "latency_ms_median": float(np.median(lat)) if lat.size else None,

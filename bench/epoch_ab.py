@@ -1,6 +1,6 @@
 """An epoch's cost on two trees of the project, interleaved in one run: the A/B of a change.
 
-    python bench/epoch_ab.py --base REV [--head DIR] [--rounds 6] --json out/ab.json
+    python bench/epoch_ab.py --base REV [--head DIR] [--rounds 6] [--walk 150] --json out/ab.json
 
 ``--base`` is a commit (checked out with ``git worktree`` into a temporary folder, removed
 afterwards) or a folder holding a tree; ``--head`` is this tree by default.  Each round runs
@@ -11,6 +11,9 @@ A child measures, with the project it runs in (its ``common``, its ``bench/_site
 - the default room with 4 and 16 anchors: the CPU time of synthesis (the emulator's front
   end) and of estimation (the receiver), medians over 12 epochs after 3 of acquisition,
   and the Python-level calls of one epoch of each (a count the load does not move);
+- the 16-anchor robot walking its path (``--walk`` epochs after 3 of acquisition, each as the
+  robot runs it, :meth:`RobotEmulator.epoch`): the mean CPU time of an epoch, the figure
+  ``bench/realtime.py`` checks its targets on;
 - generated sites 1 and 10: the median CPU time of epochs 5-19 of robot 1;
 - the yardstick of ``bench/realtime.py`` (one 156 000-sample ``numpy.fft.rfft``).
 
@@ -76,6 +79,17 @@ for n in (4, 16):
     out[f"synthesis_{n}_ms"] = 1e3 * float(np.median(synth))
     out[f"estimation_{n}_ms"] = 1e3 * float(np.median(est))
     out[f"calls_{n}"] = calls_s + calls_e
+# the 16-anchor robot walking its path, each epoch as it runs it (clock tracking, prior,
+# recovery searches: the path's costly stretches included), as bench/realtime.py times it
+sc = parse_scenario(scenario_text(16), "<16 anchors>")
+emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
+views = anchor_views(sc)
+ts = []
+for k in range(3 + WALK):
+    t0 = time.process_time()
+    emu.epoch(k / sc.timing.rate_hz, views, False)
+    ts.append(time.process_time() - t0)
+out["walk_16_mean_ms"] = 1e3 * float(np.mean(ts[3:]))
 for seed in (1, 10):
     sc = generate_site(seed).scenario
     emu = sc.emulator(sc.robots[0], np.random.default_rng([seed, 0]), load_detector(None), plan=sc.scene.plan())
@@ -100,10 +114,10 @@ print(json.dumps(out))
 '''
 
 
-def measure(tree: Path) -> dict:
+def measure(tree: Path, walk: int) -> dict:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     # the call counter of this tree's bench/realtime.py, whatever the other tree's has
-    code = CHILD.replace("# COUNTER", inspect.getsource(counted_calls))
+    code = CHILD.replace("# COUNTER", inspect.getsource(counted_calls) + f"\nWALK = {int(walk)}\n")
     p = subprocess.run([sys.executable, "-c", code], cwd=tree, capture_output=True, text=True, env=env)
     if p.returncode:
         raise RuntimeError(f"the child in {tree} failed:\n{p.stderr[-3000:]}")
@@ -130,10 +144,11 @@ def main(argv=None) -> int:
     ap.add_argument("--base", required=True, help="a commit, or a folder holding a tree of the project")
     ap.add_argument("--head", type=Path, default=ROOT, help="the tree to compare (default: this one)")
     ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--walk", type=int, default=150, help="epochs of the 16-anchor robot's walk timed (default 150)")
     ap.add_argument("--json", type=Path, required=True)
     args = ap.parse_args(argv)
-    if args.rounds < 1:
-        ap.error("--rounds must be >= 1")
+    if args.rounds < 1 or args.walk < 1:
+        ap.error("--rounds and --walk must be >= 1")
     with tempfile.TemporaryDirectory() as td:
         base = Path(args.base)
         worktree = None
@@ -149,7 +164,7 @@ def main(argv=None) -> int:
             for k in range(args.rounds):
                 order = (("base", base), ("head", args.head)) if k % 2 == 0 else (("head", args.head), ("base", base))
                 for tag, tree in order:
-                    runs[tag].append(measure(tree))
+                    runs[tag].append(measure(tree, args.walk))
                 print(f"round {k + 1} of {args.rounds} done", file=sys.stderr)
         finally:
             if worktree is not None:

@@ -78,10 +78,31 @@ def bancroft_roots(anchors: np.ndarray, rho: np.ndarray) -> list[tuple[np.ndarra
     roots of ``a L^2 + 2 b L + c = 0`` give ``y = L B+ e + B+ alpha = (p, -bias)``.
     """
     a, r = _check(anchors, rho, 4)
-    p, b, exists, degenerate = _bancroft_rows(a[None], r[None])
-    if degenerate[0]:
+    B = np.column_stack([a, r])
+    scale = max(float(np.abs(B).max()), 1.0)             # condition the Lorentz algebra
+    Bs = B / scale
+    if np.linalg.matrix_rank(Bs, tol=1e-9) < 4:
         raise GeometryError("degenerate anchor geometry (rows of B are rank deficient)")
-    return [(p[0, k].copy(), float(b[0, k])) for k in range(2) if exists[0, k]]
+    Bp = np.linalg.pinv(Bs) if B.shape[0] > 4 else np.linalg.inv(Bs)
+    e = np.ones(B.shape[0])
+    alpha = 0.5 * _lorentz(Bs, Bs)
+    u, v = Bp @ e, Bp @ alpha
+    qa, qb, qc = _lorentz(u, u), _lorentz(u, v) - 1.0, _lorentz(v, v)
+    if abs(qa) < 1e-14:
+        lams = [-qc / (2 * qb)] if abs(qb) > 1e-14 else []
+    else:
+        disc = qb * qb - qa * qc
+        if disc < 0:
+            if disc < -1e-9 * max(qb * qb, 1e-30):
+                return []
+            disc = 0.0
+        sq = np.sqrt(disc)
+        lams = [(-qb + sq) / qa, (-qb - sq) / qa]
+    out = []
+    for lam in lams:
+        y = (lam * u + v) * scale
+        out.append((y[:3].copy(), float(-y[3])))
+    return out
 
 
 def _svd_scaled(M: np.ndarray):
@@ -178,8 +199,10 @@ def _pick_roots(a: np.ndarray, r: np.ndarray, p: np.ndarray, b: np.ndarray, exis
 
 def _closed_form_rows(a: np.ndarray, r: np.ndarray, known_height_m: float | None, bounds, margin_m: float = 0.5):
     """:func:`solve_known_height` (with ``known_height_m``) or :func:`bancroft` of each of a
-    stack of link sets (``a`` (m, c, 3), ``r`` (m, c)): positions (m, 3), biases (m,), and
-    why a set has none (m,): 0 it has one, 1 degenerate geometry, 2 no valid root."""
+    stack of link sets (``a`` (m, c, 3), ``r`` (m, c)), the same operations on the stack
+    (equal to them to the last bit; the single solvers keep their scalar form, cheaper for
+    one set): positions (m, 3), biases (m,), and why a set has none (m,): 0 it has one,
+    1 degenerate geometry, 2 no valid root."""
     if known_height_m is None:
         p, b, exists, degenerate = _bancroft_rows(a, r)
     else:
@@ -192,6 +215,19 @@ def _closed_form_rows(a: np.ndarray, r: np.ndarray, known_height_m: float | None
 #: Two roots whose squared residuals differ by less than this fit the ranges equally (m^2):
 #: with exactly the links a fix needs, both roots of the quadratic do.
 _TIE_M2 = 1e-4
+
+
+def _prefer_inside(cands: list, bounds, dims: int) -> tuple:
+    """The best-fitting candidate ``(cost, p, b)``; among those that fit equally well, one
+    inside the site itself before one inside only its margin."""
+    lowest = min(c[0] for c in cands)
+    tied = [c for c in cands if c[0] <= lowest + _TIE_M2]
+    if bounds is not None and len(tied) > 1:
+        lo, hi = (np.asarray(x, float)[:dims] for x in bounds)
+        inside = [c for c in tied if np.all(c[1][:dims] >= lo) and np.all(c[1][:dims] <= hi)]
+        if inside:
+            tied = inside
+    return min(tied, key=lambda c: c[0])
 
 
 def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
@@ -213,12 +249,21 @@ def bancroft(anchors: np.ndarray, rho: np.ndarray, bounds: tuple[np.ndarray, np.
         Too few anchors, degenerate geometry, or no valid root.
     """
     a, r = _check(anchors, rho, 4)
-    pos, bias, why = _closed_form_rows(a[None], r[None], None, bounds, margin_m)
-    if why[0] == 1:
-        raise GeometryError("degenerate anchor geometry (rows of B are rank deficient)")
-    if why[0] == 2:
+    roots = bancroft_roots(a, r)
+    cands = []
+    for p, b in roots:
+        if not np.all(np.isfinite(p)):
+            continue
+        if bounds is not None:
+            lo, hi = (np.asarray(x, float) for x in bounds)
+            if np.any(p < lo - margin_m) or np.any(p > hi + margin_m):
+                continue
+        res = r - np.linalg.norm(a - p, axis=1) - b
+        cands.append((float(np.sum(res ** 2)), p, b))
+    if not cands:
         raise GeometryError("Bancroft: no physically valid root (check anchors, pseudo-ranges and bounds)")
-    return pos[0], float(bias[0])
+    best = _prefer_inside(cands, bounds, 3)
+    return best[1], best[2]
 
 
 def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
@@ -234,12 +279,47 @@ def solve_known_height(anchors: np.ndarray, rho: np.ndarray, z_m: float,
     ``w`` is a quadratic, whose valid root completes the solution.
     """
     a, r = _check(anchors, rho, 3)
-    pos, bias, why = _closed_form_rows(a[None], r[None], z_m, bounds, margin_m)
-    if why[0] == 1:
+    dz2 = (z_m - a[:, 2]) ** 2
+    A = np.column_stack([2 * a[:, 0], 2 * a[:, 1], -2 * r, -np.ones(a.shape[0])])
+    rhs = a[:, 0] ** 2 + a[:, 1] ** 2 + dz2 - r ** 2
+    scale = max(float(np.abs(A).max()), 1.0)
+    U, s, Vt = np.linalg.svd(A / scale)
+    if s.size < 3 or s[2] < 1e-9 * s[0]:
         raise GeometryError("degenerate anchor geometry for a known-height fix")
-    if why[0] == 2:
+    # least squares in the three strongest directions; the weakest one (the null
+    # direction for 3 anchors, and often ill conditioned for more, e.g. coplanar
+    # anchors on a square) is fixed by the constraint instead
+    u0 = Vt[:3].T @ ((U[:, :3].T @ rhs) / (s[:3] * scale))
+    n = Vt[3]
+    # u = u0 + t n ; impose w = x^2 + y^2 - b^2 -> quadratic in t.  With noisy
+    # ranges the roots can turn complex: take the closest real point then.
+    qa = n[0] * n[0] + n[1] * n[1] - n[2] * n[2]
+    qb = 2 * (u0[0] * n[0] + u0[1] * n[1] - u0[2] * n[2]) - n[3]
+    qc = u0[0] * u0[0] + u0[1] * u0[1] - u0[2] * u0[2] - u0[3]
+    if abs(qa) < 1e-14:
+        ts = [-qc / qb] if abs(qb) > 1e-14 else [0.0]
+    else:
+        sq = np.sqrt(max(qb * qb - 4 * qa * qc, 0.0))
+        ts = [(-qb + sq) / (2 * qa), (-qb - sq) / (2 * qa)]
+    cands = [u0 + t * n for t in ts]
+    kept = []
+    lo_hi = None if bounds is None else (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
+    for u in cands:
+        x, y, b = float(u[0]), float(u[1]), float(u[2])
+        if lo_hi is not None:
+            lo, hi = lo_hi
+            if not (lo[0] - margin_m <= x <= hi[0] + margin_m and lo[1] - margin_m <= y <= hi[1] + margin_m):
+                continue
+        if float((r - b).min()) < -1e-6:      # a range would be negative
+            continue
+        p = np.array([x, y, z_m])
+        dd = a - p
+        res = r - np.sqrt((dd * dd).sum(axis=1)) - b
+        kept.append((float(res @ res), p, b))
+    if not kept:
         raise GeometryError("known-height fix: no physically valid solution")
-    return pos[0], float(bias[0])
+    best = _prefer_inside(kept, bounds, 2)
+    return best[1], best[2]
 
 
 def _jacobian(a: np.ndarray, p: np.ndarray, known_height: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -232,6 +232,29 @@ def test_subset_closed_forms_at_once_fail_where_one_by_one_fails():
         solve_known_height(anchors[masks[3]], far[masks[3]], 0.1, ROOM)
 
 
+def test_stacked_closed_forms_equal_the_single_solvers_to_the_last_bit():
+    # the subset searches' stacked Bancroft and known-height solutions are the single
+    # solvers' operations on a stack: the same roots, the same choice, the same failures
+    from common.estimation.position import _closed_form_rows
+    rng = np.random.default_rng(12)
+    for c, known in ((3, 0.1), (4, 0.1), (6, 0.1), (4, None), (5, None), (8, None)):
+        a = np.c_[rng.uniform(0, 12, (40, c, 2)), rng.uniform(0.2, 2.9, (40, c, 1))]
+        a[:5, :, 2] = 2.0                                           # coplanar sets
+        p = np.c_[rng.uniform(-1, 13, (40, 2)), np.full(40, 0.1) if known else rng.uniform(0, 3, 40)]
+        r = np.linalg.norm(a - p[:, None, :], axis=2) + rng.uniform(-3, 3, (40, 1)) + rng.normal(0, 0.02, (40, c))
+        bounds = (np.zeros(3), np.array([12.0, 12.0, 3.0]))
+        pos, bias, why = _closed_form_rows(a, r, known, bounds)
+        for k in range(40):
+            try:
+                q, b = solve_known_height(a[k], r[k], known, bounds) if known else bancroft(a[k], r[k], bounds)
+            except GeometryError as e:
+                assert why[k] == (1 if "degenerate" in str(e) else 2), (c, known, k, str(e))
+                continue
+            assert why[k] == 0
+            np.testing.assert_array_equal(pos[k], q)
+            assert bias[k] == b
+
+
 def test_with_four_anchors_the_root_inside_the_site_wins_over_one_in_its_margin():
     # both roots of the quadratic fit four ranges exactly; the site decides
     from common.estimation.position import bancroft, bancroft_roots
