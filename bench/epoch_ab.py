@@ -80,7 +80,9 @@ for n in (4, 16):
     out[f"estimation_{n}_ms"] = 1e3 * float(np.median(est))
     out[f"calls_{n}"] = calls_s + calls_e
 # the 16-anchor robot walking its path, each epoch as it runs it (clock tracking, prior,
-# recovery searches: the path's costly stretches included), as bench/realtime.py times it
+# recovery searches: the path's costly stretches included), as bench/realtime.py times it;
+# the walk's length is the child's argument
+WALK = int(sys.argv[1])
 sc = parse_scenario(scenario_text(16), "<16 anchors>")
 emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
 views = anchor_views(sc)
@@ -117,8 +119,9 @@ print(json.dumps(out))
 def measure(tree: Path, walk: int) -> dict:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     # the call counter of this tree's bench/realtime.py, whatever the other tree's has
-    code = CHILD.replace("# COUNTER", inspect.getsource(counted_calls) + f"\nWALK = {int(walk)}\n")
-    p = subprocess.run([sys.executable, "-c", code], cwd=tree, capture_output=True, text=True, env=env)
+    code = CHILD.replace("# COUNTER", inspect.getsource(counted_calls))
+    p = subprocess.run([sys.executable, "-c", code, str(int(walk))], cwd=tree, capture_output=True, text=True,
+                       env=env)
     if p.returncode:
         raise RuntimeError(f"the child in {tree} failed:\n{p.stderr[-3000:]}")
     return json.loads(p.stdout.strip().splitlines()[-1])

@@ -239,18 +239,18 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if any(n < 4 or n % 4 for n in args.anchors):
         ap.error("--anchors: multiples of 4, at least 4 (anchors go around the ceiling edge)")
-    repeat = args.walk or (40 if args.quick else 400)
+    walk = args.walk or (40 if args.quick else 400)
     gen_epochs = args.generated_epochs if args.generated_epochs is not None else (20 if args.quick else 60)
     if any(seed < 0 for seed in args.generated):
         ap.error("--generated: site seeds are >= 0")
     duration = args.site_duration or (10.0 if args.quick else 30.0)
-    if repeat < 1 or duration <= 0 or gen_epochs < 1 or args.site_repeat < 1:
+    if walk < 1 or duration <= 0 or gen_epochs < 1 or args.site_repeat < 1:
         ap.error("--walk, --site-duration, --generated-epochs and --site-repeat must be positive")
 
     y0 = yardstick_s()
-    bar = Bar(repeat * len(args.anchors) + gen_epochs * len(args.generated))
+    bar = Bar(walk * len(args.anchors) + gen_epochs * len(args.generated))
     profs = {n: cProfile.Profile() for n in args.anchors} if args.profile else {}
-    costs = [epoch_cost(n, repeat, bar, prof=profs.get(n)) for n in sorted(args.anchors)]
+    costs = [epoch_cost(n, walk, bar, prof=profs.get(n)) for n in sorted(args.anchors)]
     prof = cProfile.Profile() if args.profile else None
     generated = [generated_cost(seed, gen_epochs, bar, prof) for seed in args.generated]
     bar.close()

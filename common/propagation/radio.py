@@ -258,10 +258,10 @@ def draw_links(rng: np.random.Generator, tx_m, rx_m, pulses: Sequence[Callable],
     txs = np.asarray(tx_m, float).reshape(-1, 3)
     k = len(txs)
     rxs = np.broadcast_to(np.asarray(rx_m, float), (k, 3))
-    per_link = [(lambda v, default: [default] * k if v is None else list(v))(v, default)
-                for v, default in ((tx_offsets_s, 0.0), (extra_paths, ()), (gain_scales, 1.0),
-                                   (diffuse_rngs, None), (reflectors, None))]
-    offsets, extras, scales, drngs, reflects = per_link
+    def per_link(values, default):
+        return [default] * k if values is None else list(values)
+    offsets, extras, scales = per_link(tx_offsets_s, 0.0), per_link(extra_paths, ()), per_link(gain_scales, 1.0)
+    drngs, reflects = per_link(diffuse_rngs, None), per_link(reflectors, None)
     specular = []
     for tx, rx, extra, scale, reflect in zip(txs, rxs, extras, scales, reflects):
         d = direct_path(tx, rx, cfg.path_loss_exponent)
