@@ -1,14 +1,19 @@
 """How far the smoothed responses of links through a body are from the exact ones.
 
-    python bench/smoothing.py --json out/smoothing.json [--links 300] [--seed 2] [--steps 8 4 2]
+    python bench/smoothing.py --json out/smoothing.json [--links 300] [--seed 2] [--steps 32 16 8]
 
-The synthesis evaluates what a path crosses on every ``step``-th bin of its grid and
-interpolates the rest (:func:`common.propagation.smooth.smooth_response`; bodies and slabs
-take ``step`` 8 unless a slab's echoes need less).  This draws ``--links`` random links of
+The synthesis evaluates what a path crosses on a coarse grid and interpolates the rest
+(:func:`common.emulation.frontend.interpolated_responses`): a slab on every 8th bin unless
+its echoes need less; a body on every ``BODY_STEP``-th bin, interpolating each edge's
+diffracted wave with its delay taken out and putting the delay back exactly
+(:func:`common.propagation.body.body_responses_smoothed`).  This draws ``--links`` random links of
 the default 6 x 6 x 3 m room (an anchor at 0.2-2.9 m, the robot on the floor), each with a
 standing, sitting or lying body near its line of sight, and compares the smoothed response
 of the direct path with the exact one on the baseband synthesis grid (10 GSa/s around
-6.85 GHz, 2 079 bins), inside 3.1-10.6 GHz:
+6.85 GHz, 2 079 bins), inside 3.1-10.6 GHz, for the synthesis's own interpolation, for the
+same with the body on every ``--steps``-th bin, and for the whole response interpolated at
+those steps (magnitude and unwrapped phase, what the synthesis did before the edges' delays
+were taken out):
 
 - the largest error relative to the response's own peak (the share of links over 5e-3, the
   tolerance the slabs' steps are chosen for, and over 2e-2);
@@ -28,7 +33,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.propagation.scene import Body, Scene, path_response  # noqa: E402
+from common.emulation.frontend import BODY_STEP, interpolated_responses  # noqa: E402
+from common.propagation.body import body_responses_smoothed  # noqa: E402
+from common.propagation.scene import Body, Scene, path_crossings, path_response  # noqa: E402
 from common.propagation.smooth import smooth_response  # noqa: E402
 
 
@@ -50,11 +57,28 @@ def random_links(rng: np.random.Generator, n: int):
     return out
 
 
-def errors(links, f: np.ndarray, band: np.ndarray, step: int) -> dict:
+def _delays_out(step: int):
+    """The body on every ``step``-th bin, its edges' delays put back exactly."""
+    def fn(f, a, r, scene):
+        screens = [w for _, w in path_crossings((a, r), scene)]
+        return body_responses_smoothed(f, screens, step=step)[0]
+    return fn
+
+
+def _whole(step: int):
+    """The whole response interpolated in magnitude and unwrapped phase."""
+    return lambda f, a, r, scene: smooth_response(lambda g: path_response(g, (a, r), scene), f, step=step)
+
+
+def _synthesis(f, a, r, scene):
+    return interpolated_responses(f, [path_crossings((a, r), scene)])[0]
+
+
+def errors(links, f: np.ndarray, band: np.ndarray, method: str, step: int, approx_fn) -> dict:
     rel, abs_db, peak_db, energy_db = [], [], [], []
     for a, r, scene in links:
         exact = path_response(f, (a, r), scene)
-        approx = smooth_response(lambda g: path_response(g, (a, r), scene), f, step=step)
+        approx = approx_fn(f, a, r, scene)
         e = np.abs(approx[band] - exact[band])
         peak = float(np.abs(exact[band]).max())
         rel.append(float(e.max()) / peak)
@@ -63,7 +87,7 @@ def errors(links, f: np.ndarray, band: np.ndarray, step: int) -> dict:
         energy_db.append(10 * np.log10(np.mean(np.abs(approx[band]) ** 2) / np.mean(np.abs(exact[band]) ** 2)))
     rel, abs_db, peak_db, energy_db = map(np.array, (rel, abs_db, peak_db, energy_db))
     bad = rel > 2e-2
-    return {"step": step, "links": len(links),
+    return {"method": method, "step": step, "links": len(links),
             "share_over_5e-3_of_peak": float(np.mean(rel > 5e-3)), "share_over_2e-2_of_peak": float(np.mean(bad)),
             "relative_p99": float(np.percentile(rel, 99)), "relative_max": float(rel.max()),
             "absolute_db_median": float(np.median(abs_db)), "absolute_db_p90": float(np.percentile(abs_db, 90)),
@@ -79,20 +103,22 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--links", type=int, default=300)
     ap.add_argument("--seed", type=int, default=2)
-    ap.add_argument("--steps", type=int, nargs="+", default=[8, 4, 2])
+    ap.add_argument("--steps", type=int, nargs="+", default=[32, 16, 8])
     args = ap.parse_args(argv)
     if args.links < 1 or any(s < 1 for s in args.steps):
         ap.error("--links and --steps must be >= 1")
     f = np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9))
     band = (f >= 3.1e9) & (f <= 10.6e9)
     links = random_links(np.random.default_rng(args.seed), args.links)
-    rows = [errors(links, f, band, s) for s in args.steps]
+    rows = [errors(links, f, band, "synthesis", BODY_STEP, _synthesis)]
+    rows += [errors(links, f, band, "delays out", s, _delays_out(s)) for s in args.steps]
+    rows += [errors(links, f, band, "whole response", s, _whole(s)) for s in args.steps]
     for r in rows:
-        print(f"step {r['step']}: {100 * r['share_over_5e-3_of_peak']:.1f} % of {r['links']} body links over 5e-3 of "
-              f"their peak, {100 * r['share_over_2e-2_of_peak']:.1f} % over 2e-2 (max {r['relative_max']:.3f}); "
+        print(f"{r['method']}, step {r['step']}: {100 * r['share_over_5e-3_of_peak']:.1f} % of {r['links']} body links over 5e-3 of "
+              f"their peak, {100 * r['share_over_2e-2_of_peak']:.1f} % over 2e-2 (max {r['relative_max']:.2g}); "
               f"absolute error median {r['absolute_db_median']:.1f} dB, p90 {r['absolute_db_p90']:.1f} dB, "
               f"max {r['absolute_db_max']:.1f} dB of the unobstructed field; band energy within "
-              f"{r['energy_db_abs_max']:.2f} dB (p99 {r['energy_db_abs_p99']:.3f})")
+              f"{r['energy_db_abs_max']:.2g} dB (p99 {r['energy_db_abs_p99']:.2g})")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"seed": args.seed, "grid": "baseband, 10 GSa/s around 6.85 GHz, 2079 bins",
                                      "band_hz": [3.1e9, 10.6e9], "rows": rows}, indent=1))

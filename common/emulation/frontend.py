@@ -18,10 +18,11 @@ from common.propagation.channel import Clock, Room, grid_key
 from common.propagation.radio import RadioConfig, build_link, draw_links, finish_links, n0_for_snr
 from common.propagation.radio import frames as frames_of
 from common.propagation.materials import slab_echoes
+from common.propagation.body import body_responses_smoothed
 from common.propagation.scene import Scene, Slab, crossings_responses, paths_crossings, slab_reflections_many, wall_keys
 from common.propagation.smooth import smooth_response, steps_for
 
-__all__ = ["simulate_epoch", "smooth_response"]
+__all__ = ["simulate_epoch", "smooth_response", "interpolated_responses", "BODY_STEP"]
 
 
 def simulate_epoch(rng: np.random.Generator, robot_m: np.ndarray, anchors_m: np.ndarray, pulses: Sequence,
@@ -99,6 +100,43 @@ def _scene_responses(polylines, scene: Scene) -> list:
     return out
 
 
+#: the coarse step of a body's response: what is interpolated (each edge's diffracted wave
+#: with its delay taken out, the wave through the body) is within 1e-4 of the exact
+#: response's peak at every 16th bin (``bench/smoothing.py``)
+BODY_STEP = 16
+
+
+def interpolated_responses(f: np.ndarray, crossings_list) -> np.ndarray:
+    """The responses of several paths, each crossing something, as the synthesis takes them on
+    a long uniform grid ``f``: (n_paths, n_f).  A path's slabs are evaluated on the coarse
+    step their internal echoes allow (most walls: every 8th bin; a thick low-loss one finer),
+    the paths of one step together, and interpolated
+    (:func:`~common.propagation.smooth.smooth_response`); its bodies on every
+    :data:`BODY_STEP`-th bin with each edge's delay put back exactly
+    (:func:`~common.propagation.body.body_responses_smoothed`)."""
+    f = np.asarray(f, float)
+    h = np.ones((len(crossings_list), f.size), complex)
+    walls = [[c for c in crossings if isinstance(c[0], Slab)] for crossings in crossings_list]
+    bodies = [(k, what) for k, crossings in enumerate(crossings_list) for obj, what in crossings
+              if not isinstance(obj, Slab)]
+    crossing = [k for k, w in enumerate(walls) if w]
+    if crossing:
+        steps = np.full(len(crossing), 8)
+        slabs = [(i, obj.material, w.thickness_m, w.cos_incidence) for i, k in enumerate(crossing)
+                 for obj, w in walls[k]]
+        owner, *cols = (list(col) for col in zip(*slabs))
+        np.minimum.at(steps, owner, steps_for(f, slab_echoes(*cols)))
+        for step in np.unique(steps):
+            rows = [crossing[i] for i in np.flatnonzero(steps == step)]
+            part = [walls[k] for k in rows]
+            h[rows] = smooth_response(lambda g, part=part: crossings_responses(g, part), f, step=int(step))
+    if bodies:
+        screens = body_responses_smoothed(f, [w for _, w in bodies], step=BODY_STEP)
+        for (k, _), row in zip(bodies, screens):
+            h[k] *= row
+    return h
+
+
 class _BatchResponse:
     """The scene's responses of several paths, ``f -> (n_paths, n_f)``, computed once per grid
     (every path of a link asks for the same synthesis grid)."""
@@ -112,19 +150,7 @@ class _BatchResponse:
         key = grid_key(f)
         if self._last[0] == key:
             return self._last[1]
-        # each path on the coarse step its slabs' internal echoes allow (most walls: every
-        # 8th bin; a thick low-loss one finer), the paths of one step together
-        steps = np.full(len(self.crossings), 8)
-        slabs = [(k, obj.material, w.thickness_m, w.cos_incidence) for k, c in enumerate(self.crossings)
-                 for obj, w in c if isinstance(obj, Slab)]
-        if slabs:
-            owner, *cols = (list(col) for col in zip(*slabs))
-            np.minimum.at(steps, owner, steps_for(f, slab_echoes(*cols)))
-        h = np.empty((len(self.crossings), f.size), complex)
-        for step in np.unique(steps):
-            rows = np.flatnonzero(steps == step)
-            part = [self.crossings[k] for k in rows]
-            h[rows] = smooth_response(lambda g, part=part: crossings_responses(g, part), f, step=int(step))
+        h = interpolated_responses(f, self.crossings)
         self._last = (key, h)
         return h
 

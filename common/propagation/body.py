@@ -31,10 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import fresnel
 
+from common.propagation.channel import phasors
 from common.propagation.materials import stack_transmissions
+from common.propagation.smooth import smooth_response
 
 __all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "creeping_decays", "body_transmission",
-           "body_transmissions", "body_response", "body_responses",
+           "body_transmissions", "body_response", "body_responses", "body_responses_smoothed",
+           "THROUGH_NEGLIGIBLE",
            "POSTURES"]
 
 C = 299_792_458.0
@@ -152,49 +155,132 @@ def body_response(f_hz: np.ndarray, screen: BodyScreen) -> np.ndarray:
 def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
     """Field behind each body relative to the unobstructed field, ``E / E0``, for several
     screens at once: shape (n_screens, n_f), each row independent of the others."""
-    f = np.maximum(np.asarray(f_hz, float), 1e6)
-    lam = C / f
-    col = {name: np.array([getattr(sc, name) for sc in screens], float)[:, None]
-           for name in ("d1_m", "d2_m", "x_lo_m", "x_hi_m", "y_lo_m", "y_hi_m", "chord_m", "radius_m")}
-    d1, d2 = col["d1_m"], col["d2_m"]
-    k = np.sqrt(2 * (d1 + d2) / (lam * d1 * d2))
-    blocked = ((col["x_lo_m"] < 0) & (0 < col["x_hi_m"]) & (col["y_lo_m"] < 0) & (0 < col["y_hi_m"]))[:, 0]
+    f = np.asarray(f_hz, float)
+    edges = _Edges(screens)
+    rows = np.concatenate([edges.rows(f), edges.through_rows(f)]) if edges.through.size else edges.rows(f)
+    return edges.assemble(rows, np.exp(-2j * np.pi * edges.tau[:, None] * np.maximum(f, 1e6)))
 
-    def edges(lo, hi, rounded):
-        """Field diffracted by the two edges of one axis, per screen.
 
-        ``rounded``: the edges are the body's rounded sides (creeping decay);
-        otherwise they are its ends (head, feet), treated as knife edges with
-        the exact two-leg spreading instead of the paraxial one.  An infinite edge is
-        absent (the body rests on the floor).
-        """
-        out = np.zeros(k.shape, complex)
-        with np.errstate(invalid="ignore"):
-            centre = np.where(np.isfinite(lo + hi), (lo + hi) / 2, 0.0)[:, 0]
-        for edge, sign in ((lo[:, 0], -1.0), (hi[:, 0], 1.0)):
-            rows = np.flatnonzero(np.isfinite(edge))
+def body_responses_smoothed(f_hz: np.ndarray, screens, step: int = 16) -> np.ndarray:
+    """:func:`body_responses` on a long uniform grid from every ``step``-th bin
+    (:func:`common.propagation.smooth.smooth_response`): what varies slowly with frequency is
+    evaluated there and interpolated, each edge's diffracted wave with its delay taken out (in
+    its real and imaginary parts) and the wave through the body (in magnitude and phase: a
+    short chord's is 1-2 ns late); each edge's delay is put back exactly on the grid
+    (:func:`common.propagation.channel.phasors`).  The wave over a standing body's head
+    reaches the shadow 5-10 ns after the direct path, so its phase turns by radians between
+    coarse bins: the response itself, that wave summed with the sides', cannot be
+    interpolated there."""
+    f = np.asarray(f_hz, float)
+    edges = _Edges(screens)
+    waves = smooth_response(lambda g: edges.rows(np.asarray(g, float)), f, step=step, polar=False)
+    if edges.through.size:
+        waves = np.concatenate([waves, smooth_response(lambda g: edges.through_rows(np.asarray(g, float), prune=True),
+                                                       f, step=step)])
+    return edges.assemble(waves, phasors(edges.tau, f))
+
+
+#: a wave through the body nowhere stronger than this on the grid it is evaluated on is
+#: left out of :func:`body_responses_smoothed`: 140 dB under the unobstructed field (a chord
+#: over about 0.4 m)
+THROUGH_NEGLIGIBLE = 1e-7
+
+
+#: the four edges of a screen: (edge, its axis' other edge, the aperture runs from the edge
+#: to +inf)
+_EDGES = (("x_lo_m", "x_hi_m", False), ("x_hi_m", "x_lo_m", True),
+          ("y_lo_m", "y_hi_m", False), ("y_hi_m", "y_lo_m", True))
+
+
+class _Edges:
+    """A set of screens as a geometric-optics field per axis and one row per finite edge.
+
+    The half aperture of an edge at ``nu`` is ``GO + s G(|nu|) exp(-j pi nu^2 / 2)``: ``GO``
+    is 1 where the half line from the edge outwards holds the line of sight (else 0),
+    ``s = -1`` there (the whole line is 1), and ``G(v) = H(v) exp(j pi v^2 / 2)``, with
+    ``H(v)`` the aperture from ``v >= 0`` to infinity, falls as ``1 / (pi v)`` without
+    turning.  ``pi nu^2 / 2 = 2 pi f tau`` with ``tau = e^2 (d1 + d2) / (2 c d1 d2)``: the
+    edge's diffracted wave is ``tau`` late on the direct path (paraxially)."""
+
+    def __init__(self, screens):
+        self.col = {name: np.array([getattr(sc, name) for sc in screens], float)[:, None]
+                    for name in ("d1_m", "d2_m", "x_lo_m", "x_hi_m", "y_lo_m", "y_hi_m", "chord_m", "radius_m")}
+        self.n = len(screens)
+        self.rounded = {"x": np.array([sc.sides_axis == "x" for sc in screens]),
+                        "y": np.array([sc.sides_axis == "y" for sc in screens])}
+        col = self.col
+        d1, d2 = col["d1_m"][:, 0], col["d2_m"][:, 0]
+        self.go = np.zeros((self.n, 2))
+        self.finite, tau = [], []
+        for j, (name, _, upper) in enumerate(_EDGES):
+            e = col[name][:, 0]
+            rows = np.flatnonzero(np.isfinite(e))
+            self.finite.append(rows)
+            tau.append(e[rows] ** 2 * (d1[rows] + d2[rows]) / (2 * C * d1[rows] * d2[rows]))
+            self.go[rows, j // 2] += (e[rows] < 0) if upper else (e[rows] > 0)
+        self.tau = np.concatenate(tau)
+        self.through = np.flatnonzero(col["chord_m"][:, 0] > 0)
+
+    def rows(self, f: np.ndarray) -> np.ndarray:
+        """Each finite edge's diffracted wave with its delay taken out, edge by edge, screens in
+        order: (n_edges, n_f), each smooth in frequency."""
+        fc = np.maximum(f, 1e6)
+        col = self.col
+        d1, d2 = col["d1_m"], col["d2_m"]
+        k = np.sqrt(2 * (d1 + d2) / ((C / fc) * d1 * d2))
+        blocked = ((col["x_lo_m"] < 0) & (0 < col["x_hi_m"]) & (col["y_lo_m"] < 0) & (0 < col["y_hi_m"]))[:, 0]
+        out = []
+        for (name, other, upper), rows in zip(_EDGES, self.finite):
             if not rows.size:
                 continue
-            kk = _half_aperture(edge[rows, None] * k[rows], sign > 0)
-            # a blocked screen's rounded sides: the creeping decay; its ends: the two legs' spreading
-            creep = np.flatnonzero(blocked[rows] & rounded[rows] & (col["radius_m"][rows, 0] > 0))
+            edge = col[name][:, 0]
+            u = (edge[rows, None] if upper else -edge[rows, None]) * k[rows]      # this edge's term is H(u)
+            v = np.abs(u)
+            g = _half_aperture(v, True) * np.exp(0.5j * np.pi * v ** 2)
+            g[u[:, 0] < 0] *= -1.0
+            # a blocked screen (both edges of each axis on their shadow side: no geometric-optics
+            # term) multiplies its rounded sides' waves by the creeping decay and its ends' by
+            # the two legs' exact spreading instead of the paraxial one
+            sides = self.rounded[name[0]]
+            creep = np.flatnonzero(blocked[rows] & sides[rows] & (col["radius_m"][rows, 0] > 0))
             if creep.size:
                 r = rows[creep]
-                kk[creep] = kk[creep] * creeping_decays(f, col["radius_m"][r], d1[r], d2[r], sign * centre[r])
-            ends = np.flatnonzero(blocked[rows] & ~rounded[rows])
+                with np.errstate(invalid="ignore"):
+                    both = col[name][r, 0] + col[other][r, 0]
+                centre = np.where(np.isfinite(both), both / 2, 0.0)
+                g[creep] *= creeping_decays(fc, col["radius_m"][r], d1[r], d2[r], (1.0 if upper else -1.0) * centre)
+            ends = np.flatnonzero(blocked[rows] & ~sides[rows])
             if ends.size:
                 r = rows[ends]
                 legs = np.hypot(d1[r], edge[r, None]) + np.hypot(d2[r], edge[r, None])
-                kk[ends] = kk[ends] * (d1[r] + d2[r]) / legs
-            out[rows] = out[rows] + kk
-        return out
+                g[ends] *= (d1[r] + d2[r]) / legs
+            out.append(g)
+        return np.concatenate(out) if out else np.zeros((0, f.size), complex)
 
-    x_sides = np.array([sc.sides_axis == "x" for sc in screens])
-    y_sides = np.array([sc.sides_axis == "y" for sc in screens])
-    kx = edges(col["x_lo_m"], col["x_hi_m"], x_sides)
-    ky = edges(col["y_lo_m"], col["y_hi_m"], y_sides)
-    t = np.zeros(k.shape, complex)
-    through = np.flatnonzero(col["chord_m"][:, 0] > 0)
-    if through.size:
-        t[through] = body_transmissions(f, col["chord_m"][through, 0])
-    return kx + ky - kx * ky + (1 - kx) * (1 - ky) * t
+    def through_rows(self, f: np.ndarray, prune: bool = False) -> np.ndarray:
+        """Each chord's wave through the body: (n_chords, n_f).  ``prune``: the chords whose
+        wave is nowhere over :data:`THROUGH_NEGLIGIBLE` on ``f`` are left out, here and in
+        :meth:`assemble`."""
+        t = body_transmissions(np.maximum(f, 1e6), self.col["chord_m"][self.through, 0])
+        if prune:
+            keep = np.abs(t).max(axis=1) > THROUGH_NEGLIGIBLE
+            self.through, t = self.through[keep], t[keep]
+        return t
+
+    def assemble(self, rows: np.ndarray, ramps: np.ndarray) -> np.ndarray:
+        """``K_x + K_y - K_x K_y + (1 - K_x)(1 - K_y) t`` per screen from :meth:`rows` and the
+        edges' delay ramps ``exp(-j 2 pi f tau)`` (n_edges, n_f)."""
+        n_e = self.tau.size
+        waves = rows[:n_e] * ramps
+        k = np.empty((self.n, 2, rows.shape[-1]), complex)
+        k[...] = self.go[:, :, None]
+        start = 0
+        for j, rows_j in enumerate(self.finite):        # one edge of each axis at a time: no index twice
+            k[rows_j, j // 2] += waves[start:start + rows_j.size]
+            start += rows_j.size
+        kx, ky = k[:, 0], k[:, 1]
+        out = kx + ky - kx * ky
+        if self.through.size:
+            th = self.through
+            out[th] += (1 - kx[th]) * (1 - ky[th]) * rows[n_e:]
+        return out

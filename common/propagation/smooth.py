@@ -26,45 +26,69 @@ def steps_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> np.nda
     return np.clip(allowed, 1, step).astype(int)
 
 
-def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
+def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8,
+                    polar: bool = True):
     """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
     uniform increasing grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
-    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
-    that band (where the front end has cut the signal by 20-50 dB) the edge values
-    are held.  A short grid is evaluated directly.  ``fn`` may return several
-    responses, shape (..., n_f)."""
-    if f.ndim != 1 or f.size < 64 * step:
+    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase (``polar``), or in
+    its real and imaginary parts (for a response whose phase turns little between coarse
+    bins: no unwrapping and no cosines); outside that band (where the front end has cut the
+    signal by 20-50 dB) the edge values are held.  A short grid is evaluated directly.
+    ``fn`` may return several responses, shape (..., n_f)."""
+    coarse = _coarse_bins(f, lo_hz, hi_hz, step)
+    if coarse is None:
         return fn(f)
+    idx, f_sub = coarse
+    hs = fn(f_sub)
+    if hs is None:
+        return None
+    n_sub = f_sub.size
+    lead = hs.shape[:-1]
+    hs = hs.reshape(-1, n_sub)
+    m = len(hs)
+    out = np.empty((m, f.size), complex)
+    inner = out[:, idx[0]:idx[-1] + 1]
+    if polar:
+        y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
+        val = _catmull_rom(y, step)[:, :idx.size]
+        np.multiply(val[:m], np.cos(val[m:]), out=inner.real)     # magnitude and phase, as mag * exp(1j phase)
+        np.multiply(val[:m], np.sin(val[m:]), out=inner.imag)
+    else:
+        val = _catmull_rom(np.concatenate([hs.real, hs.imag]), step)[:, :idx.size]
+        inner.real, inner.imag = val[:m], val[m:]
+    out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
+    out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
+    return out.reshape(*lead, f.size)
+
+
+def _coarse_bins(f: np.ndarray, lo_hz: float, hi_hz: float, step: int):
+    """The fine bins inside ``[lo_hz, hi_hz]`` and the coarse grid over them (every ``step``-th
+    bin from the first, the last one possibly past the grid's end); None for a grid too short
+    to interpolate."""
+    if f.ndim != 1 or f.size < 64 * step:
+        return None
     idx = np.flatnonzero((f >= lo_hz) & (f <= hi_hz))
     n_sub = -(-(idx[-1] - idx[0]) // step) + 1 if idx.size else 0
     if n_sub < 8:
-        return fn(f)
+        return None
     sub = idx[0] + step * np.arange(n_sub)
     # the last coarse point may lie past the grid's end (a baseband grid is all band):
     # the response is defined there too
     f_sub = f[idx[0]] + (f[1] - f[0]) * (sub - idx[0])
     inside = sub < f.size
     f_sub[inside] = f[sub[inside]]
-    hs = fn(f_sub)
-    if hs is None:
-        return None
-    lead = hs.shape[:-1]
-    hs = hs.reshape(-1, n_sub)
-    y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
-    # uniform Catmull-Rom: every coarse interval holds ``step`` fine bins at the same
-    # fractions t, so the spline is one small product with precomputed weights
+    return idx, f_sub
+
+
+def _catmull_rom(y: np.ndarray, step: int) -> np.ndarray:
+    """Rows ``y`` (m, n_sub) on the coarse grid through ``step`` fine bins per coarse interval:
+    (m, step (n_sub - 1) + 1).  Uniform Catmull-Rom: every coarse interval holds ``step`` fine
+    bins at the same fractions t, so the spline is one small product with precomputed
+    weights."""
+    n_sub = y.shape[1]
     ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
-    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (2 m, n_sub - 1, 4)
-    val = np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), -1), y[:, -1:]], axis=1)
-    val = val[:, :idx.size]
-    m = len(hs)
-    out = np.empty((m, f.size), complex)
-    inner = out[:, idx[0]:idx[-1] + 1]                 # magnitude and phase, as mag * exp(1j phase)
-    np.multiply(val[:m], np.cos(val[m:]), out=inner.real)
-    np.multiply(val[:m], np.sin(val[m:]), out=inner.imag)
-    out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
-    out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
-    return out.reshape(*lead, f.size)
+    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (m, n_sub - 1, 4)
+    return np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), (n_sub - 1) * step), y[:, -1:]], axis=1)
 
 
 @lru_cache(maxsize=4)

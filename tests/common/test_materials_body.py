@@ -5,7 +5,8 @@ import pytest
 
 from common.propagation.body import BodyScreen, body_response, fresnel_aperture
 from common.propagation.materials import Layer, cole_cole, itu_permittivity, slab_transmission, stack_transmission
-from common.propagation.scene import Body, Scene, Slab, crossed_slabs, link_response, paths_crossings, segment_crossings
+from common.propagation.scene import (Body, Scene, Slab, crossed_slabs, link_response, path_response, paths_crossings,
+                                     segment_crossings)
 
 F = np.linspace(3.1e9, 10.6e9, 301)
 C = 299_792_458.0
@@ -107,6 +108,85 @@ def test_fresnel_aperture_limits_and_body_shadow():
     att = lambda h: np.mean(-20 * np.log10(np.abs(h)))
     assert att(near) > 40 and att(far) > 15 and att(near) > att(far)
     assert att(miss) < 1.0
+
+
+def test_an_edge_is_its_geometric_optics_field_plus_its_wave_with_the_delay_taken_out():
+    # the decomposition the smoothed body responses rest on: the half aperture from nu to
+    # +inf is GO + s G(|nu|) exp(-j pi nu^2 / 2), G = H exp(j pi nu^2 / 2) slowly varying
+    from common.propagation.body import _half_aperture
+    nu = np.r_[-np.logspace(-3, 2.5, 200)[::-1], 0.0, np.logspace(-3, 2.5, 200)]
+    v = np.abs(nu)
+    g = _half_aperture(v, True) * np.exp(0.5j * np.pi * v ** 2)
+    direct = _half_aperture(nu, True)
+    rebuilt = (nu < 0) + np.where(nu < 0, -1.0, 1.0) * g * np.exp(-0.5j * np.pi * nu ** 2)
+    np.testing.assert_allclose(rebuilt, direct, rtol=0, atol=1e-12)
+    # |G| falls as |(1 + j) / 2| / (pi v) without turning: its phase moves by under 0.8 rad
+    # over five decades of v (H's by pi v^2 / 2 more)
+    far = v > 30
+    np.testing.assert_allclose(np.abs(g[far]), 1 / (np.sqrt(2) * np.pi * v[far]), rtol=2e-3)
+    assert np.ptp(np.unwrap(np.angle(g[nu >= 0]))) < 0.8
+
+
+def test_a_screen_beside_the_line_of_sight_is_kirchhoffs_separable_aperture():
+    # unblocked thin screens (no creeping, no chord): E / E0 = Kx + Ky - Kx Ky with
+    # K = 1 - A, A the Fresnel aperture over the screen's extent on that axis
+    f = np.linspace(1e9, 16e9, 97)
+    lam = C / f
+    for d1, d2, xlo, xhi, ylo, yhi in [(1.0, 2.0, 0.05, 0.5, -0.3, 1.2), (0.4, 0.6, -0.6, -0.02, -np.inf, 1.5),
+                                       (2.0, 0.3, -0.2, 0.2, 0.1, 0.9), (1.5, 1.5, 0.3, 2.0, -np.inf, -0.05)]:
+        scr = BodyScreen(d1, d2, xlo, xhi, ylo, yhi, 0.0, 0.0)
+        k = np.sqrt(2 * (d1 + d2) / (lam * d1 * d2))
+        kx = 1 - fresnel_aperture(xlo * k, xhi * k)
+        ky = 1 - fresnel_aperture(ylo * k, yhi * k)
+        np.testing.assert_allclose(body_response(f, scr), kx + ky - kx * ky, rtol=0, atol=1e-12)
+
+
+def test_the_smoothed_body_responses_are_the_exact_ones_on_random_links():
+    # every posture, links through and beside the body (deep shadow included, where the wave
+    # over the head arrives ns late and the response itself cannot be interpolated)
+    from common.emulation.frontend import BODY_STEP, interpolated_responses
+    from common.propagation.body import body_responses, body_responses_smoothed
+    from common.propagation.scene import body_screen
+    from common.propagation.smooth import smooth_response
+    rng = np.random.default_rng(5)
+    f = np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9))
+    band = (f >= 3.1e9) & (f <= 10.6e9)
+    screens = []
+    for posture in ("standing", "sitting", "lying"):
+        body = Body(id="v", position=(5.0, 5.0), posture=posture, heading_deg=float(rng.uniform(0, 180)))
+        while len(screens) < 40 * ("standing", "sitting", "lying").index(posture) + 40:
+            a = np.r_[rng.uniform(3, 7, 2), rng.uniform(0.1, 2.9)]
+            b = 2 * np.r_[5.0 + rng.normal(0, 0.3), 5.0 + rng.normal(0, 0.3), rng.uniform(0.1, 1.5)] - a
+            scr = body_screen(a, b, body)
+            if scr is not None:
+                screens.append(scr)
+    exact = body_responses(f, screens)
+    peak = np.abs(exact[:, band]).max(axis=1)
+    assert np.median(20 * np.log10(peak)) < -3 and (20 * np.log10(peak)).min() < -25      # deep shadows among them
+    smoothed = body_responses_smoothed(f, screens, step=BODY_STEP)
+    err = np.abs(smoothed - exact)[:, band].max(axis=1) / peak
+    assert err.max() < 1e-4 and np.median(err) < 1e-6
+    # the waves through long chords (lying bodies) were left out as negligible, the short ones kept
+    from common.propagation.body import _Edges
+    edges = _Edges(screens)
+    edges.through_rows(f[::BODY_STEP], prune=True)
+    assert 0 < edges.through.size < sum(s.chord_m > 0 for s in screens)
+    # every through wave pruned leaves no row to interpolate: an empty set of responses
+    assert smooth_response(lambda g: np.zeros((0, g.size), complex), f, step=BODY_STEP).shape == (0, f.size)
+    # the whole response interpolated as it is (magnitude and unwrapped phase) misses by far more
+    whole = smooth_response(lambda g: body_responses(g, screens), f, step=BODY_STEP)
+    assert (np.abs(whole - exact)[:, band].max(axis=1) / peak).max() > 100 * err.max()
+    # the synthesis's own path: a brick wall and a body on one path, the body alone on another
+    from common.propagation.scene import path_crossings
+    scene = Scene(slabs=(Slab(material="brick", p0=(4.0, 3.0), p1=(4.0, 7.0), thickness=0.25),),
+                  bodies=(Body(id="v", position=(5.0, 5.0), posture="standing"),))
+    paths = [(np.array([2.0, 5.1, 1.2]), np.array([7.5, 4.9, 0.3])), (np.array([5.0, 2.0, 1.0]), np.array([5.1, 7.0, 0.2]))]
+    crossings = [path_crossings(p, scene) for p in paths]
+    assert [len(c) for c in crossings] == [2, 1]
+    got = interpolated_responses(f, crossings)
+    for row, p in zip(got, paths):
+        ref = path_response(f, p, scene)
+        assert np.abs(row - ref)[band].max() / np.abs(ref[band]).max() < 5e-3
 
 
 def test_scene_crossings():

@@ -170,7 +170,8 @@ def test_a_capture_prepared_ahead_is_the_capture_the_epoch_would_take():
 
 @pytest.mark.parametrize("grid", ["passband", "baseband"])
 def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones(grid):
-    from common.emulation.frontend import smooth_response
+    from common.emulation.frontend import interpolated_responses
+    from common.propagation.scene import path_crossings
     scene = Scene(slabs=(Slab(material="brick", p0=(2.3, 3.0), p1=(2.3, 4.4), thickness=0.25),),
                   bodies=body_on_link(0).bodies)
     # the passband synthesis grid, or the baseband one (all band: the last coarse point
@@ -179,7 +180,7 @@ def test_scene_responses_interpolated_on_the_synthesis_grid_match_the_exact_ones
     for pts in ((ANCHORS[0], ROBOT), (ANCHORS[0], np.array([1.9, 3.5, 0.0]), ROBOT)):
         exact = path_response(f, pts, scene)
         assert exact is not None
-        approx = smooth_response(lambda g: path_response(g, pts, scene), f)
+        approx = interpolated_responses(f, [path_crossings(pts, scene)])[0]
         band = (f >= 3.1e9) & (f <= 10.6e9)
         err = np.abs(approx[band] - exact[band]) / np.abs(exact[band]).max()
         assert err.max() < 5e-3
