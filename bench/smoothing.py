@@ -114,7 +114,8 @@ def main(argv=None) -> int:
     rows += [errors(links, f, band, "delays out", s, _delays_out(s)) for s in args.steps]
     rows += [errors(links, f, band, "whole response", s, _whole(s)) for s in args.steps]
     for r in rows:
-        print(f"{r['method']}, step {r['step']}: {100 * r['share_over_5e-3_of_peak']:.1f} % of {r['links']} body links over 5e-3 of "
+        print(f"{r['method']}, step {r['step']}: {100 * r['share_over_5e-3_of_peak']:.1f} % of {r['links']} "
+              f"body links over 5e-3 of "
               f"their peak, {100 * r['share_over_2e-2_of_peak']:.1f} % over 2e-2 (max {r['relative_max']:.2g}); "
               f"absolute error median {r['absolute_db_median']:.1f} dB, p90 {r['absolute_db_p90']:.1f} dB, "
               f"max {r['absolute_db_max']:.1f} dB of the unobstructed field; band energy within "

@@ -31,9 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import fresnel
 
-from common.propagation.channel import phasors
 from common.propagation.materials import stack_transmissions
-from common.propagation.smooth import smooth_response
+from common.propagation.smooth import smooth_delayed, smooth_response
 
 __all__ = ["BodyScreen", "fresnel_aperture", "creeping_decay", "creeping_decays", "body_transmission",
            "body_transmissions", "body_response", "body_responses", "body_responses_smoothed",
@@ -157,27 +156,26 @@ def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
     screens at once: shape (n_screens, n_f), each row independent of the others."""
     f = np.asarray(f_hz, float)
     edges = _Edges(screens)
-    rows = np.concatenate([edges.rows(f), edges.through_rows(f)]) if edges.through.size else edges.rows(f)
-    return edges.assemble(rows, np.exp(-2j * np.pi * edges.tau[:, None] * np.maximum(f, 1e6)))
+    waves = edges.rows(f) * np.exp(-2j * np.pi * edges.tau[:, :, None] * np.maximum(f, 1e6))
+    return edges.assemble(waves, edges.through_rows(f))
 
 
 def body_responses_smoothed(f_hz: np.ndarray, screens, step: int = 16) -> np.ndarray:
-    """:func:`body_responses` on a long uniform grid from every ``step``-th bin
-    (:func:`common.propagation.smooth.smooth_response`): what varies slowly with frequency is
-    evaluated there and interpolated, each edge's diffracted wave with its delay taken out (in
-    its real and imaginary parts) and the wave through the body (in magnitude and phase: a
-    short chord's is 1-2 ns late); each edge's delay is put back exactly on the grid
-    (:func:`common.propagation.channel.phasors`).  The wave over a standing body's head
-    reaches the shadow 5-10 ns after the direct path, so its phase turns by radians between
-    coarse bins: the response itself, that wave summed with the sides', cannot be
-    interpolated there."""
+    """:func:`body_responses` on a long uniform grid from every ``step``-th bin: what varies
+    slowly with frequency is evaluated there and interpolated, each edge's diffracted wave
+    with its delay taken out and put back exactly on the grid
+    (:func:`common.propagation.smooth.smooth_delayed`), the wave through the body in
+    magnitude and phase (:func:`common.propagation.smooth.smooth_response`; a short chord's
+    is 1-2 ns late).  The wave over a standing body's head reaches the shadow 5-10 ns after
+    the direct path, so its phase turns by radians between coarse bins: the response itself,
+    that wave summed with the sides', cannot be interpolated there."""
     f = np.asarray(f_hz, float)
     edges = _Edges(screens)
-    waves = smooth_response(lambda g: edges.rows(np.asarray(g, float)), f, step=step, polar=False)
-    if edges.through.size:
-        waves = np.concatenate([waves, smooth_response(lambda g: edges.through_rows(np.asarray(g, float), prune=True),
-                                                       f, step=step)])
-    return edges.assemble(waves, phasors(edges.tau, f))
+    waves = smooth_delayed(lambda g: edges.rows(np.asarray(g, float)).reshape(4 * edges.n, -1),
+                           edges.tau.ravel(), f, step=step).reshape(edges.n, 4, f.size)
+    through = (smooth_response(lambda g: edges.through_rows(np.asarray(g, float), prune=True), f, step=step)
+               if edges.through.size else np.zeros((0, f.size), complex))
+    return edges.assemble(waves, through)
 
 
 #: a wave through the body nowhere stronger than this on the grid it is evaluated on is
@@ -193,14 +191,15 @@ _EDGES = (("x_lo_m", "x_hi_m", False), ("x_hi_m", "x_lo_m", True),
 
 
 class _Edges:
-    """A set of screens as a geometric-optics field per axis and one row per finite edge.
+    """A set of screens as a geometric-optics field per axis and a diffracted wave per edge.
 
     The half aperture of an edge at ``nu`` is ``GO + s G(|nu|) exp(-j pi nu^2 / 2)``: ``GO``
     is 1 where the half line from the edge outwards holds the line of sight (else 0),
     ``s = -1`` there (the whole line is 1), and ``G(v) = H(v) exp(j pi v^2 / 2)``, with
     ``H(v)`` the aperture from ``v >= 0`` to infinity, falls as ``1 / (pi v)`` without
     turning.  ``pi nu^2 / 2 = 2 pi f tau`` with ``tau = e^2 (d1 + d2) / (2 c d1 d2)``: the
-    edge's diffracted wave is ``tau`` late on the direct path (paraxially)."""
+    edge's diffracted wave is ``tau`` late on the direct path (paraxially).  An edge at
+    infinity (the floor under a body) has no wave: its row is 0, its delay 0."""
 
     def __init__(self, screens):
         self.col = {name: np.array([getattr(sc, name) for sc in screens], float)[:, None]
@@ -211,26 +210,26 @@ class _Edges:
         col = self.col
         d1, d2 = col["d1_m"][:, 0], col["d2_m"][:, 0]
         self.go = np.zeros((self.n, 2))
-        self.finite, tau = [], []
+        self.tau = np.zeros((self.n, 4))
+        self.finite = []
         for j, (name, _, upper) in enumerate(_EDGES):
             e = col[name][:, 0]
             rows = np.flatnonzero(np.isfinite(e))
             self.finite.append(rows)
-            tau.append(e[rows] ** 2 * (d1[rows] + d2[rows]) / (2 * C * d1[rows] * d2[rows]))
+            self.tau[rows, j] = e[rows] ** 2 * (d1[rows] + d2[rows]) / (2 * C * d1[rows] * d2[rows])
             self.go[rows, j // 2] += (e[rows] < 0) if upper else (e[rows] > 0)
-        self.tau = np.concatenate(tau)
         self.through = np.flatnonzero(col["chord_m"][:, 0] > 0)
 
     def rows(self, f: np.ndarray) -> np.ndarray:
-        """Each finite edge's diffracted wave with its delay taken out, edge by edge, screens in
-        order: (n_edges, n_f), each smooth in frequency."""
+        """Each edge's diffracted wave with its delay taken out: (n, 4, n_f), smooth in
+        frequency."""
         fc = np.maximum(f, 1e6)
         col = self.col
         d1, d2 = col["d1_m"], col["d2_m"]
         k = np.sqrt(2 * (d1 + d2) / ((C / fc) * d1 * d2))
         blocked = ((col["x_lo_m"] < 0) & (0 < col["x_hi_m"]) & (col["y_lo_m"] < 0) & (0 < col["y_hi_m"]))[:, 0]
-        out = []
-        for (name, other, upper), rows in zip(_EDGES, self.finite):
+        out = np.zeros((self.n, 4, f.size), complex)
+        for j, ((name, other, upper), rows) in enumerate(zip(_EDGES, self.finite)):
             if not rows.size:
                 continue
             edge = col[name][:, 0]
@@ -254,33 +253,31 @@ class _Edges:
                 r = rows[ends]
                 legs = np.hypot(d1[r], edge[r, None]) + np.hypot(d2[r], edge[r, None])
                 g[ends] *= (d1[r] + d2[r]) / legs
-            out.append(g)
-        return np.concatenate(out) if out else np.zeros((0, f.size), complex)
+            out[rows, j] = g
+        return out
 
     def through_rows(self, f: np.ndarray, prune: bool = False) -> np.ndarray:
         """Each chord's wave through the body: (n_chords, n_f).  ``prune``: the chords whose
         wave is nowhere over :data:`THROUGH_NEGLIGIBLE` on ``f`` are left out, here and in
         :meth:`assemble`."""
+        if not self.through.size:
+            return np.zeros((0, f.size), complex)
         t = body_transmissions(np.maximum(f, 1e6), self.col["chord_m"][self.through, 0])
         if prune:
             keep = np.abs(t).max(axis=1) > THROUGH_NEGLIGIBLE
             self.through, t = self.through[keep], t[keep]
         return t
 
-    def assemble(self, rows: np.ndarray, ramps: np.ndarray) -> np.ndarray:
-        """``K_x + K_y - K_x K_y + (1 - K_x)(1 - K_y) t`` per screen from :meth:`rows` and the
-        edges' delay ramps ``exp(-j 2 pi f tau)`` (n_edges, n_f)."""
-        n_e = self.tau.size
-        waves = rows[:n_e] * ramps
-        k = np.empty((self.n, 2, rows.shape[-1]), complex)
-        k[...] = self.go[:, :, None]
-        start = 0
-        for j, rows_j in enumerate(self.finite):        # one edge of each axis at a time: no index twice
-            k[rows_j, j // 2] += waves[start:start + rows_j.size]
-            start += rows_j.size
-        kx, ky = k[:, 0], k[:, 1]
-        out = kx + ky - kx * ky
+    def assemble(self, waves: np.ndarray, through: np.ndarray) -> np.ndarray:
+        """``K_x + K_y - K_x K_y + (1 - K_x)(1 - K_y) t`` per screen from the edges' waves with
+        their delays (n, 4, n_f) and the waves through the bodies of :attr:`through`."""
+        kx = waves[:, 0] + waves[:, 1]
+        kx += self.go[:, :1]
+        ky = waves[:, 2] + waves[:, 3]
+        ky += self.go[:, 1:]
+        out = kx + ky
+        out -= kx * ky
         if self.through.size:
             th = self.through
-            out[th] += (1 - kx[th]) * (1 - ky[th]) * rows[n_e:]
+            out[th] += (1 - kx[th]) * (1 - ky[th]) * through
         return out

@@ -7,7 +7,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["smooth_response", "steps_for"]
+__all__ = ["smooth_response", "smooth_delayed", "steps_for"]
 
 
 def steps_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> np.ndarray:
@@ -59,6 +59,41 @@ def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0
     out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
     out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
     return out.reshape(*lead, f.size)
+
+
+def smooth_delayed(fn, tau_s, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
+    """``fn(f) exp(-j 2 pi f tau)`` of rows ``fn(f)`` (m, n_f) smooth in frequency, each delayed by
+    its own ``tau_s`` (m,), on a long uniform increasing grid: ``fn`` evaluated on every
+    ``step``-th bin as :func:`smooth_response` does, interpolated in its real and imaginary
+    parts (cubic Catmull-Rom) and multiplied by its delay's phase ramp in one product per
+    coarse interval (the ramp in factors, as :func:`common.propagation.channel.phasors`);
+    outside ``[lo_hz, hi_hz]`` the edge amplitudes are held under the exact ramp.  A short
+    grid is evaluated directly."""
+    tau = np.asarray(tau_s, float).ravel()
+    coarse = _coarse_bins(f, lo_hz, hi_hz, step)
+    if coarse is None:
+        return fn(f) * np.exp(-2j * np.pi * tau[:, None] * f)
+    idx, f_sub = coarse
+    a = fn(f_sub)
+    m, n_sub = a.shape
+    df = (f[-1] - f[0]) / (f.size - 1)
+    i0, n_in = idx[0], idx.size
+    apad = np.concatenate([a[:, :1], a, a[:, -1:]], axis=1)
+    win = np.lib.stride_tricks.sliding_window_view(apad, 4, axis=1)[:, :n_sub - 1]       # (m, n_sub - 1, 4)
+    outer = np.exp(-2j * np.pi * tau[:, None] * (f[i0] + step * df * np.arange(n_sub - 1)))
+    inner = np.exp(-2j * np.pi * tau[:, None] * (df * np.arange(step)))
+    weights = _catmull_rom_weights(step)[None] * inner[:, None, :]                        # (m, 4, step)
+    vals = ((win * outer[:, :, None]) @ weights).reshape(m, (n_sub - 1) * step)
+    out = np.empty((m, f.size), complex)
+    take = min(n_in, vals.shape[1])
+    out[:, i0:i0 + take] = vals[:, :take]
+    if take < n_in:                        # the last in-band bin is the last coarse point
+        out[:, i0 + take] = a[:, -1] * np.exp(-2j * np.pi * tau * f[i0 + take])
+    if i0:
+        out[:, :i0] = a[:, :1] * np.exp(-2j * np.pi * tau[:, None] * f[:i0])
+    if i0 + n_in < f.size:
+        out[:, i0 + n_in:] = a[:, -1:] * np.exp(-2j * np.pi * tau[:, None] * f[i0 + n_in:])
+    return out
 
 
 def _coarse_bins(f: np.ndarray, lo_hz: float, hi_hz: float, step: int):

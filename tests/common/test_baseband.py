@@ -230,3 +230,38 @@ def test_interpolated_slab_transmissions_resolve_the_slabs_internal_echo():
     # a lossy wall's echo is negligible, a brick wall's weak: the step stays coarse
     assert steps_for(f, slab_echoes("concrete", 0.2, 1.0))[0] == 8
     assert steps_for(f, slab_echoes("brick", 0.25, 1.0))[0] == 8
+
+
+@pytest.mark.parametrize("grid", ["passband", "baseband", "baseband_odd", "short"])
+def test_a_smooth_amplitude_under_a_long_delay_is_interpolated_with_the_delay_exact(grid):
+    # rows a(f) exp(-j 2 pi f tau): a smooth, tau up to 40 ns (the phase turns by 2 pi every
+    # 25 MHz, several times between coarse bins); the amplitude alone is interpolated
+    from common.propagation.smooth import smooth_delayed, smooth_response
+    f = {"passband": np.fft.rfftfreq(8192, 1 / 40e9),              # held below 1 GHz and over 16 GHz
+         "baseband": np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9)),
+         # 16 k + 1 bins: the last one is a coarse point
+         "baseband_odd": np.sort(6.85e9 + np.fft.fftfreq(2081, 1 / 10e9)),
+         "short": np.linspace(3e9, 10e9, 101)}[grid]                 # too short: evaluated directly
+    tau = np.array([0.0, 0.3e-9, 8e-9, 40e-9])
+    rng = np.random.default_rng(4)
+    coef = rng.normal(size=(4, 4)) + 1j * rng.normal(size=(4, 4))
+
+    def amp(g):
+        x = (np.asarray(g) - 7e9) / 5e9
+        return np.array([np.polyval(c, x) * np.exp(-0.3 * x) for c in coef])
+
+    exact = amp(f) * np.exp(-2j * np.pi * tau[:, None] * f)
+    got = smooth_delayed(amp, tau, f, step=16)
+    band = (f >= 3.1e9) & (f <= 10.6e9)          # the ends of the coarse grid (1, 16 GHz) are coarser
+    scale = np.abs(exact[:, band]).max(axis=1, keepdims=True)
+    assert np.all(np.abs(got - exact)[:, band] / scale < 1e-5)
+    # outside 1-16 GHz the edge amplitude is held under the exact ramp
+    below = f < 1e9
+    if below.any():
+        first = f[np.flatnonzero(~below)[0]]
+        np.testing.assert_allclose(got[:, below], amp([first]) * np.exp(-2j * np.pi * tau[:, None] * f[below]),
+                                   rtol=1e-12)
+    # the delayed wave interpolated as a whole misses by far more
+    if grid != "short":
+        whole = smooth_response(lambda g: amp(g) * np.exp(-2j * np.pi * tau[:, None] * g), f, step=16)
+        assert np.abs(whole - exact)[2:, band].max() > 100 * np.abs(got - exact)[2:, band].max()

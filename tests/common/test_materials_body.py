@@ -180,7 +180,8 @@ def test_the_smoothed_body_responses_are_the_exact_ones_on_random_links():
     from common.propagation.scene import path_crossings
     scene = Scene(slabs=(Slab(material="brick", p0=(4.0, 3.0), p1=(4.0, 7.0), thickness=0.25),),
                   bodies=(Body(id="v", position=(5.0, 5.0), posture="standing"),))
-    paths = [(np.array([2.0, 5.1, 1.2]), np.array([7.5, 4.9, 0.3])), (np.array([5.0, 2.0, 1.0]), np.array([5.1, 7.0, 0.2]))]
+    paths = [(np.array([2.0, 5.1, 1.2]), np.array([7.5, 4.9, 0.3])),
+             (np.array([5.0, 2.0, 1.0]), np.array([5.1, 7.0, 0.2]))]
     crossings = [path_crossings(p, scene) for p in paths]
     assert [len(c) for c in crossings] == [2, 1]
     got = interpolated_responses(f, crossings)
