@@ -173,14 +173,17 @@ def body_responses_smoothed(f_hz: np.ndarray, screens, step: int = 16) -> np.nda
     edges = _Edges(screens)
     waves = smooth_delayed(lambda g: edges.rows(np.asarray(g, float)).reshape(4 * edges.n, -1),
                            edges.tau.ravel(), f, step=step).reshape(edges.n, 4, f.size)
-    through = (smooth_response(lambda g: edges.through_rows(np.asarray(g, float), prune=True), f, step=step)
+    edges.prune_through(float(f.min()) if f.size else 0.0)
+    through = (smooth_response(lambda g: edges.through_rows(np.asarray(g, float)), f, step=step)
                if edges.through.size else np.zeros((0, f.size), complex))
     return edges.assemble(waves, through)
 
 
-#: a wave through the body nowhere stronger than this on the grid it is evaluated on is
-#: left out of :func:`body_responses_smoothed`: 140 dB under the unobstructed field (a chord
-#: over about 0.4 m)
+#: a wave through the body weaker than this at the grid's lowest frequency, where muscle
+#: absorbs least, is left out of :func:`body_responses_smoothed`: 140 dB under the
+#: unobstructed field (a chord over about 0.4 m at 1.85 GHz); on 1.85-11.85 and 3.1-10.6 GHz
+#: grids the wave's largest value is at most 1.6 times its value at the lowest frequency
+#: (the test of this rule)
 THROUGH_NEGLIGIBLE = 1e-7
 
 
@@ -256,17 +259,18 @@ class _Edges:
             out[rows, j] = g
         return out
 
-    def through_rows(self, f: np.ndarray, prune: bool = False) -> np.ndarray:
-        """Each chord's wave through the body: (n_chords, n_f).  ``prune``: the chords whose
-        wave is nowhere over :data:`THROUGH_NEGLIGIBLE` on ``f`` are left out, here and in
-        :meth:`assemble`."""
+    def through_rows(self, f: np.ndarray) -> np.ndarray:
+        """The wave through the body of each screen in :attr:`through`: (n_chords, n_f)."""
         if not self.through.size:
             return np.zeros((0, f.size), complex)
-        t = body_transmissions(np.maximum(f, 1e6), self.col["chord_m"][self.through, 0])
-        if prune:
-            keep = np.abs(t).max(axis=1) > THROUGH_NEGLIGIBLE
-            self.through, t = self.through[keep], t[keep]
-        return t
+        return body_transmissions(np.maximum(f, 1e6), self.col["chord_m"][self.through, 0])
+
+    def prune_through(self, lowest_hz: float) -> None:
+        """Leave out of :attr:`through` the chords whose wave is under :data:`THROUGH_NEGLIGIBLE`
+        at ``lowest_hz``."""
+        if self.through.size:
+            t = self.through_rows(np.array([lowest_hz]))[:, 0]
+            self.through = self.through[np.abs(t) >= THROUGH_NEGLIGIBLE]
 
     def assemble(self, waves: np.ndarray, through: np.ndarray) -> np.ndarray:
         """``K_x + K_y - K_x K_y + (1 - K_x)(1 - K_y) t`` per screen from the edges' waves with

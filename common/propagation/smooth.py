@@ -80,7 +80,11 @@ def smooth_delayed(fn, tau_s, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float 
     i0, n_in = idx[0], idx.size
     apad = np.concatenate([a[:, :1], a, a[:, -1:]], axis=1)
     win = np.lib.stride_tricks.sliding_window_view(apad, 4, axis=1)[:, :n_sub - 1]       # (m, n_sub - 1, 4)
-    outer = np.exp(-2j * np.pi * tau[:, None] * (f[i0] + step * df * np.arange(n_sub - 1)))
+    # the ramp at each coarse interval's start by repeated products (1e-14 after 500 of them)
+    outer = np.empty((m, n_sub - 1), complex)
+    outer[:, 0] = np.exp(-2j * np.pi * tau * f[i0])
+    outer[:, 1:] = np.exp(-2j * np.pi * tau * step * df)[:, None]
+    np.cumprod(outer, axis=1, out=outer)
     inner = np.exp(-2j * np.pi * tau[:, None] * (df * np.arange(step)))
     weights = _catmull_rom_weights(step)[None] * inner[:, None, :]                        # (m, 4, step)
     vals = ((win * outer[:, :, None]) @ weights).reshape(m, (n_sub - 1) * step)

@@ -169,7 +169,7 @@ def test_the_smoothed_body_responses_are_the_exact_ones_on_random_links():
     # the waves through long chords (lying bodies) were left out as negligible, the short ones kept
     from common.propagation.body import _Edges
     edges = _Edges(screens)
-    edges.through_rows(f[::BODY_STEP], prune=True)
+    edges.prune_through(float(f.min()))
     assert 0 < edges.through.size < sum(s.chord_m > 0 for s in screens)
     # every through wave pruned leaves no row to interpolate: an empty set of responses
     assert smooth_response(lambda g: np.zeros((0, g.size), complex), f, step=BODY_STEP).shape == (0, f.size)
@@ -188,6 +188,17 @@ def test_the_smoothed_body_responses_are_the_exact_ones_on_random_links():
     for row, p in zip(got, paths):
         ref = path_response(f, p, scene)
         assert np.abs(row - ref)[band].max() / np.abs(ref[band]).max() < 5e-3
+
+
+def test_the_wave_through_the_body_is_largest_near_the_grids_lowest_frequency():
+    # what leaving a weak through-body wave out of the smoothed responses rests on
+    from common.propagation.body import THROUGH_NEGLIGIBLE, body_transmissions
+    chords = np.r_[np.linspace(0.0041, 0.2, 60), np.linspace(0.2, 1.8, 30)]
+    for f in (np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9)), np.linspace(3.1e9, 10.6e9, 500)):
+        t = np.abs(body_transmissions(f, chords))
+        assert np.all(t.max(axis=1) <= 1.6 * t[:, 0])
+    t = np.abs(body_transmissions(np.array([1.85e9]), chords))[:, 0]
+    assert t[chords < 0.3].min() > THROUGH_NEGLIGIBLE > t[chords > 0.5].max()
 
 
 def test_scene_crossings():
