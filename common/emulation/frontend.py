@@ -101,9 +101,10 @@ def _scene_responses(polylines, scene: Scene) -> list:
 
 
 #: the coarse step of a body's response: what is interpolated (each edge's diffracted wave
-#: with its delay taken out, the wave through the body) is within 1e-4 of the exact
-#: response's peak at every 16th bin (``bench/smoothing.py``)
-BODY_STEP = 16
+#: with its delay taken out, the wave through the body) gives the exact response within
+#: 6e-5 of its peak at every 24th bin on 300 random body links (1.7e-5 at every 16th,
+#: 2.7e-4 at every 32nd; ``bench/smoothing.py``)
+BODY_STEP = 24
 
 
 def interpolated_responses(f: np.ndarray, crossings_list) -> np.ndarray:
