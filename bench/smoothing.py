@@ -20,6 +20,11 @@ were taken out):
 - the largest error in absolute terms, in dB of the unobstructed field;
 - the band energy's error in dB (what an attenuation feature would see);
 - the peak of the links over 2e-2 against the others' (how deep their shadow is).
+
+And the cost (``--cost-epochs``, 0 to skip): the body crossings of the default room's
+16-anchor robot walking its path (every 6th of its first epochs), each epoch's set
+evaluated by the synthesis's interpolation and by the whole response interpolated at every
+8th bin (the former method); the CPU time per epoch, the median of 7 passes.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common.emulation.frontend import BODY_STEP, interpolated_responses  # noqa: E402
 from common.propagation.body import body_responses_smoothed  # noqa: E402
@@ -98,15 +104,63 @@ def errors(links, f: np.ndarray, band: np.ndarray, method: str, step: int, appro
             "peak_db_median_others": float(np.median(peak_db[~bad])) if (~bad).any() else None}
 
 
+def epoch_screens(epochs: int) -> list:
+    """Per epoch, (grid, body screens) the synthesis asks for, along the 16-anchor walk."""
+    from _siterun import scenario_text
+    from victims import anchor_views
+
+    import common.emulation.frontend as fe
+    from common.edge.detector_file import default_detector
+    from common.edge.scenario import parse_scenario
+    sets = []
+    original = fe.body_responses_smoothed
+
+    def spy(f, screens, **kw):
+        sets.append((f, list(screens)))
+        return original(f, screens, **kw)
+
+    fe.body_responses_smoothed = spy
+    try:
+        sc = parse_scenario(scenario_text(16), "cost")
+        emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
+        views = anchor_views(sc)
+        for k in range(epochs):
+            emu.epoch(k / sc.timing.rate_hz, views, False)
+    finally:
+        fe.body_responses_smoothed = original
+    return sets[::6]
+
+
+def cost(sets: list) -> dict:
+    import time
+
+    from common.propagation.body import body_responses
+
+    def per_epoch(fn) -> float:
+        passes = []
+        for _ in range(7):
+            t0 = time.process_time()
+            for f, screens in sets:
+                fn(f, screens)
+            passes.append((time.process_time() - t0) / len(sets))
+        return 1e3 * float(np.median(passes))
+
+    return {"epochs": len(sets), "screens_per_epoch": float(np.mean([len(s) for _, s in sets])),
+            "synthesis_ms": per_epoch(lambda f, s: body_responses_smoothed(f, s, step=BODY_STEP)),
+            "whole_response_step_8_ms": per_epoch(lambda f, s: smooth_response(lambda g: body_responses(g, s), f,
+                                                                                 step=8))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, required=True)
     ap.add_argument("--links", type=int, default=300)
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--steps", type=int, nargs="+", default=[32, 16, 8])
+    ap.add_argument("--cost-epochs", type=int, default=120)
     args = ap.parse_args(argv)
-    if args.links < 1 or any(s < 1 for s in args.steps):
-        ap.error("--links and --steps must be >= 1")
+    if args.links < 1 or any(s < 1 for s in args.steps) or args.cost_epochs < 0:
+        ap.error("--links and --steps must be >= 1, --cost-epochs >= 0")
     f = np.sort(6.85e9 + np.fft.fftfreq(2079, 1 / 10e9))
     band = (f >= 3.1e9) & (f <= 10.6e9)
     links = random_links(np.random.default_rng(args.seed), args.links)
@@ -120,9 +174,15 @@ def main(argv=None) -> int:
               f"absolute error median {r['absolute_db_median']:.1f} dB, p90 {r['absolute_db_p90']:.1f} dB, "
               f"max {r['absolute_db_max']:.1f} dB of the unobstructed field; band energy within "
               f"{r['energy_db_abs_max']:.2g} dB (p99 {r['energy_db_abs_p99']:.2g})")
+    out = {"seed": args.seed, "grid": "baseband, 10 GSa/s around 6.85 GHz, 2079 bins",
+           "band_hz": [3.1e9, 10.6e9], "rows": rows}
+    if args.cost_epochs:
+        c = out["cost"] = cost(epoch_screens(args.cost_epochs))
+        print(f"cost over {c['epochs']} epochs' body crossings ({c['screens_per_epoch']:.1f} screens each): "
+              f"synthesis {c['synthesis_ms']:.2f} ms an epoch, the whole response at every 8th bin "
+              f"{c['whole_response_step_8_ms']:.2f} ms")
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"seed": args.seed, "grid": "baseband, 10 GSa/s around 6.85 GHz, 2079 bins",
-                                     "band_hz": [3.1e9, 10.6e9], "rows": rows}, indent=1))
+    args.json.write_text(json.dumps(out, indent=1))
     print(f"wrote {args.json}")
     return 0
 

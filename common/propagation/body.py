@@ -160,7 +160,7 @@ def body_responses(f_hz: np.ndarray, screens) -> np.ndarray:
     return edges.assemble(waves, edges.through_rows(f))
 
 
-def body_responses_smoothed(f_hz: np.ndarray, screens, step: int = 16) -> np.ndarray:
+def body_responses_smoothed(f_hz: np.ndarray, screens, step: int) -> np.ndarray:
     """:func:`body_responses` on a long uniform grid from every ``step``-th bin: what varies
     slowly with frequency is evaluated there and interpolated, each edge's diffracted wave
     with its delay taken out and put back exactly on the grid

@@ -56,7 +56,6 @@ __all__ = [
     "image_paths",
     "diffuse_paths",
     "diffuse_paths_many",
-    "phasors",
     "FrontEnd",
     "Clock",
     "Link",
@@ -502,7 +501,7 @@ def _phasor_blocks(tau_s: np.ndarray, f: np.ndarray, block: int = 64) -> tuple[n
     return inner, outer
 
 
-def phasors(tau_s: np.ndarray, f: np.ndarray, block: int = 64) -> np.ndarray:
+def _phasors(tau_s: np.ndarray, f: np.ndarray, block: int = 64) -> np.ndarray:
     """``exp(-j 2 pi tau_r f)`` (len(tau), n) on a uniform grid ``f``, from its factors
     (:func:`_phasor_blocks`; equal to the direct exponentials to rounding, ~1e-15)."""
     inner, outer = _phasor_blocks(tau_s, f, block)
@@ -689,9 +688,9 @@ def synthesize_frames(groups: Sequence[Sequence[Link]], fe: FrontEnd, n_samples:
     if ramps:
         delays = np.array(ramps, dtype=int) / (phases * fs)
         if fe.baseband:
-            ramp = np.fft.ifftshift(phasors(delays, _grid(fe, n_fft, shifted=True)), axes=-1)
+            ramp = np.fft.ifftshift(_phasors(delays, _grid(fe, n_fft, shifted=True)), axes=-1)
         else:
-            ramp = phasors(delays, f)
+            ramp = _phasors(delays, f)
         waves = fe.to_time(specs[rows] * ramp, n_fft)
     frames, at = [], 0
     for g in groups:

@@ -26,15 +26,13 @@ def steps_for(f: np.ndarray, echoes, step: int = 8, tol: float = 3e-3) -> np.nda
     return np.clip(allowed, 1, step).astype(int)
 
 
-def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8,
-                    polar: bool = True):
+def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0e9, step: int = 8):
     """``fn(f)`` of a response that is smooth in frequency (slabs, bodies), on a long
     uniform increasing grid: evaluated on every ``step``-th bin from ``lo_hz`` to past ``hi_hz``
-    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase (``polar``), or in
-    its real and imaginary parts (for a response whose phase turns little between coarse
-    bins: no unwrapping and no cosines); outside that band (where the front end has cut the
-    signal by 20-50 dB) the edge values are held.  A short grid is evaluated directly.
-    ``fn`` may return several responses, shape (..., n_f)."""
+    and interpolated (cubic Catmull-Rom) in magnitude and unwrapped phase; outside
+    that band (where the front end has cut the signal by 20-50 dB) the edge values
+    are held.  A short grid is evaluated directly.  ``fn`` may return several
+    responses, shape (..., n_f)."""
     coarse = _coarse_bins(f, lo_hz, hi_hz, step)
     if coarse is None:
         return fn(f)
@@ -47,15 +45,11 @@ def smooth_response(fn, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float = 16.0
     hs = hs.reshape(-1, n_sub)
     m = len(hs)
     out = np.empty((m, f.size), complex)
-    inner = out[:, idx[0]:idx[-1] + 1]
-    if polar:
-        y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
-        val = _catmull_rom(y, step)[:, :idx.size]
-        np.multiply(val[:m], np.cos(val[m:]), out=inner.real)     # magnitude and phase, as mag * exp(1j phase)
-        np.multiply(val[:m], np.sin(val[m:]), out=inner.imag)
-    else:
-        val = _catmull_rom(np.concatenate([hs.real, hs.imag]), step)[:, :idx.size]
-        inner.real, inner.imag = val[:m], val[m:]
+    y = np.concatenate([np.abs(hs), np.unwrap(np.angle(hs), axis=-1)])      # (2 m, n_sub)
+    val = _catmull_rom(y, step)[:, :idx.size]
+    inner = out[:, idx[0]:idx[-1] + 1]                 # magnitude and phase, as mag * exp(1j phase)
+    np.multiply(val[:m], np.cos(val[m:]), out=inner.real)
+    np.multiply(val[:m], np.sin(val[m:]), out=inner.imag)
     out[:, :idx[0]] = out[:, idx[0]:idx[0] + 1]
     out[:, idx[-1] + 1:] = out[:, idx[-1]:idx[-1] + 1]
     return out.reshape(*lead, f.size)
@@ -66,7 +60,7 @@ def smooth_delayed(fn, tau_s, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float 
     its own ``tau_s`` (m,), on a long uniform increasing grid: ``fn`` evaluated on every
     ``step``-th bin as :func:`smooth_response` does, interpolated in its real and imaginary
     parts (cubic Catmull-Rom) and multiplied by its delay's phase ramp in one product per
-    coarse interval (the ramp in factors, as :func:`common.propagation.channel.phasors`);
+    coarse interval (the ramp in factors: one per coarse interval, one per offset in it);
     outside ``[lo_hz, hi_hz]`` the edge amplitudes are held under the exact ramp.  A short
     grid is evaluated directly."""
     tau = np.asarray(tau_s, float).ravel()

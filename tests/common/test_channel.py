@@ -173,12 +173,12 @@ def test_phase_ramps_from_their_factors_equal_the_exponentials():
     # the frames' fractional delays and the paths' delay sums take exp(-j 2 pi tau f) on a
     # uniform grid from a few exponentials per row; against the direct ones, on baseband grids
     # of odd, even and fast lengths (FFT order: the increasing grid shifted back)
-    from common.propagation.channel import _grid, phasors
+    from common.propagation.channel import _grid, _phasors
     fe = FrontEnd(fs_hz=10e9, carrier_hz=6.85e9)
     tau = np.arange(0, 1000, 37) / (1000 * fe.fs_hz)
     for n in (777, 2079, 2080, 4096):
         direct = np.exp(-2j * np.pi * fe.grid(n) * tau[:, None])
-        got = np.fft.ifftshift(phasors(tau, _grid(fe, n, shifted=True)), axes=-1)
+        got = np.fft.ifftshift(_phasors(tau, _grid(fe, n, shifted=True)), axes=-1)
         assert got.shape == direct.shape
         assert np.abs(got - direct).max() < 1e-14
 
