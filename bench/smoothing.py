@@ -22,9 +22,10 @@ were taken out):
 - the peak of the links over 2e-2 against the others' (how deep their shadow is).
 
 And the cost (``--cost-epochs``, 0 to skip): the body crossings of the default room's
-16-anchor robot walking its path (every 6th of its first epochs), each epoch's set
-evaluated by the synthesis's interpolation and by the whole response interpolated at every
-8th bin (the former method); the CPU time per epoch, the median of 7 passes.
+16-anchor robot walking its path (every 6th of its first epochs), each epoch's set evaluated
+by the synthesis's interpolation; the CPU time per epoch, the median of 7 passes.  (The cost
+against the code before, which interpolated the whole response, is an A/B of two trees:
+``bench/epoch_ab.py``.)
 """
 
 from __future__ import annotations
@@ -134,8 +135,6 @@ def epoch_screens(epochs: int) -> list:
 def cost(sets: list) -> dict:
     import time
 
-    from common.propagation.body import body_responses
-
     def per_epoch(fn) -> float:
         passes = []
         for _ in range(7):
@@ -146,9 +145,7 @@ def cost(sets: list) -> dict:
         return 1e3 * float(np.median(passes))
 
     return {"epochs": len(sets), "screens_per_epoch": float(np.mean([len(s) for _, s in sets])),
-            "synthesis_ms": per_epoch(lambda f, s: body_responses_smoothed(f, s, step=BODY_STEP)),
-            "whole_response_step_8_ms": per_epoch(lambda f, s: smooth_response(lambda g: body_responses(g, s), f,
-                                                                                 step=8))}
+            "synthesis_ms": per_epoch(lambda f, s: body_responses_smoothed(f, s, step=BODY_STEP))}
 
 
 def main(argv=None) -> int:
@@ -179,8 +176,7 @@ def main(argv=None) -> int:
     if args.cost_epochs:
         c = out["cost"] = cost(epoch_screens(args.cost_epochs))
         print(f"cost over {c['epochs']} epochs' body crossings ({c['screens_per_epoch']:.1f} screens each): "
-              f"synthesis {c['synthesis_ms']:.2f} ms an epoch, the whole response at every 8th bin "
-              f"{c['whole_response_step_8_ms']:.2f} ms")
+              f"{c['synthesis_ms']:.2f} ms an epoch")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
     print(f"wrote {args.json}")
