@@ -72,8 +72,7 @@ def smooth_delayed(fn, tau_s, f: np.ndarray, lo_hz: float = 1.0e9, hi_hz: float 
     m, n_sub = a.shape
     df = (f[-1] - f[0]) / (f.size - 1)
     i0, n_in = idx[0], idx.size
-    apad = np.concatenate([a[:, :1], a, a[:, -1:]], axis=1)
-    win = np.lib.stride_tricks.sliding_window_view(apad, 4, axis=1)[:, :n_sub - 1]       # (m, n_sub - 1, 4)
+    win = _windows(a)
     # the ramp at each coarse interval's start by repeated products (1e-14 after 500 of them)
     outer = np.empty((m, n_sub - 1), complex)
     outer[:, 0] = np.exp(-2j * np.pi * tau * f[i0])
@@ -119,9 +118,15 @@ def _catmull_rom(y: np.ndarray, step: int) -> np.ndarray:
     bins at the same fractions t, so the spline is one small product with precomputed
     weights."""
     n_sub = y.shape[1]
-    ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
-    win = np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :n_sub - 1]   # (m, n_sub - 1, 4)
+    win = _windows(y)
     return np.concatenate([(win @ _catmull_rom_weights(step)).reshape(len(y), (n_sub - 1) * step), y[:, -1:]], axis=1)
+
+
+def _windows(y: np.ndarray) -> np.ndarray:
+    """The four coarse points around each coarse interval of rows ``y`` (m, n_sub), the ends
+    repeated: a view (m, n_sub - 1, 4)."""
+    ypad = np.concatenate([y[:, :1], y, y[:, -1:]], axis=1)
+    return np.lib.stride_tricks.sliding_window_view(ypad, 4, axis=1)[:, :y.shape[1] - 1]
 
 
 @lru_cache(maxsize=4)
