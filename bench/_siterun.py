@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from common.edge.node_util import gps_now_ns  # noqa: E402
 from common.edge.scenario import default_scenario, parse_scenario  # noqa: E402
+from robot.schedule import margins_in  # noqa: E402
 
 TICK = 100.0  # /proc clock ticks per second on Linux
 
@@ -152,6 +153,20 @@ def robot_report(log_path: Path) -> dict | None:
     return {k: int(v) for k, v in found[-1].groupdict().items()} if found else None
 
 
+def robot_margins(log_path: Path) -> list[dict]:
+    """The robot's real-time margin window by window (every 10 s of its run, start-up
+    included; :class:`robot.schedule.Margin`), as its log gives them."""
+    try:
+        text = log_path.read_text(errors="replace")
+    except OSError:
+        return []
+    def ms(x):
+        return None if np.isnan(x) else x
+    return [{"window_s": m.window_s, "processed": m.processed, "lost": m.lost, "busy": m.busy,
+             "epoch_ms_median": ms(m.median_ms), "epoch_ms_p95": ms(m.p95_ms), "epoch_ms_max": ms(m.max_ms),
+             "overloaded": m.overloaded} for m in margins_in(text)]
+
+
 def run_one(n: int, duration: float, port: int, secure: bool = False) -> dict:
     """The default room with ``n`` anchors (:func:`scenario_text`) for ``duration`` s
     (in the secured profile with ``secure``)."""
@@ -194,6 +209,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         proc.send_signal(signal.SIGINT)           # the launcher's clean stop (Ctrl-C)
         out, _ = proc.communicate(timeout=120)
         reports = {rid: robot_report(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
+        margins = {rid: robot_margins(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
         # the measurement window only (start-up, acquisition and shutdown left out): the
         # epochs whose start lies in it, by their number (a fix's epoch starts at epoch x period)
         e0, e1 = -(-gps0 // period_ns), -(-gps1 // period_ns)
@@ -207,7 +223,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         lat_r = np.array([(s - t) / 1e6 for _, _, t, s in mine if s and t])
         per_robot[rid] = {"fixes": len(mine), "fix_fraction": float(len(mine) / span) if span else 0.0,
                           "latency_ms_median": float(np.median(lat_r)) if lat_r.size else None,
-                          "report": reports[rid]}
+                          "report": reports[rid], "margins": margins[rid]}
     rows = [r for r in all_rows if r[0] == robots[0]]
     lat = np.array([(s - t) / 1e6 for _, _, t, s in rows if s and t])
     cpu = {k: (c1[k] - c0[k]) / wall for k in c0}

@@ -32,14 +32,14 @@ from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
 from common.edge.detector_file import load_detector
 from common.edge.geodesy import enu_to_wgs84
 from common.edge.messages import AnchorTruth, Announce, Detection, Fix, IntegrityWarning, Truth, TxEvent
-from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, setup_logging
+from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, number_arg, setup_logging
 from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
 from common.estimation.integrity import AnchorIntegrity
 from common.edge.runs import data_dir
 from robot.front_end import FrontEndProcess
 from robot.journal import Journal
-from robot.schedule import EpochScheduler
+from robot.schedule import EpochScheduler, LoadMeter
 
 HISTORY_PAGE = 2000        # records per history reply at most
 JOURNAL_RETENTION_S = 900  # the journal keeps 15 minutes of epochs
@@ -63,6 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "robot's process, in its idle time (default), or in a process of its own beside "
                         "the receiver, as the hardware records while the processor works (takes the "
                         "synthesis off the receiver's core: for machines with cores to spare)")
+    p.add_argument("--report-every", type=number_arg(0, 3600, "--report-every", open_lo=True), default=10.0,
+                   help="seconds between the robot's reports in its log: what became of its epochs, and its "
+                        "real-time margin (an epoch's processing time against the period, the share of the "
+                        "time its main thread is on a core, the epochs lost); a window that lost over 1 %% of "
+                        "its epochs is logged as a warning (default 10)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_args(p)
     return p
@@ -135,6 +140,7 @@ class RobotNode:
         self.n_warnings = 0
         self.period_ns = int(round(1e9 / sc.timing.rate_hz))
         self.schedule = EpochScheduler(self.period_ns)
+        self.meter = LoadMeter(self.period_ns, time.monotonic(), time.thread_time(), self.schedule.counts)
         self.need = 3                                   # the robot knows its antenna height
         self.journal = journal
         self.prev_fix_epoch = journal.last_epoch()      # the chain goes on across restarts
@@ -238,6 +244,7 @@ class RobotNode:
         t_proc = time.perf_counter()
         deadline = self.schedule.work_deadline_ns(epoch)
         out = self.emu.epoch(t_s, views, self.simultaneous, out_of_time=lambda: gps_now_ns() > deadline)
+        self.meter.epoch(time.perf_counter() - t_proc)
         if self.emu.front_end is not None:
             self.prepare_next()         # the front-end process makes it while this epoch is published
         res = out.result
@@ -315,6 +322,15 @@ class RobotNode:
             self.emu.prepare((nxt * self.period_ns - self.t_start_ns) / 1e9, [self.table.view(a) for a in usable],
                              self.simultaneous)
             self.prepared_epoch = nxt
+
+    def log_margin(self) -> None:
+        """Close the real-time margin's window: its line in the log, and a warning if the robot
+        lost more of its epochs than it may (the main thread's CPU time: this is the thread
+        that runs the epochs)."""
+        m = self.meter.window(time.monotonic(), time.thread_time(), self.schedule.counts)
+        if m.overloaded:
+            self.log.warning("%s", m.advice())
+        self.log.info("%s", m.text())
 
     def report(self) -> str:
         c = self.schedule.counts
@@ -397,10 +413,12 @@ def _run(args, sc, spec, emu, log) -> int:
                 item = inbox.get(0.0)
             if not node.step():
                 node.prepare_next()
-            if time.monotonic() - last_report > 10:
+            if time.monotonic() - last_report > args.report_every:
                 log.info("%s", node.report())
+                node.log_margin()
                 last_report = time.monotonic()
         log.info("down: %s", node.report())
+        node.log_margin()
     journal.close()
     return 0
 

@@ -15,15 +15,28 @@ epoch it does not process is dropped and counted, never queued:
   ``work_deadline_periods`` after its start (:meth:`EpochScheduler.work_deadline_ns`).
 
 So a robot on a loaded machine is behind by at most about one period and is
-back in step as soon as an epoch costs less than the period again.  Times are
-passed in (GPS ns), so the policy is tested without a clock.
+back in step as soon as an epoch costs less than the period again.  What it lost
+is not silent: :class:`LoadMeter` measures, window by window, the robot's
+real-time margin (an epoch's processing time against the period, the share of the
+window its main thread was on a core, the epochs lost), and a window that lost
+more than :data:`LOST_LIMIT` of its epochs is an overload, which the robot logs as a
+warning with what to change.  Times are passed in (GPS ns, seconds), so the policy
+and the meter are tested without a clock.
 """
 
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass, field
 
-__all__ = ["EpochScheduler", "ScheduleCounts"]
+import numpy as np
+
+__all__ = ["EpochScheduler", "ScheduleCounts", "LoadMeter", "Margin", "LOST_LIMIT", "margins_in"]
+
+#: a report window in which the robot lost (dropped late or superseded) more than this share
+#: of its epochs is an overload: the real-time work's target is 99 % of the epochs fixed
+LOST_LIMIT = 0.01
 
 
 @dataclass
@@ -106,3 +119,90 @@ class EpochScheduler:
             return None
         self.counts.started += 1
         return newest, mine
+
+
+@dataclass(frozen=True)
+class Margin:
+    """The robot's real-time margin over one report window."""
+
+    window_s: float
+    period_ms: float
+    processed: int                  # epochs processed (fixed or not)
+    lost: int                       # epochs dropped late or superseded
+    busy: float                     # share of the window the robot's main thread was on a core
+    median_ms: float                # an epoch's processing, start to end (wall time); nan if none
+    p95_ms: float
+    max_ms: float
+
+    @property
+    def lost_fraction(self) -> float:
+        n = self.processed + self.lost
+        return self.lost / n if n else 0.0
+
+    @property
+    def overloaded(self) -> bool:
+        """More than :data:`LOST_LIMIT` of the window's epochs lost."""
+        return self.lost_fraction > LOST_LIMIT
+
+    def text(self) -> str:
+        """One log line (``bench/_siterun.py`` reads it back)."""
+        def ms(x):
+            return "-" if math.isnan(x) else f"{x:.0f}"
+        return (f"real-time margin over {self.window_s:.1f} s: {self.processed} epochs processed, "
+                f"{self.lost} lost ({100 * self.lost_fraction:.1f} %); an epoch {ms(self.median_ms)} ms median, "
+                f"{ms(self.p95_ms)} ms p95, {ms(self.max_ms)} ms max of its {self.period_ms:g} ms period; "
+                f"main thread busy {100 * self.busy:.0f} %")
+
+    def advice(self) -> str:
+        """What to change when the window is an overload."""
+        return (f"this robot cannot keep up with its site: it lost {100 * self.lost_fraction:.1f} % of its "
+                f"epochs (an epoch {self.p95_ms:.0f} ms at p95 against a {self.period_ms:g} ms period, main "
+                f"thread busy {100 * self.busy:.0f} %); lower the site's timing.rate_hz, give the robot fewer "
+                f"anchors, or give it a core to spare (--front-end process moves the emulated synthesis to "
+                f"a second core)")
+
+
+class LoadMeter:
+    """The robot's real-time margin, window by window.
+
+    :meth:`epoch` records each processed epoch's duration (s, wall time: what the period
+    must hold); :meth:`window` closes the window at ``now_s`` with the main thread's CPU
+    time ``cpu_s`` and the scheduler's counts, and opens the next one."""
+
+    def __init__(self, period_ns: int, now_s: float, cpu_s: float, counts: ScheduleCounts):
+        if period_ns <= 0:
+            raise ValueError("period_ns must be > 0")
+        self.period_ms = period_ns / 1e6
+        self._open(now_s, cpu_s, counts)
+
+    def _open(self, now_s: float, cpu_s: float, counts: ScheduleCounts) -> None:
+        self._t0, self._cpu0, self._lost0 = now_s, cpu_s, counts.dropped()
+        self._times: list[float] = []
+
+    def epoch(self, seconds: float) -> None:
+        self._times.append(float(seconds))
+
+    def window(self, now_s: float, cpu_s: float, counts: ScheduleCounts) -> Margin:
+        span = now_s - self._t0
+        t = 1e3 * np.array(self._times)
+        q = np.percentile(t, [50, 95, 100]) if t.size else np.full(3, np.nan)
+        m = Margin(window_s=span, period_ms=self.period_ms, processed=int(t.size),
+                   lost=counts.dropped() - self._lost0,
+                   busy=min(max((cpu_s - self._cpu0) / span, 0.0), 1.0) if span > 0 else 0.0,
+                   median_ms=float(q[0]), p95_ms=float(q[1]), max_ms=float(q[2]))
+        self._open(now_s, cpu_s, counts)
+        return m
+
+
+_MARGIN = re.compile(r"real-time margin over ([\d.]+) s: (\d+) epochs processed, (\d+) lost \([\d.]+ %\); "
+                     r"an epoch ([\d-]+) ms median, ([\d-]+) ms p95, ([\d-]+) ms max of its ([\d.e+-]+) ms "
+                     r"period; main thread busy (\d+) %")
+
+
+def margins_in(text: str) -> list[Margin]:
+    """The margins of :meth:`Margin.text` lines in a log, in order (to the lines' rounding)."""
+    def ms(x):
+        return float("nan") if x == "-" else float(x)
+    return [Margin(window_s=float(w), period_ms=float(per), processed=int(n), lost=int(lost), busy=int(b) / 100,
+                   median_ms=ms(med), p95_ms=ms(p95), max_ms=ms(mx))
+            for w, n, lost, med, p95, mx, per, b in _MARGIN.findall(text)]

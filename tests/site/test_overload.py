@@ -1,0 +1,51 @@
+"""A robot that cannot keep up with its site's rate: it stays in step, and says so.
+
+The site runs at 100 Hz (a 10 ms period), beyond what an emulated epoch costs on any
+machine this runs on (20-30 ms for the default room's four anchors): the robot must drop
+and count what it cannot start in time, keep publishing fixes no older than a few
+periods, and log the overload with its margin, not fall further and further behind.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from common.edge.scenario import parse_scenario
+from robot.schedule import margins_in
+
+from .conftest import ROOT, FixWatch, anchor_args, wait_for
+
+TEXT = (ROOT / "common/data/default_site.toml").read_text().replace("rate_hz = 10.0", "rate_hz = 100.0")
+
+
+def test_an_overloaded_robot_stays_in_step_counts_what_it_drops_and_warns(router, client, procs, tmp_path):
+    assert "rate_hz = 100.0" in TEXT
+    sc = parse_scenario(TEXT)
+    path = tmp_path / "fast.toml"
+    path.write_text(TEXT)
+    watch = FixWatch(client)
+    for a in sc.anchors:
+        procs.start(f"anchor-{a.id}", anchor_args(a, router, ["--scenario", str(path)]))
+    procs.start("robot", ["-m", "robot", "--scenario", str(path), "--report-every", "2", "--connect", router])
+    assert wait_for(lambda: watch.count() >= 10, 60), procs.log("robot")
+    n = watch.count()
+    time.sleep(8)
+    fixes = watch.since(n)
+    # it keeps fixing, and what it publishes is recent: latency bounded, not growing
+    assert len(fixes) >= 20, procs.log("robot")
+    lat = np.array([f.t - f.t_tx_ns / 1e9 for f in fixes])
+    assert np.median(lat) < 0.3 and np.median(lat[-len(lat) // 3:]) < 0.3, lat
+    epochs = [f.epoch for f in fixes]
+    assert epochs == sorted(epochs) and epochs[-1] - epochs[0] > len(fixes), epochs   # epochs were skipped
+    log = procs.log("robot")
+    # the last three full 2 s windows (not the one cut by the end): all in the 8 s watched
+    windows = [m for m in margins_in(log) if m.window_s > 1.5][-3:]
+    assert len(windows) == 3, log
+    for m in windows:
+        assert m.period_ms == 10.0 and 85 <= (m.processed + m.lost) / m.window_s <= 115, m   # 100 Hz
+        assert m.lost > m.processed / 10 and m.overloaded and 0 < m.busy <= 1 and m.median_ms <= m.p95_ms <= m.max_ms
+        assert m.median_ms > 10, m                # an epoch costs more than the 10 ms period
+    assert "WARNING" in log and "this robot cannot keep up with its site" in log
+    assert procs.items["robot"].poll() is None, log          # still running
