@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from common.edge import keys
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode
-from common.edge.messages import (AnchorTruth, Announce, Control, Detection, Fix, IntegrityWarning, Truth,
-                                  TxEvent)
+from common.edge.messages import (AnchorTruth, Announce, Control, Detection, Fix, IntegrityWarning, RobotStatus,
+                                  Truth, TxEvent)
 from robot.node import history_params
 
 COV = ((1e-4, 0.0, 0.0), (0.0, 1e-4, 0.0), (0.0, 0.0, 1e-4))
@@ -34,6 +34,8 @@ VALID = {
     Control: Control(cmd="stop"),
     IntegrityWarning: IntegrityWarning(robot_id="R1", t=1.0, anchor_id="A1", kind="moved", excluded=True,
                                        detail="x"),
+    RobotStatus: RobotStatus(robot_id="R1", t=1.0, window_s=10.0, period_s=0.1, processed=99, lost=1, busy=0.6,
+                             epoch_ms_median=30.0, epoch_ms_p95=60.0, epoch_ms_max=90.0, overloaded=False),
 }
 
 _scalar = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True),

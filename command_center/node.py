@@ -33,14 +33,14 @@ from command_center.localizer import Localizer
 from common.estimation.integrity import moved
 from command_center.export import FORMATS, export
 from command_center.store import RunMismatch, Store
-from command_center.view import SiteView, export_data
+from command_center.view import SiteView, export_data, status_fields
 from command_center.web import LiveHub, WebMap, load_users, parse_listen
 from common.edge.runs import check_run_id, data_dir, find_run, new_run, resume_run
 from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, BusUnreachable, node_session, reports_unreachable
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.edge.geodesy import enu_to_wgs84
-from common.edge.messages import (AnchorOut, Announce, Detection, Fix, IntegrityWarning, RobotOut, VictimOut,
+from common.edge.messages import (AnchorOut, Announce, Detection, Fix, IntegrityWarning, RobotOut, RobotStatus, VictimOut,
                                   WarningOut)
 from common.edge.node_util import (GPS_MINUS_UTC_S, DefaultsHelp, StopFlag, gps_now_ns, node_scenario, number_arg,
                                    setup_logging)
@@ -77,6 +77,7 @@ class State:
         self._heard: set[str] = set()           # anchors announced on the bus in this run (not restored)
         self.warnings: list[IntegrityWarning] = []
         self.anchor_warning: dict[str, str] = {}
+        self.status: dict[str, RobotStatus] = {}    # each robot's last real-time status (not stored)
         self._alive_anchors: set[str] = set()
         for (p,) in store.warnings():
             self._warning(decode(p, IntegrityWarning))
@@ -239,11 +240,23 @@ class State:
         for a in self.anchors_map(alive_anchors)["anchors"]:
             self.view.anchor(a, a["alive"])
 
+    def add_status(self, st: RobotStatus) -> bool:
+        """A robot's real-time status; True if it changed whether the robot keeps up (the
+        first status of a robot counts as a change only when it is an overload)."""
+        with self.lock:
+            prev = self.status.get(st.robot_id)
+            if prev is not None and st.t < prev.t:
+                return False                    # an older one, late
+            self.status[st.robot_id] = st
+        self.view.robot_status(st.robot_id, status_fields(st))
+        return st.overloaded != (False if prev is None else prev.overloaded)
+
     def robots_map(self, alive_robots: set[str]) -> dict:
         with self.lock:
             return {"robots": [_reply(RobotOut(robot_id=rid, epoch=f.epoch, t=f.t, enu_m=f.enu_m,
                                                lat_deg=f.lat_deg, lon_deg=f.lon_deg, alt_m=f.alt_m, fixes=n,
-                                               anchors=f.anchors, alive=rid in alive_robots))
+                                               anchors=f.anchors, alive=rid in alive_robots,
+                                               **status_fields(self.status.get(rid))))
                                for rid, (f, n) in sorted(self.robots.items())]}
 
     def anchors_map(self, alive_anchors: set[str]) -> dict:
@@ -253,6 +266,14 @@ class State:
                                                  alive=a.anchor_id in alive_anchors,
                                                  warning=self.anchor_warning.get(a.anchor_id, "")))
                                 for a in sorted(self.anchors.values(), key=lambda a: a.anchor_id)]}
+
+
+def _realtime(r: dict) -> str:
+    """A robot's last real-time status in a few words (the robots reply's fields)."""
+    if r.get("busy") is None:
+        return "-"
+    word = "OVERLOADED" if r["overloaded"] else "keeps up"
+    return f"{word}, busy {100 * r['busy']:.0f} %, lost {100 * r['lost_fraction']:.1f} %"
 
 
 DEFAULT_WEB = "127.0.0.1:8470"
@@ -410,10 +431,12 @@ def query(args) -> int:
                   f"{v['sigma_m']:8.3f} {v['detections']:10d} {_utc(v['first_seen']):>20} "
                   f"{_utc(v['last_seen']) + ' (' + _ago(now - v['last_seen']) + ')':>28}")
     elif args.what == "robots":
-        print(f"{'robot':<8} {'alive':<6} {'last fix (UTC)':>28} {'east m':>8} {'north m':>8} {'fixes':>7} anchors")
+        print(f"{'robot':<8} {'alive':<6} {'last fix (UTC)':>28} {'east m':>8} {'north m':>8} {'fixes':>7} "
+              f"{'real time':<24} anchors")
         for r in rows:
             print(f"{r['robot_id']:<8} {str(r['alive']):<6} {_utc(r['t']) + ' (' + _ago(now - r['t']) + ')':>28} "
-                  f"{r['enu_m'][0]:8.3f} {r['enu_m'][1]:8.3f} {r['fixes']:7d} {','.join(r['anchors'])}")
+                  f"{r['enu_m'][0]:8.3f} {r['enu_m'][1]:8.3f} {r['fixes']:7d} {_realtime(r):<24} "
+                  f"{','.join(r['anchors'])}")
     elif args.what == "warnings":
         print(f"{'time (UTC)':>28} {'robot':<8} {'anchor':<8} {'kind':<15} {'out':<5} detail")
         for w in rows:
@@ -474,6 +497,7 @@ def main(argv: list[str] | None = None) -> int:
         decl.add(session.declare_subscriber(keys.detection(site), inbox.callback("detection")))
         decl.add(session.declare_subscriber(keys.announce(site), inbox.callback("announce")))
         decl.add(session.declare_subscriber(keys.warning(site), inbox.callback("warning")))
+        decl.add(session.declare_subscriber(keys.status(site), inbox.callback("status")))
         decl.add(session.liveliness().declare_subscriber(keys.alive_all(site), inbox.callback("alive"),
                                                          history=True))
         qbls = {w: decl.add(session.declare_queryable(keys.cc(site, w), handler=zenoh.handlers.FifoChannel(64)))
@@ -596,6 +620,18 @@ def main(argv: list[str] | None = None) -> int:
                             (log.info if w.kind == "cleared" else log.warning)(
                                 "robot %s: anchor %s %s: %s", w.robot_id, w.anchor_id or "-", w.kind, w.detail)
                             state.push_anchors(alive["anchor"])
+                    elif tag == "status":
+                        st = decode_keyed(data, RobotStatus, key, "robot_id")
+                        if st.robot_id not in alive["robot"]:
+                            raise ValueError(f"refused: robot {st.robot_id!r} is not a live member of the site")
+                        if state.add_status(st):
+                            (log.warning if st.overloaded else log.info)(
+                                "robot %s %s: %d of %d epochs lost in %.0f s, an epoch %s ms at p95 of its %.0f ms "
+                                "period, main thread busy %.0f %%", st.robot_id,
+                                "cannot keep up with the site" if st.overloaded else "keeps up again",
+                                st.lost, st.lost + st.processed, st.window_s,
+                                "-" if st.epoch_ms_p95 is None else f"{st.epoch_ms_p95:.0f}", 1e3 * st.period_s,
+                                100 * st.busy)
                     elif tag == "alive":
                         _, role, nid = keys.parse_alive(key)
                         if role in alive:

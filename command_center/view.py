@@ -29,6 +29,15 @@ TRACK_POINTS = 600
 TAIL_POINTS = 40
 
 
+def status_fields(st) -> dict:
+    """What the robots reply and the site map say of a robot's last real-time status
+    (a :class:`common.edge.messages.RobotStatus`, or None before its first)."""
+    if st is None:
+        return {"busy": None, "lost_fraction": None, "epoch_ms_p95": None, "overloaded": None}
+    return {"busy": st.busy, "lost_fraction": round(st.lost_fraction, 4), "epoch_ms_p95": st.epoch_ms_p95,
+            "overloaded": st.overloaded}
+
+
 def _unix(t_gps: float) -> float:
     return float(t_gps) - GPS_MINUS_UTC_S
 
@@ -63,6 +72,7 @@ class SiteView:
         self.lock = threading.Lock()
         self.tracks: dict[str, deque] = {}
         self.robot_state: dict[str, dict] = {}
+        self.status: dict[str, dict] = {}           # robot -> its last real-time status' fields
         self.anchor_left: dict[str, float] = {}
         self.evidence: dict | None = None
         self.evidence_version = 0
@@ -87,11 +97,25 @@ class SiteView:
                   "fix_enu_m": [round(x, 4) for x in f.enu_m], "cov_en_m2": cov_2d(cov),
                   "lat_deg": f.lat_deg, "lon_deg": f.lon_deg, "fixes": fixes, "alive": alive,
                   "links": links, "held_out": list(f.held_out), "track_event": f.track_event,
-                  "stored_unix_ms": None if stored_unix is None else round(stored_unix * 1000, 1)}
+                  "stored_unix_ms": None if stored_unix is None else round(stored_unix * 1000, 1),
+                  **self.status.get(f.robot_id, status_fields(None))}
             self.robot_state[f.robot_id] = st
             ev = dict(st, track_tail=list(tr)[-TAIL_POINTS:])
         if live and self.hub is not None:
             self.hub.publish(f"robot/{f.robot_id}", "robot", ev)
+
+    def robot_status(self, rid: str, fields: dict) -> None:
+        """A robot's last real-time status (``busy``, ``lost_fraction``, ``epoch_ms_p95``,
+        ``overloaded``): kept beside its fix, sent with it."""
+        with self.lock:
+            self.status[rid] = dict(fields)
+            st = self.robot_state.get(rid)
+            if st is None or all(st.get(k) == v for k, v in fields.items()):
+                return
+            st.update(fields)
+            ev = dict(st, track_tail=list(self.tracks.get(rid, []))[-TAIL_POINTS:])
+        if self.hub is not None:
+            self.hub.publish(f"robot/{rid}", "robot", ev)
 
     def robot_alive(self, rid: str, alive: bool) -> None:
         with self.lock:

@@ -374,6 +374,22 @@ def run(argv) -> int:
             (held.setdefault(w.robot_id, {}).__setitem__(w.anchor_id, w.kind) if w.excluded
              else held.setdefault(w.robot_id, {}).pop(w.anchor_id, None))
 
+    realtime: dict[str, dict] = {}               # robot -> its last real-time status (the cc's robots reply)
+
+    def realtime_from(rows: list) -> None:
+        for r in rows:
+            if not isinstance(r, dict) or r.get("busy") is None:
+                continue
+            was = realtime.get(r["robot_id"], {}).get("overloaded", False)
+            realtime[r["robot_id"]] = {k: r[k] for k in ("busy", "lost_fraction", "overloaded")}
+            if r["overloaded"] != was:
+                what = (f"cannot keep up: lost {100 * r['lost_fraction']:.1f} % of its epochs, main thread busy "
+                        f"{100 * r['busy']:.0f} % (its log says what to change)" if r["overloaded"]
+                        else "keeps up again")
+                say(f"robot {r['robot_id']} {what}")
+                recent_warnings.append(f"{time.strftime('%H:%M:%S')} {r['robot_id']}: {what}")
+                del recent_warnings[:-20]
+
     decl = Declarations()
     decl.add(monitor.declare_subscriber(keys.truth(site), on_truth))
     decl.add(monitor.declare_subscriber(keys.warning(site), on_warning))
@@ -410,13 +426,19 @@ def run(argv) -> int:
                             vic = decode_map(rep.ok.payload.to_bytes()).get("victims", [])
                         except DecodeError:
                             pass
+                for rep in monitor.get(keys.cc(site, "robots"), timeout=0.5):
+                    if rep.ok is not None:
+                        try:
+                            realtime_from(decode_map(rep.ok.payload.to_bytes()).get("robots", []))
+                        except (DecodeError, KeyError, TypeError):
+                            pass
                 known_anchors |= alive_anchors
                 robots = []
                 for rid, ts in fixes.items():
                     err = errors.get(rid, [])[-20:]
                     robots.append({"id": rid, "fixes_per_s": len([x for x in ts if x > now - 5]) / 5,
                                    "error_mm": 1000 * sorted(err)[len(err) // 2] if err else None,
-                                   "held_out": dict(held.get(rid, {}))})
+                                   "held_out": dict(held.get(rid, {})), "realtime": realtime.get(rid)})
                     del ts[:-200]                  # 20 s at 10 Hz: the window needs 5 s
                     del errors.get(rid, [])[:-200]
                 snap = {"t_s": now - t0, "site": site, "run_id": run_id, "url": shown_url,

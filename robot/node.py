@@ -31,7 +31,7 @@ from common.edge.bus import Inbox, add_zenoh_args, node_session, reports_unreach
 from common.edge.codec import DecodeError, decode_keyed, encode, encode_map
 from common.edge.detector_file import load_detector
 from common.edge.geodesy import enu_to_wgs84
-from common.edge.messages import AnchorTruth, Announce, Detection, Fix, IntegrityWarning, Truth, TxEvent
+from common.edge.messages import AnchorTruth, Announce, Detection, Fix, IntegrityWarning, RobotStatus, Truth, TxEvent
 from common.edge.node_util import StopFlag, gps_now_ns, node_scenario, number_arg, setup_logging
 from common.emulation.robot_model import AnchorView, CoefficientPulse
 from common.edge.scenario import ScenarioError
@@ -151,6 +151,7 @@ class RobotNode:
         self.pub_fix = decl.add(session.declare_publisher(k.fix(self.site, spec.id)))
         self.pub_det = decl.add(session.declare_publisher(k.detection(self.site, spec.id)))
         self.pub_warn = decl.add(session.declare_publisher(k.warning(self.site, spec.id)))
+        self.pub_status = decl.add(session.declare_publisher(k.status(self.site, spec.id)))
         self.pub_truth = decl.add(session.declare_publisher(k.truth(self.site, spec.id))) if publish_truth else None
 
     # -- messages ---------------------------------------------------------------------------
@@ -324,13 +325,22 @@ class RobotNode:
             self.prepared_epoch = nxt
 
     def log_margin(self) -> None:
-        """Close the real-time margin's window: its line in the log, and a warning if the robot
-        lost more of its epochs than it may (the main thread's CPU time: this is the thread
-        that runs the epochs)."""
+        """Close the real-time margin's window: its line in the log, a warning if the robot
+        lost more of its epochs than it may, and its :class:`RobotStatus` on the bus (the main
+        thread's CPU time: this is the thread that runs the epochs)."""
         m = self.meter.window(time.monotonic(), time.thread_time(), self.schedule.counts)
         if m.overloaded:
             self.log.warning("%s", m.advice())
         self.log.info("%s", m.text())
+        if m.window_s <= 0:
+            return
+
+        def ms(x):
+            return None if np.isnan(x) else float(x)
+        self.pub_status.put(encode(RobotStatus(
+            robot_id=self.spec.id, t=gps_now_ns() / 1e9, window_s=m.window_s, period_s=m.period_ms / 1e3,
+            processed=m.processed, lost=m.lost, busy=m.busy, epoch_ms_median=ms(m.median_ms),
+            epoch_ms_p95=ms(m.p95_ms), epoch_ms_max=ms(m.max_ms), overloaded=m.overloaded)))
 
     def report(self) -> str:
         c = self.schedule.counts

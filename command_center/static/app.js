@@ -220,6 +220,14 @@ function drawTables() {
     const tr = rb.insertRow();
     for (const t of [r.robot_id + (r.alive ? "" : " (gone)"), `${r.enu_m[0].toFixed(2)}, ${r.enu_m[1].toFixed(2)}`,
                      r.fixes, `${utc(r.t).slice(11)} (${ago(r.t)})`]) tr.insertCell().textContent = t;
+    // its real-time status (schema 5): an overloaded robot drops epochs, its fixes thin out
+    const rt = tr.insertCell();
+    if (r.busy === null || r.busy === undefined) rt.textContent = "-";
+    else {
+      rt.textContent = `${r.overloaded ? "OVERLOADED" : "keeps up"}, busy ${Math.round(100 * r.busy)} %, ` +
+                       `lost ${(100 * r.lost_fraction).toFixed(1)} %`;
+      if (r.overloaded) rt.className = "overloaded";
+    }
   }
   const ab = document.querySelector("#anchors tbody");
   ab.textContent = "";

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 __all__ = ["ROLES", "check_id", "alive", "alive_all", "announce", "tx", "control", "fix", "detection",
-           "truth", "anchor_truth", "warning", "history", "cc", "CC_QUERIES", "parse_id", "parse_alive"]
+           "truth", "anchor_truth", "warning", "status", "history", "cc", "CC_QUERIES", "parse_id", "parse_alive"]
 
 ROLES = ("anchor", "robot", "cc")
 _ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -72,6 +72,11 @@ def anchor_truth(site: str, anchor_id: str = "*") -> str:
 def warning(site: str, robot_id: str = "*") -> str:
     """A robot's anchor-integrity warnings."""
     return f"{_base(site)}/robot/{_node(robot_id)}/warning"
+
+
+def status(site: str, robot_id: str = "*") -> str:
+    """A robot's real-time status (its margin, every report window)."""
+    return f"{_base(site)}/robot/{_node(robot_id)}/status"
 
 
 def history(site: str, robot_id: str = "*") -> str:

@@ -13,9 +13,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from common.edge.keys import check_id
 
 __all__ = ["SCHEMA_VERSION", "Announce", "TxEvent", "Fix", "Detection", "Truth", "AnchorTruth", "Control",
-           "IntegrityWarning", "WARNING_KINDS", "VictimOut", "RobotOut", "AnchorOut", "WarningOut"]
+           "IntegrityWarning", "WARNING_KINDS", "RobotStatus", "VictimOut", "RobotOut", "AnchorOut", "WarningOut"]
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -23,7 +23,7 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 
 class _Msg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-    v: Literal[4] = SCHEMA_VERSION
+    v: Literal[5] = SCHEMA_VERSION
 
 
 class Announce(_Msg):
@@ -172,6 +172,46 @@ class IntegrityWarning(_Msg):
         return v if v == "" else check_id(v)
 
 
+class RobotStatus(_Msg):
+    """A robot's real-time margin over its last report window (``robot.schedule.Margin``),
+    every window (10 s by default).  Key ``uwb/<site>/robot/<id>/status``.
+
+    ``lost``: epochs dropped late or superseded; ``busy``: the share of the window its main
+    thread was on a core; the epoch times (ms, processing start to end) are None in a window
+    without an epoch; ``overloaded``: it lost more than 1 % of the window's epochs."""
+
+    robot_id: str
+    t: float
+    window_s: float = Field(gt=0)
+    period_s: float = Field(gt=0)
+    processed: int = Field(ge=0)
+    lost: int = Field(ge=0)
+    busy: float = Field(ge=0, le=1)
+    epoch_ms_median: float | None = Field(None, ge=0)
+    epoch_ms_p95: float | None = Field(None, ge=0)
+    epoch_ms_max: float | None = Field(None, ge=0)
+    overloaded: bool
+
+    @field_validator("robot_id")
+    @classmethod
+    def _rid(cls, v):
+        return check_id(v)
+
+    @model_validator(mode="after")
+    def _order(self):
+        times = (self.epoch_ms_median, self.epoch_ms_p95, self.epoch_ms_max)
+        if (self.processed == 0) != (self.epoch_ms_median is None) or (None in times) != all(t is None for t in times):
+            raise ValueError("epoch times are given exactly when epochs were processed")
+        if self.processed and not times[0] <= times[1] <= times[2]:
+            raise ValueError("epoch times must be median <= p95 <= max")
+        return self
+
+    @property
+    def lost_fraction(self) -> float:
+        n = self.processed + self.lost
+        return self.lost / n if n else 0.0
+
+
 class Control(_Msg):
     """A command to an anchor.  Key ``uwb/<site>/anchor/<id>/control``."""
 
@@ -201,6 +241,12 @@ class RobotOut(_Msg):
     fixes: int
     anchors: tuple[str, ...]
     alive: bool
+    #: its last real-time status (schema 5): the window's main-thread share, lost share, an
+    #: epoch's 95th percentile (ms), whether it was an overload; None before the first
+    busy: float | None = None
+    lost_fraction: float | None = None
+    epoch_ms_p95: float | None = None
+    overloaded: bool | None = None
 
 
 class AnchorOut(_Msg):

@@ -26,7 +26,7 @@ What each identity may send (ingress; what reaches a node is what it declared):
 |---|---|
 | anchor X | put on ``anchor/X/**``; its liveliness token; answer ``anchor/X/announce``; subscribe to ``anchor/X/control``; ask whether its id is taken |
 | robot R | put on ``robot/R/**``; its token; answer ``robot/R/history``; subscribe to the anchors and their tokens; query announcements |
-| cc | subscribe to the robots' fixes, detections and warnings, the announcements, every token; answer ``cc/*``; query histories and announcements; its token |
+| cc | subscribe to the robots' fixes, detections, warnings and statuses, the announcements, every token; answer ``cc/*``; query histories and announcements; its token |
 | operator | put on ``anchor/*/control`` (stop an anchor); subscribe to fixes, truths and warnings; query ``cc/*``; the tokens |
 | rescuer | query ``cc/*`` |
 
@@ -94,7 +94,8 @@ def acl(site: str, ids: dict[str, list[str]]) -> dict:
                   [f"{b}/alive/anchor/*"])])
     grant("cc", ["cc"], [
         _rule("cc-hear", ["declare_subscriber"], [f"{b}/robot/*/fix", f"{b}/robot/*/detection",
-                                                  f"{b}/robot/*/warning", f"{b}/anchor/*/announce"]),
+                                                  f"{b}/robot/*/warning", f"{b}/robot/*/status",
+                                                  f"{b}/anchor/*/announce"]),
         _rule("cc-tokens", ["declare_liveliness_subscriber", "liveliness_query"], [f"{b}/alive/**"]),
         _rule("cc-token", ["liveliness_token"], [f"{b}/alive/cc/cc"]),
         _rule("cc-serve", ["declare_queryable", "reply"], [f"{b}/cc/*"]),

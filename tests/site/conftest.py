@@ -170,7 +170,7 @@ def running_site(logdir: Path):
         procs.start("cc", ["-m", "command_center", "--db", str(db), "--connect", ep])
         for a in SC.anchors:
             procs.start(f"anchor-{a.id}", anchor_args(a, ep))
-        procs.start("robot", ["-m", "robot", "--connect", ep])
+        procs.start("robot", ["-m", "robot", "--report-every", "2", "--connect", ep])
         assert wait_for(lambda: watch.count() >= 10, 30), procs.log("robot")
         yield Site(ep, client, procs, watch, db)
     finally:

@@ -15,17 +15,20 @@ import numpy as np
 from common.edge.scenario import parse_scenario
 from robot.schedule import margins_in
 
-from .conftest import ROOT, FixWatch, anchor_args, wait_for
+from .conftest import ROOT, FixWatch, anchor_args, query, wait_for
 
 TEXT = (ROOT / "common/data/default_site.toml").read_text().replace("rate_hz = 10.0", "rate_hz = 100.0")
 
 
 def test_an_overloaded_robot_stays_in_step_counts_what_it_drops_and_warns(router, client, procs, tmp_path):
+    """... and the command center knows: its robots reply says the robot is overloaded."""
     assert "rate_hz = 100.0" in TEXT
     sc = parse_scenario(TEXT)
     path = tmp_path / "fast.toml"
     path.write_text(TEXT)
     watch = FixWatch(client)
+    procs.start("cc", ["-m", "command_center", "--scenario", str(path), "--db", str(tmp_path / "cc.sqlite"),
+                       "--connect", router])
     for a in sc.anchors:
         procs.start(f"anchor-{a.id}", anchor_args(a, router, ["--scenario", str(path)]))
     procs.start("robot", ["-m", "robot", "--scenario", str(path), "--report-every", "2", "--connect", router])
@@ -49,3 +52,8 @@ def test_an_overloaded_robot_stays_in_step_counts_what_it_drops_and_warns(router
         assert m.median_ms > 10, m                # an epoch costs more than the 10 ms period
     assert "WARNING" in log and "this robot cannot keep up with its site" in log
     assert procs.items["robot"].poll() is None, log          # still running
+    row = wait_for(lambda: (query(client, "robots") or {"robots": [{}]})["robots"][0].get("overloaded"), 5)
+    assert row is True, query(client, "robots")
+    rep = query(client, "robots")["robots"][0]
+    assert rep["lost_fraction"] > 0.1 and rep["busy"] > 0.5 and rep["epoch_ms_p95"] > 10
+    assert "robot R1 cannot keep up with the site" in procs.log("cc")

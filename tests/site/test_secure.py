@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -145,6 +146,9 @@ def test_the_default_site_runs_secured_and_finds_its_victims(tmp_path):
     assert len(found) == len(truth), final
     for t in truth:
         assert min(((f[0] - t[0]) ** 2 + (f[1] - t[1]) ** 2) ** 0.5 for f in found) < 0.3, final
+    # the robot's real-time status passed the access control to the command center, whose robots
+    # reply the launcher's status lines show
+    assert re.search(r"R1: [\d.]+ fixes/s.*, (keeps up|OVERLOADED) \(busy \d+ %, lost [\d.]+ %\)", stdout), stdout
     # nothing was refused in the site's own traffic
     logs = "".join(p.read_text() for p in (tmp_path / "logs").glob("*.log"))
     assert "Unable to connect" not in logs
