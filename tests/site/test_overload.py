@@ -8,6 +8,8 @@ periods, and log the overload with its margin, not fall further and further behi
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -57,3 +59,11 @@ def test_an_overloaded_robot_stays_in_step_counts_what_it_drops_and_warns(router
     rep = query(client, "robots")["robots"][0]
     assert rep["lost_fraction"] > 0.1 and rep["busy"] > 0.5 and rep["epoch_ms_p95"] > 10
     assert "robot R1 cannot keep up with the site" in procs.log("cc")
+
+
+def test_a_bad_report_interval_is_a_clear_error():
+    for value, message in (("0", "must be in (0, 3600], got 0"), ("nan", "must be finite"),
+                           ("abc", "must be a number, got 'abc'")):
+        r = subprocess.run([sys.executable, "-m", "robot", f"--report-every={value}", "--connect",
+                            "tcp/127.0.0.1:1"], capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+        assert r.returncode == 2 and f"--report-every {message}" in r.stderr and "Traceback" not in r.stderr, r.stderr
