@@ -40,8 +40,9 @@ from common.edge import keys
 from common.edge.bus import Inbox, add_zenoh_args, BusUnreachable, node_session, reports_unreachable
 from common.edge.codec import DecodeError, decode, decode_keyed, decode_map, encode_map
 from common.edge.geodesy import enu_to_wgs84
-from common.edge.messages import (AnchorOut, Announce, Detection, Fix, IntegrityWarning, RobotOut, RobotStatus, VictimOut,
-                                  WarningOut)
+from common.edge.messages import (AnchorOut, Announce, Detection, Fix, IntegrityWarning, RobotOut, RobotStatus,
+                                  VictimOut, WarningOut)
+from common.edge.status import realtime_words
 from common.edge.node_util import (GPS_MINUS_UTC_S, DefaultsHelp, StopFlag, gps_now_ns, node_scenario, number_arg,
                                    setup_logging)
 from common.edge.scenario import ScenarioError
@@ -268,14 +269,6 @@ class State:
                                 for a in sorted(self.anchors.values(), key=lambda a: a.anchor_id)]}
 
 
-def _realtime(r: dict) -> str:
-    """A robot's last real-time status in a few words (the robots reply's fields)."""
-    if r.get("busy") is None:
-        return "-"
-    word = "OVERLOADED" if r["overloaded"] else "keeps up"
-    return f"{word}, busy {100 * r['busy']:.0f} %, lost {100 * r['lost_fraction']:.1f} %"
-
-
 DEFAULT_WEB = "127.0.0.1:8470"
 
 
@@ -432,10 +425,10 @@ def query(args) -> int:
                   f"{_utc(v['last_seen']) + ' (' + _ago(now - v['last_seen']) + ')':>28}")
     elif args.what == "robots":
         print(f"{'robot':<8} {'alive':<6} {'last fix (UTC)':>28} {'east m':>8} {'north m':>8} {'fixes':>7} "
-              f"{'real time':<24} anchors")
+              f"{'real time':<32} anchors")
         for r in rows:
             print(f"{r['robot_id']:<8} {str(r['alive']):<6} {_utc(r['t']) + ' (' + _ago(now - r['t']) + ')':>28} "
-                  f"{r['enu_m'][0]:8.3f} {r['enu_m'][1]:8.3f} {r['fixes']:7d} {_realtime(r):<24} "
+                  f"{r['enu_m'][0]:8.3f} {r['enu_m'][1]:8.3f} {r['fixes']:7d} {realtime_words(r if r.get('busy') is not None else None):<32} "
                   f"{','.join(r['anchors'])}")
     elif args.what == "warnings":
         print(f"{'time (UTC)':>28} {'robot':<8} {'anchor':<8} {'kind':<15} {'out':<5} detail")

@@ -146,20 +146,22 @@ class Margin:
 
     def text(self) -> str:
         """One log line (``bench/_siterun.py`` reads it back)."""
-        def ms(x):
-            return "-" if math.isnan(x) else f"{x:.0f}"
         return (f"real-time margin over {self.window_s:.1f} s: {self.processed} epochs processed, "
-                f"{self.lost} lost ({100 * self.lost_fraction:.1f} %); an epoch {ms(self.median_ms)} ms median, "
-                f"{ms(self.p95_ms)} ms p95, {ms(self.max_ms)} ms max of its {self.period_ms:g} ms period; "
+                f"{self.lost} lost ({100 * self.lost_fraction:.1f} %); an epoch {_ms(self.median_ms)} ms median, "
+                f"{_ms(self.p95_ms)} ms p95, {_ms(self.max_ms)} ms max of its {self.period_ms:g} ms period; "
                 f"main thread busy {100 * self.busy:.0f} %")
 
     def advice(self) -> str:
         """What to change when the window is an overload."""
         return (f"this robot cannot keep up with its site: it lost {100 * self.lost_fraction:.1f} % of its "
-                f"epochs (an epoch {self.p95_ms:.0f} ms at p95 against a {self.period_ms:g} ms period, main "
+                f"epochs (an epoch {_ms(self.p95_ms)} ms at p95 against a {self.period_ms:g} ms period, main "
                 f"thread busy {100 * self.busy:.0f} %); lower the site's timing.rate_hz, give the robot fewer "
                 f"anchors, or give it a core to spare (--front-end process moves the emulated synthesis to "
                 f"a second core)")
+
+
+def _ms(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.0f}"
 
 
 class LoadMeter:

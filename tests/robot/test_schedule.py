@@ -117,6 +117,10 @@ def test_the_overload_limit_and_an_idle_window():
     m = LoadMeter(P, now_s=0.0, cpu_s=0.0, counts=s.counts)
     w = m.window(now_s=10.0, cpu_s=0.0, counts=s.counts)
     assert w.processed == 0 and math.isnan(w.median_ms) and not w.overloaded and "- ms median" in w.text()
+    # a window that lost every epoch (a stalled robot) is an overload without an epoch time
+    s.counts.dropped_late += 5
+    w = m.window(now_s=12.0, cpu_s=0.0, counts=s.counts)
+    assert w.overloaded and w.lost_fraction == 1.0 and "an epoch - ms at p95" in w.advice()
     # exactly at the limit is not an overload, one more lost epoch is
     n = round(1 / LOST_LIMIT)
     for lost, over in ((1, False), (2, True)):
