@@ -14,6 +14,7 @@ kernel.  numba is not a dependency of the project: ``pip install numba`` first.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import subprocess
 import sys
@@ -87,9 +88,7 @@ def main(argv=None) -> int:
     ap.add_argument("--anchors", type=int, default=16)
     ap.add_argument("--epochs", type=int, default=30)
     args = ap.parse_args(argv)
-    try:
-        import numba  # noqa: F401
-    except ImportError:
+    if importlib.util.find_spec("numba") is None:
         print("numba is not installed: pip install numba", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as td:
