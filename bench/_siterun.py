@@ -140,26 +140,27 @@ _REPORT = re.compile(
     r"captures prepared ahead used (?P<prepared_used>\d+) missed (?P<prepared_missed>\d+)")
 
 
-def robot_report(log_path: Path) -> dict | None:
-    """The counts of a robot's last report in its log (its whole run, start-up and acquisition
-    included, not only the measurement window): fixes, epochs without a fix, dropped late or
-    superseded, with too few anchors, acquisition searches cut, captures prepared ahead used and
-    missed; None if the log holds no report."""
+def robot_log(log_path: Path) -> tuple[dict | None, list[dict]]:
+    """What a robot's log says of its run: its last report and its real-time margins."""
     try:
         text = log_path.read_text(errors="replace")
     except OSError:
-        return None
+        text = ""
+    return robot_report(text), robot_margins(text)
+
+
+def robot_report(text: str) -> dict | None:
+    """The counts of a robot's last report in its log's ``text`` (its whole run, start-up and
+    acquisition included, not only the measurement window): fixes, epochs without a fix,
+    dropped late or superseded, with too few anchors, acquisition searches cut, captures
+    prepared ahead used and missed; None if the log holds no report."""
     found = list(_REPORT.finditer(text))
     return {k: int(v) for k, v in found[-1].groupdict().items()} if found else None
 
 
-def robot_margins(log_path: Path) -> list[dict]:
+def robot_margins(text: str) -> list[dict]:
     """The robot's real-time margin window by window (every 10 s of its run, start-up
-    included; :class:`robot.schedule.Margin`), as its log gives them."""
-    try:
-        text = log_path.read_text(errors="replace")
-    except OSError:
-        return []
+    included; :class:`robot.schedule.Margin`), as its log's ``text`` gives them."""
     def ms(x):
         return None if np.isnan(x) else x
     return [{"window_s": m.window_s, "processed": m.processed, "lost": m.lost, "busy": m.busy,
@@ -208,8 +209,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         gps1 = gps_now_ns()
         proc.send_signal(signal.SIGINT)           # the launcher's clean stop (Ctrl-C)
         out, _ = proc.communicate(timeout=120)
-        reports = {rid: robot_report(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
-        margins = {rid: robot_margins(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
+        logs = {rid: robot_log(Path(td) / "logs" / f"robot-{rid}.log") for rid in robots}
         # the measurement window only (start-up, acquisition and shutdown left out): the
         # epochs whose start lies in it, by their number (a fix's epoch starts at epoch x period)
         e0, e1 = -(-gps0 // period_ns), -(-gps1 // period_ns)
@@ -223,7 +223,7 @@ def run_site(text: str, duration: float, port: int, secure: bool = False, front_
         lat_r = np.array([(s - t) / 1e6 for _, _, t, s in mine if s and t])
         per_robot[rid] = {"fixes": len(mine), "fix_fraction": float(len(mine) / span) if span else 0.0,
                           "latency_ms_median": float(np.median(lat_r)) if lat_r.size else None,
-                          "report": reports[rid], "margins": margins[rid]}
+                          "report": logs[rid][0], "margins": logs[rid][1]}
     rows = [r for r in all_rows if r[0] == robots[0]]
     lat = np.array([(s - t) / 1e6 for _, _, t, s in rows if s and t])
     cpu = {k: (c1[k] - c0[k]) / wall for k in c0}

@@ -200,9 +200,10 @@ class RobotStatus(_Msg):
     @model_validator(mode="after")
     def _order(self):
         times = (self.epoch_ms_median, self.epoch_ms_p95, self.epoch_ms_max)
-        if (self.processed == 0) != (self.epoch_ms_median is None) or (None in times) != all(t is None for t in times):
+        given = [t is not None for t in times]
+        if any(given) != all(given) or all(given) != (self.processed > 0):
             raise ValueError("epoch times are given exactly when epochs were processed")
-        if self.processed and not times[0] <= times[1] <= times[2]:
+        if all(given) and not times[0] <= times[1] <= times[2]:
             raise ValueError("epoch times must be median <= p95 <= max")
         return self
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 
@@ -36,7 +35,13 @@ def test_an_overloaded_robot_stays_in_step_counts_what_it_drops_and_warns(router
     procs.start("robot", ["-m", "robot", "--scenario", str(path), "--report-every", "2", "--connect", router])
     assert wait_for(lambda: watch.count() >= 10, 60), procs.log("robot")
     n = watch.count()
-    time.sleep(8)
+
+    def full_windows():                           # its 2 s windows (not the one cut by the end)
+        return [m for m in margins_in(procs.log("robot")) if m.window_s > 1.5]
+    w0 = len(full_windows())
+    # watched until three more full windows have passed (about 6 s) and 20 fixes are in
+    assert wait_for(lambda: len(full_windows()) >= w0 + 3 and watch.count() - n >= 20, 30, 0.2), \
+        procs.log("robot")
     fixes = watch.since(n)
     # it keeps fixing, and what it publishes is recent: latency bounded, not growing
     assert len(fixes) >= 20, procs.log("robot")
@@ -45,9 +50,8 @@ def test_an_overloaded_robot_stays_in_step_counts_what_it_drops_and_warns(router
     epochs = [f.epoch for f in fixes]
     assert epochs == sorted(epochs) and epochs[-1] - epochs[0] > len(fixes), epochs   # epochs were skipped
     log = procs.log("robot")
-    # the last three full 2 s windows (not the one cut by the end): all in the 8 s watched
-    windows = [m for m in margins_in(log) if m.window_s > 1.5][-3:]
-    assert len(windows) == 3, log
+    # the last three full windows: all in the stretch watched
+    windows = full_windows()[-3:]
     for m in windows:
         assert m.period_ms == 10.0 and 85 <= (m.processed + m.lost) / m.window_s <= 115, m   # 100 Hz
         assert m.lost > m.processed / 10 and m.overloaded and 0 < m.busy <= 1 and m.median_ms <= m.p95_ms <= m.max_ms
