@@ -9,7 +9,12 @@ and whether whole sites keep up at 10 Hz.
 Measured in one run, so that the ratios hold on any machine of the kind:
 
 - the yardstick: the median time of one 156 000-sample real FFT with numpy
-  (``numpy.fft.rfft``), as in the issue that set the targets;
+  (``numpy.fft.rfft``), as in the issue that set the targets, in a fresh process whose
+  allocator keeps its heap, so that the FFT takes no page faults, as a walking robot's epoch
+  takes almost none (:func:`yardstick`); before the epochs and after each anchor count's,
+  and the median of the readings.  The
+  same FFT at the allocator's defaults (``fresh``: each call faults its scratch in again, 2
+  times as long on this machine) is measured beside it, and the epoch in its units too;
 - the epoch cost of the default room with ``n`` anchors (the default site's door,
   wall and victims; 4 = the default site itself, more around the ceiling edge with
   pulses reused in TDMA slots): CPU time of the synthesis of the captured frames (the
@@ -49,7 +54,9 @@ from __future__ import annotations
 import argparse
 import cProfile
 import json
+import os
 import pstats
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -75,20 +82,52 @@ TARGETS = {"epoch_16_yardsticks_max": 6.0, "epoch_4_yardsticks_max": 2.0, "site_
            "robot_rss_mb_16_max": 300.0}
 
 
-def yardstick_s(repeat: int = 51, warm_s: float = 1.0) -> float:
-    """Median time of one real FFT of :data:`YARDSTICK_SAMPLES` samples (numpy), after
-    ``warm_s`` of the same FFTs: the epochs run on a busy core, and a core's clock rises
-    under load (measured cold, the yardstick read 2-3 times what it read after the epochs)."""
-    x = np.random.default_rng(0).normal(size=YARDSTICK_SAMPLES)
-    t_end = time.perf_counter() + warm_s
-    while time.perf_counter() < t_end:
-        np.fft.rfft(x)
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        np.fft.rfft(x)
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+#: the yardstick's process: ``numpy.fft.rfft`` of YARDSTICK_SAMPLES samples, after ``warm``
+#: seconds of the same FFTs; the median of ``repeat`` timed ones and the page faults a call took
+_YARDSTICK_CHILD = """
+import json, resource, sys, time
+import numpy as np
+n, warm, repeat = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+x = np.random.default_rng(0).normal(size=n)
+t_end = time.perf_counter() + warm
+while time.perf_counter() < t_end:
+    np.fft.rfft(x)
+ts = []
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(repeat):
+    t0 = time.perf_counter()
+    np.fft.rfft(x)
+    ts.append(time.perf_counter() - t0)
+faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+print(json.dumps({"s": float(np.median(ts)), "faults_per_call": faults / repeat}))
+"""
+
+#: what the yardstick's process asks of glibc's allocator: keep 64 MB at the top of its heap,
+#: so that the FFT's scratch is not given back and faulted in again on every call
+_TOP_PAD = str(64 << 20)
+
+
+def yardstick(repeat: int = 51, warm_s: float = 1.0) -> dict:
+    """The yardstick: the median time of one real FFT of :data:`YARDSTICK_SAMPLES` samples
+    (numpy), in a fresh process, after ``warm_s`` of the same FFTs.
+
+    Measured twice.  ``s``: with the allocator keeping its heap (``MALLOC_TOP_PAD_``), so a
+    call takes no page faults: the FFT's own time, and the state a walking robot's process is
+    in (an epoch of the walk takes 1-25 faults at 4-16 anchors).  ``fresh_s``: with the allocator's defaults,
+    where each call's 1.2 MB scratch is returned to the kernel and faulted in again (about 580
+    faults a call on this machine): 2 times as long here, and what a plain timing of one FFT in
+    a new process gives.  The targets are checked on ``s``; both go in the JSON, with the
+    faults a call took."""
+    out = {}
+    for key, pad in (("", _TOP_PAD), ("fresh_", None)):
+        env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+        if pad is not None:
+            env["MALLOC_TOP_PAD_"] = pad
+        p = subprocess.run([sys.executable, "-c", _YARDSTICK_CHILD, str(YARDSTICK_SAMPLES), str(warm_s),
+                            str(repeat)], capture_output=True, text=True, env=env, check=True)
+        got = json.loads(p.stdout)
+        out[f"{key}s"], out[f"{key}faults_per_call"] = got["s"], got["faults_per_call"]
+    return out
 
 
 def epoch_cost(n: int, epochs: int, bar: Bar, warmup: int = 3, prof: cProfile.Profile | None = None,
@@ -247,18 +286,24 @@ def main(argv=None) -> int:
     if walk < 1 or duration <= 0 or gen_epochs < 1 or args.site_repeat < 1:
         ap.error("--walk, --site-duration, --generated-epochs and --site-repeat must be positive")
 
-    y0 = yardstick_s()
+    ys = [yardstick()]                  # before, between and after the epochs: the machine drifts
     bar = Bar(walk * len(args.anchors) + gen_epochs * len(args.generated))
     profs = {n: cProfile.Profile() for n in args.anchors} if args.profile else {}
-    costs = [epoch_cost(n, walk, bar, prof=profs.get(n)) for n in sorted(args.anchors)]
+    costs = []
+    for n in sorted(args.anchors):
+        costs.append(epoch_cost(n, walk, bar, prof=profs.get(n)))
+        ys.append(yardstick())
     prof = cProfile.Profile() if args.profile else None
     generated = [generated_cost(seed, gen_epochs, bar, prof) for seed in args.generated]
     bar.close()
-    y1 = yardstick_s()
-    yard = float(np.median([y0, y1]))                   # before and after: the machine's noise shows
+    if generated:
+        ys.append(yardstick())
+    yard = float(np.median([y["s"] for y in ys]))
+    yard_fresh = float(np.median([y["fresh_s"] for y in ys]))
     for c in costs:
         for k in ("synthesis", "estimation", "total", "total_median", "total_p90"):
             c[f"{k}_yardsticks"] = c[f"{k}_s"] / yard
+        c["total_fresh_yardsticks"] = c["total_s"] / yard_fresh
     for g in generated:
         for k in ("mean", "median"):
             g[f"{k}_yardsticks"] = g[f"{k}_s"] / yard
@@ -271,8 +316,9 @@ def main(argv=None) -> int:
         if all(c["synthesis_calls"] is not None for c in costs):
             b, a = np.polyfit(ns, [c["synthesis_calls"] + c["estimation_calls"] for c in costs], 1)
             fit["calls"] = {"a": float(a), "b_per_anchor": float(b)}
-    out = {"yardstick": {"what": f"median numpy.fft.rfft of {YARDSTICK_SAMPLES} samples", "s": yard,
-                         "before_s": y0, "after_s": y1},
+    out = {"yardstick": {"what": f"median numpy.fft.rfft of {YARDSTICK_SAMPLES} samples, its process's heap kept "
+                                 "(no page faults); fresh_s: at the allocator's defaults", "s": yard,
+                         "fresh_s": yard_fresh, "readings": ys},
            "epoch_cost": costs, "cost_fit_linear": fit, "generated_sites": generated,
            "targets": TARGETS, "sites": {}}
     by_n = {c["anchors"]: c for c in costs}
@@ -281,11 +327,16 @@ def main(argv=None) -> int:
         checks["epoch_16_yardsticks"] = by_n[16]["total_yardsticks"] <= TARGETS["epoch_16_yardsticks_max"]
     if 4 in by_n:
         checks["epoch_4_yardsticks"] = by_n[4]["total_yardsticks"] <= TARGETS["epoch_4_yardsticks_max"]
+    # the same two targets against the fresh process's FFT (its page faults in), for the record
+    out["targets_met_fresh_yardstick"] = {
+        f"epoch_{n}_yardsticks": by_n[n]["total_fresh_yardsticks"] <= TARGETS[f"epoch_{n}_yardsticks_max"]
+        for n in (16, 4) if n in by_n}
     for c in costs:
         print(f"{c['anchors']:>2} anchors: synthesis {1e3 * c['synthesis_s']:6.1f} ms, estimation "
               f"{1e3 * c['estimation_s']:6.1f} ms on average over {c['timed_epochs']} epochs of the walk, total "
               f"{c['total_yardsticks']:5.1f} yardsticks ({1e3 * yard:.2f} ms each; median "
-              f"{c['total_median_yardsticks']:.1f}, p90 {c['total_p90_yardsticks']:.1f}); calls "
+              f"{c['total_median_yardsticks']:.1f}, p90 {c['total_p90_yardsticks']:.1f}; "
+              f"{c['total_fresh_yardsticks']:.1f} of a fresh process's {1e3 * yard_fresh:.2f} ms); calls "
               f"{c['synthesis_calls'] or 0:.0f} + {c['estimation_calls'] or 0:.0f}")
     for g in generated:
         print(f"generated site {g['seed']} ({g['anchors']} anchors): {1e3 * g['mean_s']:6.1f} ms an epoch on average "
