@@ -12,9 +12,9 @@ Measured in one run, so that the ratios hold on any machine of the kind:
   (``numpy.fft.rfft``), as in the issue that set the targets, in a fresh process whose
   allocator keeps its heap, so that the FFT takes no page faults, as a walking robot's epoch
   takes almost none (:func:`yardstick`); before the epochs and after each anchor count's,
-  and the median of the readings.  The
-  same FFT at the allocator's defaults (``fresh``: each call faults its scratch in again, 2
-  times as long on this machine) is measured beside it, and the epoch in its units too;
+  and the median of the readings.  The same FFT at the allocator's defaults (``fresh``: each
+  call faults its scratch in again, 2 times as long on this machine) is measured beside it,
+  and the epoch in its units too;
 - the epoch cost of the default room with ``n`` anchors (the default site's door,
   wall and victims; 4 = the default site itself, more around the ceiling edge with
   pulses reused in TDMA slots): CPU time of the synthesis of the captured frames (the
@@ -113,10 +113,10 @@ def yardstick(repeat: int = 51, warm_s: float = 1.0) -> dict:
 
     Measured twice.  ``s``: with the allocator keeping its heap (``MALLOC_TOP_PAD_``), so a
     call takes no page faults: the FFT's own time, and the state a walking robot's process is
-    in (an epoch of the walk takes 1-25 faults at 4-16 anchors).  ``fresh_s``: with the allocator's defaults,
-    where each call's 1.2 MB scratch is returned to the kernel and faulted in again (about 580
-    faults a call on this machine): 2 times as long here, and what a plain timing of one FFT in
-    a new process gives.  The targets are checked on ``s``; both go in the JSON, with the
+    in (an epoch of the walk takes 1-25 faults at 4-16 anchors).  ``fresh_s``: with the
+    allocator's defaults, where each call's 1.2 MB scratch is returned to the kernel and
+    faulted in again (about 580 faults a call on this machine): 2 times as long here, and what
+    a plain timing of one FFT in a new process gives.  The targets are checked on ``s``; both go in the JSON, with the
     faults a call took."""
     out = {}
     for key, pad in (("", _TOP_PAD), ("fresh_", None)):
@@ -299,6 +299,10 @@ def main(argv=None) -> int:
     if generated:
         ys.append(yardstick())
     yard = float(np.median([y["s"] for y in ys]))
+    if max(y["faults_per_call"] for y in ys) >= 1.0:       # an allocator that ignores MALLOC_TOP_PAD_
+        print("warning: the yardstick's FFT took page faults with the heap kept "
+              f"({max(y['faults_per_call'] for y in ys):.0f} a call): it is not the FFT's own time here",
+              file=sys.stderr)
     yard_fresh = float(np.median([y["fresh_s"] for y in ys]))
     for c in costs:
         for k in ("synthesis", "estimation", "total", "total_median", "total_p90"):
