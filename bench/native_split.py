@@ -149,19 +149,9 @@ def summarize(counts: dict, cpu_ms: dict, yardstick_ms: float) -> dict:
 
 def child(n: int, walk: int, out_path: str) -> int:
     """The walk, in the process ``perf`` samples: waits for a line on stdin after its warm-up."""
-    import numpy as np
-    from realtime import yardstick
-    from _siterun import scenario_text
-    from victims import anchor_views
-    from common.edge.detector_file import default_detector
-    from common.edge.scenario import parse_scenario
+    from realtime import walking_emulator, yardstick
 
-    sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
-    emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
-    views = anchor_views(sc)
-    period = 1.0 / sc.timing.rate_hz
-    for k in range(3):
-        emu.epoch(k * period, views, False)
+    _, emu, views, period = walking_emulator(n, warmup=3)
     intervals = {s: [] for s in STAGES}
     cpu = dict.fromkeys(STAGES, 0.0)
 

@@ -130,6 +130,18 @@ def yardstick(repeat: int = 51, warm_s: float = 1.0) -> dict:
     return out
 
 
+def walking_emulator(n: int, warmup: int = 3) -> tuple:
+    """The ``n``-anchor room's robot emulator (seed 7), ``warmup`` epochs into its path
+    (acquisition and clock tracking): (scenario, emulator, anchor views, period s)."""
+    sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
+    emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
+    views = anchor_views(sc)
+    period = 1.0 / sc.timing.rate_hz
+    for k in range(warmup):
+        emu.epoch(k * period, views, False)
+    return sc, emu, views, period
+
+
 def epoch_cost(n: int, epochs: int, bar: Bar, warmup: int = 3, prof: cProfile.Profile | None = None,
                count_every: int = 25) -> dict:
     """CPU time of synthesis and estimation (s) over ``epochs`` epochs of the ``n``-anchor
@@ -139,12 +151,7 @@ def epoch_cost(n: int, epochs: int, bar: Bar, warmup: int = 3, prof: cProfile.Pr
     needs of a core at one epoch a period; the path's costly stretches (links through the
     bodies, the subset searches they start) are in it.  Every ``count_every``-th epoch's
     Python-level calls are counted (mean per epoch); ``prof`` profiles the timed epochs."""
-    sc = parse_scenario(scenario_text(n), f"<{n} anchors>")
-    emu = sc.emulator(sc.robots[0], np.random.default_rng(7), default_detector())
-    views = anchor_views(sc)
-    period = 1.0 / sc.timing.rate_hz
-    for k in range(warmup):                              # acquisition and clock tracking
-        emu.epoch(k * period, views, False)
+    sc, emu, views, period = walking_emulator(n, warmup)
     spent = {"synthesis": 0.0, "estimation": 0.0}
     calls = {"synthesis": [], "estimation": [], "on": False}
 
