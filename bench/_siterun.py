@@ -161,11 +161,7 @@ def robot_report(text: str) -> dict | None:
 def robot_margins(text: str) -> list[dict]:
     """The robot's real-time margin window by window (every 10 s of its run, start-up
     included; :class:`robot.schedule.Margin`), as its log's ``text`` gives them."""
-    def ms(x):
-        return None if np.isnan(x) else x
-    return [{"window_s": m.window_s, "processed": m.processed, "lost": m.lost, "busy": m.busy,
-             "epoch_ms_median": ms(m.median_ms), "epoch_ms_p95": ms(m.p95_ms), "epoch_ms_max": ms(m.max_ms),
-             "overloaded": m.overloaded} for m in margins_in(text)]
+    return [m.fields() for m in margins_in(text)]
 
 
 def run_one(n: int, duration: float, port: int, secure: bool = False) -> dict:

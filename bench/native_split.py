@@ -149,22 +149,12 @@ def summarize(counts: dict, cpu_ms: dict, yardstick_ms: float) -> dict:
 
 def child(n: int, walk: int, out_path: str) -> int:
     """The walk, in the process ``perf`` samples: waits for a line on stdin after its warm-up."""
-    from realtime import walking_emulator, yardstick
+    from realtime import timed_stages, walking_emulator, yardstick
 
     _, emu, views, period = walking_emulator(n, warmup=3)
     intervals = {s: [] for s in STAGES}
     cpu = dict.fromkeys(STAGES, 0.0)
-
-    def stamped(stage, fn):
-        def run(*args):
-            t0, c0 = time.monotonic(), time.process_time()
-            try:
-                return fn(*args)
-            finally:
-                cpu[stage] += time.process_time() - c0
-                intervals[stage].append((t0, time.monotonic()))
-        return run
-    emu._capture, emu._estimate = stamped("synthesis", emu._capture), stamped("estimation", emu._estimate)
+    timed_stages(emu, cpu, intervals)
     print("ready", flush=True)
     sys.stdin.readline()
     for k in range(3, 3 + walk):

@@ -142,6 +142,23 @@ def walking_emulator(n: int, warmup: int = 3) -> tuple:
     return sc, emu, views, period
 
 
+def timed_stages(emu, spent: dict, intervals: dict | None = None) -> None:
+    """Wrap the emulator's two stages (``synthesis``: its capture, ``estimation``) so that
+    their CPU time adds up in ``spent[stage]``; with ``intervals``, each call's start and end
+    on CLOCK_MONOTONIC are appended to ``intervals[stage]``."""
+    def wrap(stage, fn):
+        def run(*args):
+            t0, c0 = time.monotonic(), time.process_time()
+            try:
+                return fn(*args)
+            finally:
+                spent[stage] += time.process_time() - c0
+                if intervals is not None:
+                    intervals[stage].append((t0, time.monotonic()))
+        return run
+    emu._capture, emu._estimate = wrap("synthesis", emu._capture), wrap("estimation", emu._estimate)
+
+
 def epoch_cost(n: int, epochs: int, bar: Bar, warmup: int = 3, prof: cProfile.Profile | None = None,
                count_every: int = 25) -> dict:
     """CPU time of synthesis and estimation (s) over ``epochs`` epochs of the ``n``-anchor

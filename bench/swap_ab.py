@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _siterun import scenario_text  # noqa: E402
+from realtime import timed_stages  # noqa: E402
 from victims import anchor_views  # noqa: E402
 from common.edge.detector_file import default_detector  # noqa: E402
 from common.edge.scenario import parse_scenario  # noqa: E402
@@ -97,19 +98,6 @@ def swapped(pairs, where):
     finally:
         for mod, attr, orig in where:
             setattr(mod, attr, orig)
-
-
-def timed_stages(emu, spent: dict) -> None:
-    """Wrap the emulator's two stages so that their CPU time adds up in ``spent``."""
-    def wrap(stage, fn):
-        def run(*args):
-            t0 = time.process_time()
-            try:
-                return fn(*args)
-            finally:
-                spent[stage] += time.process_time() - t0
-        return run
-    emu._capture, emu._estimate = wrap("synthesis", emu._capture), wrap("estimation", emu._estimate)
 
 
 def run(specs, anchors: int, epochs: int, warmup: int, seed: int = 7) -> dict:

@@ -334,13 +334,8 @@ class RobotNode:
         self.log.info("%s", m.text())
         if m.window_s <= 0:
             return
-
-        def ms(x):
-            return None if np.isnan(x) else float(x)
-        self.pub_status.put(encode(RobotStatus(
-            robot_id=self.spec.id, t=gps_now_ns() / 1e9, window_s=m.window_s, period_s=m.period_ms / 1e3,
-            processed=m.processed, lost=m.lost, busy=m.busy, epoch_ms_median=ms(m.median_ms),
-            epoch_ms_p95=ms(m.p95_ms), epoch_ms_max=ms(m.max_ms), overloaded=m.overloaded)))
+        self.pub_status.put(encode(RobotStatus(robot_id=self.spec.id, t=gps_now_ns() / 1e9,
+                                               period_s=m.period_ms / 1e3, **m.fields())))
 
     def report(self) -> str:
         c = self.schedule.counts

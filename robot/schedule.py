@@ -144,6 +144,15 @@ class Margin:
         """More than :data:`LOST_LIMIT` of the window's epochs lost."""
         return self.lost_fraction > LOST_LIMIT
 
+    def fields(self) -> dict:
+        """The window as :class:`common.edge.messages.RobotStatus` gives it (less the robot,
+        the time and the period): the epoch times None in a window without an epoch."""
+        def ms(x):
+            return None if math.isnan(x) else float(x)
+        return {"window_s": self.window_s, "processed": self.processed, "lost": self.lost, "busy": self.busy,
+                "epoch_ms_median": ms(self.median_ms), "epoch_ms_p95": ms(self.p95_ms),
+                "epoch_ms_max": ms(self.max_ms), "overloaded": self.overloaded}
+
     def text(self) -> str:
         """One log line (``bench/_siterun.py`` reads it back)."""
         return (f"real-time margin over {self.window_s:.1f} s: {self.processed} epochs processed, "
